@@ -8,9 +8,12 @@
 #   2.5 - 2*0.7 = 1.1 apart, more than the 2r + 2 e_radius = 0.98 the least Lemma 1 tube needs
 #   (Assumption 4), and the paper's run R1 -> R3 -> R5 -> R9 -> R12 -> R11 never passes an obstacle.
 #
-# `tubeplan check` reports this mission infeasible (exit status 1), as the paper's numbers imply
-# (SPEC section 7): Lemma 1's least input tightening (about 17.3) exceeds the input bound 2.125, and
-# the start (-3.8, 3.8) and every region with |x| > 2.915 or |y| > ~3.5 cannot be held.
+# `tubeplan check` reports this mission infeasible (exit status 1), for physical reasons only: the
+# start (-3.8, 3.8) and every region with |x| > 2.915 or |y| > ~3.5 cannot be held at rest even with
+# the full input box, and with the tube's input tightening the limit is |x| <= ~2.54. The tube itself
+# is certified: the LMI tube (mode: auto) tightens each input by about 0.51. Lemma 1, as in the
+# paper, cannot certify a usable tube here: its least input tightening, about 17.3, exceeds the input
+# bound 2.125 (`tube: {mode: lemma}` shows it).
 tubeplan: 1
 name: paper-example
 description: Section 5 of the paper (Fig. 3 workspace with plausible region centres)
@@ -31,14 +34,14 @@ constraints:
   velocity: {lower: [-5, -5], upper: [5, 5]}
   input: {lower: [-2.125, -2.125], upper: [2.125, 2.125]}
 bounds: {lipschitz: 2.5, J_lower: 1.0}
-tube: {mode: lemma, k: auto, rho: auto}
+tube: {mode: auto}
 nmpc:
   sampling_time: 0.1
   horizon: 1.2
   Q: [1, 1, 1, 1]
   R: [0.5, 0.5]
   P: [1, 1, 1, 1]
-  nominal_reset: true
+  nominal_reset: true               # the paper's (18b); plans then hold for the simulated disturbance only
   max_transition_time: 30
 abstraction: {dwell: null, skip_labels: []}
 regions:

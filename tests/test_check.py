@@ -24,22 +24,40 @@ def paper_report(paper):
 
 
 def test_paper_check_exits_1_and_explains_each_infeasibility():
+    """The tube is certified (LMI); what remains are the physical infeasibilities of the paper's layout."""
     result = run_check(PAPER)
     assert result.exit_code == 1
     out = result.stdout
-    empty = next(line for line in out.splitlines() if "[tightened-input-empty]" in line)
-    assert line_starts_error(empty)
-    assert "the tightened input set is empty" in empty
-    assert "the least tightening Lemma 1 allows" in empty
-    assert "= 17.27, more than the input bound 2.125" in empty
-    start = next(line for line in out.splitlines() if "[start-not-holdable]" in line)
+    tube = next(line for line in out.splitlines() if line.endswith("[tube]"))
+    assert tube.startswith("info:") and "the LMI certifies the tube" in tube
+    errors = [line for line in out.splitlines() if line.startswith("error:")]
+    assert {line.rsplit("[", 1)[1] for line in errors} == {"start-not-holdable]", "region-not-holdable]"}
+    start = next(line for line in errors if "[start-not-holdable]" in line)
+    assert line_starts_error(start)
     assert "the robot cannot stay at its start (-3.8, 3.8)" in start
-    assert "exceeds the largest opposing authority 3.085" in start  # |u2 + 0.1 u2^3| at u2 = -2.125
-    assert "v2' >= 0.4298 > 0" in start
-    held = [line for line in out.splitlines() if "[region-not-holdable]" in line]
+    assert "v1' >= 1.998 > 0" in start  # 0.25 * 3.8^2 - 1.612: the tightened bound
+    assert "not even the full input box can hold it" in start
+    held = [line for line in errors if "[region-not-holdable]" in line]
     assert any("region R1 cannot be held" in line for line in held)
     assert any("region R11 cannot be held" in line for line in held)  # goal2
     assert out.rstrip().endswith("warning(s)") and "infeasible:" in out
+
+
+def test_paper_check_with_lemma_1_reports_its_empty_input_set(tmp_path):
+    file = tmp_path / "lemma.yaml"
+    file.write_text(PAPER.read_text().replace("tube: {mode: auto}", "tube: {mode: lemma}"))
+    out = run_check(file).stdout
+    empty = next(line for line in out.splitlines() if "[tightened-input-empty]" in line)
+    assert empty.startswith("error:") and "the tightened input set is empty" in empty
+    assert "the least tightening Lemma 1 allows" in empty
+    assert "= 17.27, more than the input bound 2.125" in empty
+    start = next(line for line in out.splitlines() if "[start-not-holdable]" in line)
+    assert "exceeds the largest opposing authority 3.085" in start  # |u2 + 0.1 u2^3| at u2 = -2.125
+    assert "v2' >= 0.4298 > 0" in start
+    # what would help: the LMI method, whose worst relative tightening is 0.5133 / 2.125 = 0.2415, fits
+    # every d~ below 0.25 / 0.2415 = 1.035 (its tube is proportional to d~)
+    advice = next(line for line in out.splitlines() if "[tube-advice]" in line)
+    assert "what would help" in advice and "disturbance_bound < 1.035" in advice
 
 
 def line_starts_error(line):
@@ -52,14 +70,22 @@ def test_paper_check_json(paper):
     data = json.loads(result.stdout)
     assert data["feasible"] is False
     codes = {f["code"] for f in data["findings"] if f["severity"] == "error"}
-    assert {"tightened-input-empty", "start-not-holdable", "region-not-holdable"} <= codes
-    assert data["tube"]["input_tightening"] == pytest.approx(17.27, abs=0.01)
-    assert data["tightened"]["input"]["empty"] is True
+    assert codes == {"start-not-holdable", "region-not-holdable"}
+    tube = data["tube"]
+    assert tube["certified"] is True and tube["certificate"] == "lmi" and tube["mode"] == "lmi"
+    assert all(t <= 0.6 for t in tube["tightening"])
+    # what anyone needs to re-verify the certificate without tubeplan
+    K, M = np.array(tube["gain"]), np.array(tube["M"])
+    assert K.shape == (2, 4) and M.shape == (4, 4)
+    assert tube["c"] == pytest.approx(0.25 / tube["lambda"])
+    assert tube["enclosure"]["vertices"] == 16 and tube["enclosure"]["varying_entries"] == 4
+    assert all(p["proven"] for p in tube["premises"])
+    assert data["tightened"]["input"]["empty"] is False
     holds = {h["name"]: h for h in data["holdability"]}
-    assert holds["start"]["holdable"] is False and holds["start"]["input_set"] == "full"
-    # regions with |x| <= 2.915 and |y| <= ~3.5 are the only ones that can be held
+    assert holds["start"]["holdable"] is False and holds["start"]["input_set"] == "tightened"
+    # with inputs in +-1.612 only |x| <= 2.54 can be held; of the paper's centres that leaves the inner four
     held = {name.split()[1] for name, h in holds.items() if h["holdable"]}
-    expected = {r.id for r in paper.regions if abs(r.center[0]) <= 2.915 and abs(r.center[1]) <= 3.5}
+    expected = {r.id for r in paper.regions if 0.25 * r.center[0] ** 2 <= 1.612 and abs(r.center[1]) <= 2.8}
     assert held == expected == {"R4", "R7", "R8", "R14"}
 
 
@@ -137,7 +163,7 @@ def test_given_tube_is_a_warning_only(tmp_path):
     file.write_text(GOOD.read_text().replace("nmpc:\n", "tube: {mode: given, k: 2, e_radius: 0.05, v_radius: 0.1}\nnmpc:\n"))
     result = run_check(file)
     assert result.exit_code == 0
-    assert "Lemma 1 does not certify it" in result.stdout and "[tube-not-certified]" in result.stdout
+    assert "nothing certifies it" in result.stdout and "[tube-not-certified]" in result.stdout
 
 
 def test_assumption_3_failure_with_estimated_bounds_leaves_no_tube(tmp_path):

@@ -1,6 +1,7 @@
 """The closed loop of one transition: obstacle avoidance, the tube, Algorithm 1, rejections."""
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -46,14 +47,15 @@ def test_duration_is_algorithm_1_on_the_sampling_grid(corridor):
     h, S = corridor.h, corridor.substeps
     assert res.duration == round(res.steps * h, 10)
     assert abs(res.duration * 10 - round(res.duration * 10)) < 1e-9
-    # recompute Algorithm 1 from the recorded nominal states at the sampling times (reset: = real)
+    # recompute Algorithm 1 from the recorded nominal states at the sampling times (no reset by default)
+    assert not corridor.mission.nmpc.nominal_reset
     eps = corridor.mission.nmpc.terminal_epsilon
     lam = np.linalg.eigvalsh(corridor.P["D"]).min()
     bound = eps / math.sqrt(lam)
     centre = np.array(corridor.mission.region("D").center)
     first = next(k for k in range(1, res.steps + 1)
-                 if np.linalg.norm(res.real[k * S, :2] - centre) <= bound + 1e-9
-                 and np.linalg.norm(res.real[k * S, 2:]) <= bound + 1e-9)
+                 if np.linalg.norm(res.nominal[k * S, :2] - centre) <= bound + 1e-9
+                 and np.linalg.norm(res.nominal[k * S, 2:]) <= bound + 1e-9)
     assert first == res.steps
     assert res.t[-1] == pytest.approx(res.duration)
 
@@ -71,12 +73,38 @@ def test_disturbed_loop_stays_in_the_tube_and_inputs_in_the_box(corridor):
     assert 0 < res.max_v_deviation <= corridor.tube.v_radius
     lo, hi = np.array(corridor.mission.input.lower), np.array(corridor.mission.input.upper)
     assert np.all(res.inputs >= lo - 1e-12) and np.all(res.inputs <= hi + 1e-12)
-    # the applied input is u_bar + kappa at the start of each substep (clipped)
-    S, n, k = corridor.substeps, 2, corridor.tube.k
-    e = res.real[:-1] - res.nominal[:-1]
-    e[::S] = 0.0  # nominal_reset: at each t_k the nominal state is reset to the measured one
+    # the applied input is u_bar + kappa at the start of each substep (clipped), kappa = -k e - k e_v
+    n, k = 2, corridor.tube.k
+    assert np.array_equal(corridor.tube.gain, [[-k, 0, -k, 0], [0, -k, 0, -k]])
+    e = res.real[:-1] - res.nominal[:-1]  # no reset: the nominal runs free, e is never zeroed
     expected = np.clip(res.nominal_inputs - k * e[:, :n] - k * e[:, n:], lo, hi)
     np.testing.assert_allclose(res.inputs, expected, atol=1e-9)
+
+
+def test_nominal_reset_zeroes_the_error_at_every_sampling_time():
+    m = load_mission(FIXTURES / "corridor.yaml")
+    ctx = build_context(dataclasses.replace(m, nmpc=dataclasses.replace(m.nmpc, nominal_reset=True)), compile=False)
+    res = simulate_transition(ctx, rest(ctx, "C"), "C", "A")
+    assert res.accepted, res.reason
+    S, n, k = ctx.substeps, 2, ctx.tube.k
+    e = res.real[:-1] - res.nominal[:-1]
+    e[::S] = 0.0  # at each t_k the nominal state is reset to the measured one
+    lo, hi = np.array(m.input.lower), np.array(m.input.upper)
+    expected = np.clip(res.nominal_inputs - k * e[:, :n] - k * e[:, n:], lo, hi)
+    np.testing.assert_allclose(res.inputs, expected, atol=1e-9)
+
+
+def test_lmi_feedback_is_the_gain_matrix_times_the_error():
+    m = load_mission(FIXTURES / "five.yaml")
+    ctx = build_context(m, compile=False)
+    assert ctx.tube.certificate == "lmi"
+    K = np.array(ctx.tube.gain)
+    res = simulate_transition(ctx, rest(ctx, "A"), "A", "C")
+    assert res.accepted, res.reason
+    e = res.real[:-1] - res.nominal[:-1]
+    lo, hi = np.array(m.input.lower), np.array(m.input.upper)
+    np.testing.assert_allclose(res.inputs, np.clip(res.nominal_inputs + e @ K.T, lo, hi), atol=1e-9)
+    assert 0 < res.max_tube_ratio <= 1
 
 
 def test_dwell_holds_inside_the_region(corridor):

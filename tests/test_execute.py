@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from tubeplan.closedloop import TransitionResult
-from tubeplan.execute import Replay, Segment, avoided_propositions, formula_horizon, judge_replay
+from tubeplan.execute import (Replay, Segment, avoided_propositions, formula_horizon, guarantee, judge_replay,
+                              split_polarities)
 from tubeplan.mission import load_mission_text
 from tubeplan.mitl import parse
 from tubeplan.tube import compute_tube
@@ -22,7 +23,7 @@ dynamics:
   f: [ux, uy]
   disturbance_bound: 0.05
 constraints:
-  velocity: {lower: [-3, -3], upper: [3, 3]}
+  velocity: {lower: [-4, -4], upper: [4, 4]}
   input: {lower: [-2, -2], upper: [2, 2]}
 tube: {mode: given, k: 2, e_radius: 0.1, v_radius: 0.2}
 nmpc: {sampling_time: 0.1, horizon: 1.0, terminal_epsilon: 0.1}
@@ -57,7 +58,8 @@ def _result(source, target, t0, duration, path, *, offset=None):
         source=source, target=target, accepted=True, reason="accepted", duration=duration,
         steps=round(duration / 0.1), t=t, real=real, nominal=nominal, inputs=zeros, nominal_inputs=zeros,
         solves=0, failures=0, fallbacks=0, tail_steps=0, solve_ms=(), iterations=(), max_slack=0.0,
-        max_e_deviation=0.0, max_v_deviation=0.0, min_obstacle_clearance=1.0, min_workspace_clearance=1.0,
+        max_e_deviation=0.0, max_v_deviation=0.0, max_tube_ratio=0.0, min_obstacle_clearance=1.0,
+        min_workspace_clearance=1.0,
         ended_inside_target=True)
 
 
@@ -139,3 +141,49 @@ def test_formula_horizon_and_avoided():
     assert formula_horizon(parse("p U[2,3] (X[0,1] q)")) == 4
     assert avoided_propositions(parse("G !obs & F a & (b -> F c)")) == {"obs", "b"}
     assert avoided_propositions(parse("G !p & F p")) == set()
+
+
+def near_miss(s):
+    # bends up to pass 0.65 below O's centre: the ball keeps 0.05 clear of O, less than the tube's 0.1
+    return (-3 + 6 * s, 0.55 * np.sin(np.pi * s))
+
+
+def test_robust_verdict_holds_with_room_for_the_tube(mission):
+    j = _judge(mission, _replay(mission, 3.0, straight))
+    assert j.robust == {"satisfied": True}
+
+
+def test_robust_verdict_fails_where_the_tube_could_touch_an_avoided_region(mission):
+    j = _judge(mission, _replay(mission, 3.0, near_miss))
+    assert j.satisfied  # the simulated robot kept clear...
+    assert j.margins["avoided_region_clearance"]["O"] == pytest.approx(0.05, abs=1e-3)
+    assert not j.robust["satisfied"]  # ...but a robot 0.1 away from the nominal one might not
+    assert "every clearance shrunk by the tube" in j.robust["explanation"]
+
+
+def test_robust_verdict_fails_when_a_window_is_only_met_by_the_simulated_robot(mission):
+    # arriving at 4.0 s meets F[2,4] goal; the nominal test, on the same times, agrees (times are exact)
+    j = _judge(mission, _replay(mission, 4.0, straight))
+    assert j.satisfied and j.robust["satisfied"]
+
+
+def test_guarantee_of_a_given_tube_is_the_simulated_disturbance_only(mission):
+    j = _judge(mission, _replay(mission, 3.0, straight))
+    g = guarantee(mission, compute_tube(mission), j.verdicts, j.robust)
+    assert g["scope"] == "the simulated disturbance only"
+    assert any("not certified" in r for r in g["reasons"])
+
+
+def test_split_polarities_names_each_occurrence_by_its_sign():
+    def lo(p):
+        return p + "_lo"
+
+    def hi(p):
+        return p + "_hi"
+
+    f = split_polarities(parse("G !obs & (a -> F b) & (c <-> d)"), lo, hi)
+    text = str(f)
+    assert "obs_hi" in text and "obs_lo" not in text  # under a negation: the upper bound
+    assert "a_hi" in text and "b_lo" in text  # the premise of -> is negative
+    for p in "cd":  # <-> uses both
+        assert f"{p}_lo" in text and f"{p}_hi" in text

@@ -103,9 +103,9 @@ def test_good_mission_values_and_defaults():
     assert m.nmpc.R == ((0.5, 0.0), (0.0, 0.5))
     assert m.nmpc.P == m.nmpc.Q
     assert m.nmpc.terminal_epsilon == pytest.approx((1.0 - 0.1) / 2)  # half the room in the smallest region
-    assert (m.nmpc.nominal_reset, m.nmpc.max_transition_time, m.nmpc.terminal, m.nmpc.solver) == (True, 30.0, "soft", "auto")
+    assert (m.nmpc.nominal_reset, m.nmpc.max_transition_time, m.nmpc.terminal, m.nmpc.solver) == (False, 30.0, "soft", "auto")
     assert m.nmpc.steps == 10
-    assert (m.tube.mode, m.tube.k, m.tube.rho) == ("lemma", "auto", "auto")
+    assert (m.tube.mode, m.tube.k, m.tube.rho, m.tube.max_gain) == ("auto", "auto", "auto", None)
     assert m.abstraction.dwell is None and m.abstraction.skip_labels == ()
     assert m.warnings == ()
     assert len(m.sha256) == 64

@@ -1,4 +1,5 @@
-"""Lemma 1 by hand, the least-tightening gains against brute force, estimated bounds, tightened sets."""
+"""Lemma 1 by hand, the least-tightening gains against brute force, proven and estimated bounds,
+the choice of mode auto, tightened sets."""
 from __future__ import annotations
 
 import dataclasses
@@ -13,8 +14,10 @@ from tubeplan.mission import Bounds, TubeSettings, load_mission
 from tubeplan.tube import (
     best_rho_for_k,
     compute_tube,
+    enclosure_bounds,
     estimate_bounds,
     lemma1_alphas,
+    mission_enclosure,
     optimal_gains,
     tightened_sets,
 )
@@ -31,6 +34,12 @@ def with_tube(mission, **kw):
     return dataclasses.replace(mission, tube=TubeSettings(**kw))
 
 
+def lemma_premise_problems(tube):
+    """The paper states L = 2.5, a hair below the true 2.50066: Lemma 1's tube then has its
+    certificate but is not certified, and says which premise fails."""
+    return [p for p in tube.problems if "is not proven" in p]
+
+
 def tightening(L, J, d, k, rho):
     a = min(1 - L / (2 * rho), k * J - (1 + 2 * rho) * L - 1.25)
     return 3 * d * k / math.sqrt(a) if a > 0 else math.inf
@@ -38,8 +47,13 @@ def tightening(L, J, d, k, rho):
 
 def test_lemma1_by_hand_for_the_papers_constants(paper):
     tube = compute_tube(with_tube(paper, mode="lemma", k=12.0, rho=1.5))
-    # rho > L/2 = 1.25 and k > (1 + 3) 2.5 + 1.25 = 11.25: certified
-    assert tube.certified
+    # rho > L/2 = 1.25 and k > (1 + 3) 2.5 + 1.25 = 11.25: Lemma 1's conditions hold
+    assert tube.certificate == "lemma1"
+    # ... but the stated L = 2.5 is not a Lipschitz bound (the enclosure gives 2.525), so not certified
+    assert not tube.certified
+    [problem] = lemma_premise_problems(tube)
+    assert "L = 2.5" in problem and "2.52519" in problem
+    assert tube.gain == ((-12.0, 0.0, -12.0, 0.0), (0.0, -12.0, 0.0, -12.0))
     assert tube.alpha1 == pytest.approx(1 / 6, rel=1e-12)  # 1 - 2.5 / 3
     assert tube.alpha2 == pytest.approx(0.75, rel=1e-12)  # 12 - 4 * 2.5 - 1.25
     assert tube.e_radius == pytest.approx(0.25 / math.sqrt(1 / 6), rel=1e-12)
@@ -52,8 +66,8 @@ def test_auto_gains_match_the_spec_figures(paper):
     0.39 and 0.79). The minimum is flat in (k, rho): the SPEC's rounded gains give 17.33, the exact
     minimiser k = 14.53, rho = 2.077 gives 17.27; so the gains are compared by the tightening they give.
     """
-    tube = compute_tube(paper)
-    assert tube.certified and tube.mode == "lemma"
+    tube = compute_tube(with_tube(paper, mode="lemma"))
+    assert tube.certificate == "lemma1" and tube.mode == "lemma"
     assert (tube.L, tube.J_lower, tube.disturbance_bound) == (2.5, 1.0, 0.25)
     assert tube.input_tightening == pytest.approx(17.3, abs=0.05)
     spec_gains = tightening(2.5, 1.0, 0.25, 14.7, 2.10)
@@ -91,7 +105,7 @@ def test_auto_gains_are_no_worse_than_any_admissible_pair(L, J, rho_factor, k_ex
 
 def test_the_papers_commented_out_gains_are_not_certified(paper):
     tube = compute_tube(with_tube(paper, mode="lemma", k=3.5, rho=1.0))
-    assert not tube.certified
+    assert not tube.certified and tube.certificate is None
     assert math.isinf(tube.e_radius)
     assert any("violates rho > L/2 = 1.25" in n for n in tube.notes)
     assert any("violates k >" in n for n in tube.notes)
@@ -100,12 +114,13 @@ def test_the_papers_commented_out_gains_are_not_certified(paper):
 def test_given_tube_is_taken_as_stated_and_not_certified(paper):
     tube = compute_tube(with_tube(paper, mode="given", k=3.5, rho=None, e_radius=0.1, v_radius=0.2))
     assert (tube.k, tube.e_radius, tube.v_radius, tube.certified) == (3.5, 0.1, 0.2, False)
+    assert tube.certificate is None and tube.premises == ()
     assert tube.input_tightening == pytest.approx(3.5 * 0.3)
 
 
 def test_rho_auto_for_a_given_k_balances_the_alphas(paper):
     tube = compute_tube(with_tube(paper, mode="lemma", k=20.0, rho="auto"))
-    assert tube.certified and tube.k == 20.0
+    assert tube.certificate == "lemma1" and tube.k == 20.0
     assert tube.alpha1 == pytest.approx(tube.alpha2, abs=1e-9)
     # no other admissible rho does better for this k
     for rho in np.linspace(1.26, (20 - 1.25 - 2.5) / 5 - 1e-6, 200):
@@ -118,7 +133,7 @@ def test_rho_auto_for_a_given_k_balances_the_alphas(paper):
 
 def test_k_auto_for_a_given_rho(paper):
     tube = compute_tube(with_tube(paper, mode="lemma", k="auto", rho=1.5))
-    assert tube.certified and tube.rho == 1.5
+    assert tube.certificate == "lemma1" and tube.rho == 1.5
     assert tube.alpha2 == pytest.approx(tube.alpha1)
     assert tube.k == pytest.approx(4 * 2.5 + 1.25 + 1 / 6)
 
@@ -136,20 +151,65 @@ def test_estimated_bounds_of_the_paper_dynamics(paper):
     assert est.L_v == 0.0
     assert est.J_lower == pytest.approx(1.0, abs=1e-12)
     assert est.samples > 10000
-    unstated = dataclasses.replace(paper, bounds=Bounds())
+    # unstated bounds come from the interval enclosure: proven, and no looser than the true ones here
+    unstated = with_tube(dataclasses.replace(paper, bounds=Bounds()), mode="lemma")
     tube = compute_tube(unstated)
-    assert tube.L_estimated and tube.J_estimated and tube.samples == est.samples
-    assert any(f"{est.samples} sampled points" in n for n in tube.notes)
+    assert not tube.L_estimated and not tube.J_estimated and tube.samples == 0
+    assert est.L <= tube.L <= 2.53 and tube.J_lower == 1.0
+    assert tube.certified and all(p.proven and p.basis == "interval enclosure" for p in tube.premises)
+
+
+def test_enclosure_bounds_are_exact_where_the_jacobian_is_constant(paper):
+    five = load_mission(GOOD.parent.parent.parent / "five.yaml")  # f = u: df/dchi = df/dv = 0, df/du = I
+    assert enclosure_bounds(mission_enclosure(five)) == (0.0, 1.0)
+    L, J = enclosure_bounds(mission_enclosure(paper))
+    # |[[2.5, 0], [0.05, 2.5]]|_2 = 2.52519: entrywise largest magnitudes, a little above the true 2.50066
+    assert L == pytest.approx(2.52519, abs=1e-5) and J == 1.0
+
+
+def test_estimated_bounds_when_the_enclosure_is_unbounded():
+    m = load_mission(GOOD)
+    m = dataclasses.replace(m, bounds=Bounds(), tube=TubeSettings(mode="lemma"),
+                            dynamics=dataclasses.replace(m.dynamics, f_text=("ux + 0.1*log(2 + x)", "uy")))
+    # log(2 + x) for x in the workspace reaches log of 0 or less: unbounded derivative
+    if m.workspace.lower[0] > -2:
+        pytest.skip("fixture workspace does not reach x = -2")
+    tube = compute_tube(m)
+    assert tube.L_estimated and not tube.certified
+    assert any("sampled points" in n for n in tube.notes)
 
 
 def test_no_tube_when_assumption_3_fails(paper):
-    tube = compute_tube(dataclasses.replace(paper, bounds=Bounds(2.5, -0.5)))
+    tube = compute_tube(with_tube(dataclasses.replace(paper, bounds=Bounds(2.5, -0.5)), mode="lemma"))
     assert not tube.certified and math.isinf(tube.e_radius)
     assert any("Assumption 3" in n for n in tube.notes)
 
 
-def test_tightened_sets_of_the_paper(paper):
+def test_mode_auto_takes_the_certified_lmi_tube_of_the_paper(paper):
     tube = compute_tube(paper)
+    assert tube.mode == "lmi" and tube.certified and tube.certificate == "lmi"
+    assert max(tube.tightening) <= 0.6 and tube.input_tightening < 17.27 / 30
+    assert any("mode auto" in n for n in tube.notes)
+    # the gain is the matrix of kappa = K delta, M its metric, c = d~ / lambda
+    K, M = np.array(tube.gain), np.array(tube.metric)
+    assert K.shape == (2, 4) and M.shape == (4, 4) and np.all(np.linalg.eigvalsh(M) > 0)
+    assert tube.level == pytest.approx(0.25 / tube.rate)
+    # the radii are the ellipsoid's projections
+    W = np.linalg.inv(M) * tube.level ** 2
+    assert tube.e_radius == pytest.approx(np.sqrt(np.linalg.eigvalsh(W[:2, :2]).max()), rel=1e-9)
+    assert tube.v_radius == pytest.approx(np.sqrt(np.linalg.eigvalsh(W[2:, 2:]).max()), rel=1e-9)
+
+
+def test_mode_auto_falls_back_to_lemma_1_and_explains(paper):
+    # the gain bound 1e-3 leaves no LMI certificate; Lemma 1 with proven bounds certifies one
+    m = with_tube(dataclasses.replace(paper, bounds=Bounds()), mode="auto", max_gain=1e-3)
+    tube = compute_tube(m)
+    assert tube.mode == "lemma" and tube.certified
+    assert any("since the LMI tube is not certified" in n for n in tube.notes)
+
+
+def test_tightened_sets_of_the_paper(paper):
+    tube = compute_tube(with_tube(paper, mode="lemma"))
     sets = tightened_sets(paper, tube)
     assert sets.empty == {"workspace": False, "velocity": False, "input": True}
     assert sets.workspace.upper[0] == pytest.approx(5 - 0.1 - tube.e_radius)

@@ -67,7 +67,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -197,7 +197,8 @@ def pair_key(mission: Mission, tube: Tube, task: PairTask, options: AbstractOpti
         "dynamics": dataclasses.asdict(mission.dynamics),
         "workspace": dataclasses.asdict(mission.workspace), "robot_radius": mission.robot.radius,
         "velocity": dataclasses.asdict(mission.velocity), "input": dataclasses.asdict(mission.input),
-        "tube": {"k": tube.k, "e_radius": tube.e_radius, "v_radius": tube.v_radius},
+        "tube": {"mode": tube.mode, "gain": tube.gain, "e_radius": tube.e_radius, "v_radius": tube.v_radius,
+                 "tightening": tube.tightening, "metric": tube.metric, "level": tube.level},
         "nmpc": dataclasses.asdict(mission.nmpc), "options": dataclasses.asdict(options),
         "corridor": CORRIDOR, "slots": OBSTACLE_SLOTS, "substeps": SUBSTEPS, "regions": len(mission.regions),
         "source": region(task.source), "target": region(task.target),

@@ -3,8 +3,13 @@
 :func:`check_mission` computes the tube (Lemma 1) and the tightened sets and reports, as findings of
 severity ``error`` (the method cannot work), ``warning`` (legal but suspicious) or ``info``:
 
-- the tube and whether Lemma 1 certifies it; the bounds ``L`` and ``J_lower`` it rests on, compared
-  with the Jacobians of ``f`` sampled over workspace x velocity box x input box (Assumption 3);
+- the tube (LMI or Lemma 1, :mod:`tubeplan.tube`), what certifies it and the premises it rests on;
+  when there is no usable tube, what would help: the largest disturbance bound the LMI method
+  certifies with the stated inputs, the input bounds the stated disturbance needs, and the Jacobian
+  entries that cost the most;
+- the bounds ``L`` and ``J_lower`` compared with the Jacobians of ``f`` sampled over workspace x
+  velocity box x input box (Assumption 3);
+- ``nmpc.nominal_reset: true``, under which the transition times depend on the disturbance;
 - every tightened set, each empty one an error;
 - Assumption 4 between every pair of regions, and every region centre inside the tightened workspace;
 - whether each region can hold the robot at the end of a transition (Theorem 1's bound plus the
@@ -31,7 +36,9 @@ from tubeplan import mitl
 from tubeplan.errors import MissionError
 from tubeplan.formats import finite_or_none
 from tubeplan.mission import Box, Mission
-from tubeplan.tube import JacobianBounds, TightenedSets, Tube, compute_tube, estimate_bounds, tightened_sets
+from tubeplan.interval import entry_name
+from tubeplan.tube import (JacobianBounds, TightenedSets, Tube, TubeAdvice, compute_tube, estimate_bounds, tightened_sets,
+                           tube_advice)
 
 __all__ = ["Finding", "Hold", "CheckReport", "check_mission", "check_file", "holding_input", "HOLD_TOLERANCE"]
 
@@ -83,6 +90,7 @@ class CheckReport:
     sampled: JacobianBounds
     holds: list = field(default_factory=list)
     findings: list = field(default_factory=list)
+    advice: Optional[TubeAdvice] = None
 
     @property
     def errors(self) -> list:
@@ -115,6 +123,7 @@ class CheckReport:
                                "L": finite_or_none(self.sampled.L), "J_lower": finite_or_none(self.sampled.J_lower),
                                "samples": self.sampled.samples},
             "holdability": [h.to_dict() for h in self.holds],
+            "advice": None if self.advice is None else self.advice.to_dict(),
             "findings": [f.to_dict() for f in self.findings],
             "counts": {s: sum(f.severity == s for f in self.findings) for s in ("error", "warning", "info")},
         }
@@ -208,6 +217,9 @@ def check_mission(mission: Mission) -> CheckReport:
         add.finding("warning", w.code, w.message, w.path)
     _check_tube(add, mission, tube, sampled)
     _check_sets(add, mission, tube, sets)
+    if tube.mode != "given" and (not tube.certified or sets.input.empty):
+        report.advice = tube_advice(mission)
+        _report_advice(add, mission, report.advice)
     _check_geometry(add, mission, tube)
     _check_holdability(add, mission, sets, report)
     _check_labels(add, mission)
@@ -241,25 +253,49 @@ class _Adder:
 
 def _check_tube(add: _Adder, m: Mission, tube: Tube, sampled: JacobianBounds) -> None:
     d = m.dynamics.disturbance_bound
-    where = "sampled" if tube.L_estimated or tube.J_estimated else "stated"
+    tight = ", ".join(f"{t:.4g}" for t in tube.tightening)
+    premises = "\n".join(f"premise ({'proven' if p.proven else 'not proven'}): {p.statement} [{p.basis}]"
+                         for p in tube.premises)
     if tube.mode == "given":
         add.warning("tube-not-certified",
                     f"the tube is given (k = {tube.k:g}, e_radius = {tube.e_radius:g}, v_radius = {tube.v_radius:g}); "
-                    "Lemma 1 does not certify it, execute measures whether the real trajectory stays inside",
+                    "nothing certifies it, execute measures whether the real trajectory stays inside",
                     "tube")
+    elif tube.certified and tube.certificate == "lmi":
+        add.info("tube", f"the LMI certifies the tube delta^T M delta <= c^2 with lambda = {tube.rate:.4g}, "
+                 f"c = d~/lambda = {tube.level:.4g} (d~ = {d:g}) and the gain K of norm {tube.gain_norm:.4g}: "
+                 f"position error within {tube.e_radius:.4g}, velocity error within {tube.v_radius:.4g}, "
+                 f"input tightening {tight}\n{premises}", "tube")
     elif tube.certified:
+        where = "sampled" if tube.L_estimated or tube.J_estimated else "proven"
         add.info("tube", f"Lemma 1 certifies the tube with k = {tube.k:.4g}, rho = {tube.rho:.4g} "
                  f"(alpha1 = {tube.alpha1:.4g}, alpha2 = {tube.alpha2:.4g}, {where} L = {tube.L:.4g}, "
                  f"J_lower = {tube.J_lower:.4g}, d~ = {d:g}): position error within {tube.e_radius:.4g}, "
                  f"velocity error within {tube.v_radius:.4g}, input tightening k (e + v) = "
-                 f"{tube.input_tightening:.4g}", "tube")
+                 f"{tube.input_tightening:.4g}\n{premises}", "tube")
     else:
-        add.error("tube-not-certified", "Lemma 1 does not certify the tube: " + "; ".join(tube.problems), "tube")
+        which = {"lmi": "the LMI", "lemma": "Lemma 1"}.get(m.tube.mode, "neither the LMI nor Lemma 1")
+        add.error("tube-not-certified", f"{which} does not certify the tube: " + "; ".join(tube.problems)
+                  + (f"\n{premises}" if premises else ""), "tube")
+    if tube.enclosure is not None and tube.enclosure.finite and tube.mode != "given":
+        enc = tube.enclosure
+        entries = [f"{entry_name(m.dynamics, i, j)} in [{enc.lo[i][j]:.4g}, {enc.hi[i][j]:.4g}]"
+                   for i in range(m.n) for j in range(3 * m.n) if enc.lo[i][j] != enc.hi[i][j]]
+        add.info("jacobian-enclosure", f"interval enclosure of the Jacobians of f over workspace x velocity box x "
+                 f"input box ({enc.boxes} sub-boxes): {len(entries)} varying entries, {2 ** len(entries)} vertices"
+                 + ("; " + ", ".join(entries) if entries else ""), "dynamics.f")
     for note in tube.notes:
         if "estimated" in note:
             add.warning("bound-estimated", note, "bounds")
         elif "chosen" in note:
             add.info("gains-chosen", note, "tube")
+        elif note.startswith("LMI tube:") and tube.certified:
+            add.info("lmi", note, "tube")
+    if m.nmpc.nominal_reset:
+        add.warning("nominal-reset", "nmpc.nominal_reset is true (the paper's (18b)): the nominal state is reset to "
+                    "the measured one at every sampling time, so the transition times depend on the disturbance "
+                    "and a plan holds for the simulated disturbance only; set it false for a guarantee for every "
+                    "admissible disturbance", "nmpc.nominal_reset")
     # Assumption 3 over the sampled domain
     if sampled.nonfinite_at:
         chi, v, u = sampled.nonfinite_at
@@ -268,24 +304,28 @@ def _check_tube(add: _Adder, m: Mission, tube: Tube, sampled: JacobianBounds) ->
                   "(Assumption 1), so no bounds L and J_lower hold there", "dynamics.f")
     elif not sampled.J_lower > 0:
         chi, v, u = sampled.J_argmin or ((), (), ())
-        add.error("assumption-3", f"Assumption 3 fails: the symmetric part of df/du has eigenvalue "
-                  f"{sampled.J_lower:.4g} <= 0 at chi = {_vec(chi)}, v = {_vec(v)}, u = {_vec(u)} "
-                  f"(smallest over {sampled.samples} sampled points)", "dynamics.f")
+        text = (f"Assumption 3 fails: the symmetric part of df/du has eigenvalue {sampled.J_lower:.4g} <= 0 at "
+                f"chi = {_vec(chi)}, v = {_vec(v)}, u = {_vec(u)} (smallest over {sampled.samples} sampled points)")
+        if tube.mode == "lemma":
+            add.error("assumption-3", text, "dynamics.f")
+        else:  # only Lemma 1 needs it
+            add.info("assumption-3", text + "; Lemma 1 needs it, the LMI tube does not", "dynamics.f")
     else:
-        add.info("assumption-3", f"Assumption 3 holds on the samples: lambda_min(sym df/du) >= "
+        add.info("assumption-3", f"Assumption 3 (needed by Lemma 1) holds on the samples: lambda_min(sym df/du) >= "
                  f"{sampled.J_lower:.4g} > 0 at {sampled.samples} sampled points of workspace x velocity x input",
                  "dynamics.f")
     if sampled.nonfinite_at:
         return
-    if not tube.J_estimated and tube.J_lower > sampled.J_lower + 1e-9 * max(1.0, abs(sampled.J_lower)):
+    stated_L, stated_J = m.bounds.lipschitz, m.bounds.J_lower
+    if stated_J is not None and stated_J > sampled.J_lower + 1e-9 * max(1.0, abs(sampled.J_lower)):
         chi, v, u = sampled.J_argmin
-        add.warning("bound-contradicted", f"bounds.J_lower = {tube.J_lower:g} but lambda_min(sym df/du) = "
+        add.warning("bound-contradicted", f"bounds.J_lower = {stated_J:g} but lambda_min(sym df/du) = "
                     f"{sampled.J_lower:.6g} at chi = {_vec(chi)}, v = {_vec(v)}, u = {_vec(u)}: the stated "
-                    "bound is too large, so Lemma 1's certificate rests on a false premise", "bounds.J_lower")
-    if not tube.L_estimated and tube.L < sampled.L - 1e-9 * max(1.0, sampled.L):
-        add.warning("bound-contradicted", f"bounds.lipschitz = {tube.L:g} is below the largest sampled Jacobian "
+                    "bound is too large, so Lemma 1's certificate would rest on a false premise", "bounds.J_lower")
+    if stated_L is not None and stated_L < sampled.L - 1e-9 * max(1.0, sampled.L):
+        add.warning("bound-contradicted", f"bounds.lipschitz = {stated_L:g} is below the largest sampled Jacobian "
                     f"norm of f, max(||df/dchi||, ||df/dv||) = {sampled.L:.6g} (relative excess "
-                    f"{(sampled.L - tube.L) / tube.L:.2g}), so it is not a Lipschitz bound on the whole domain",
+                    f"{(sampled.L - stated_L) / stated_L:.2g}), so it is not a Lipschitz bound on the whole domain",
                     "bounds.lipschitz")
 
 
@@ -294,16 +334,20 @@ def _check_sets(add: _Adder, m: Mission, tube: Tube, sets: TightenedSets) -> Non
     if not math.isfinite(e):
         add.error("tightened-empty", "no finite tube, so every tightened set is empty", "tube")
         return
-    gains = (f"the least tightening Lemma 1 allows (k = {tube.k:.4g}, rho = {tube.rho:.4g})"
-             if tube.mode == "lemma" and m.tube.k == "auto" and m.tube.rho == "auto" else
-             f"the tightening of this tube (k = {tube.k:.4g})")
     if sets.input.empty:
-        half = min((hi - lo) / 2 for lo, hi in zip(m.input.lower, m.input.upper))
+        half = [(hi - lo) / 2 for lo, hi in zip(m.input.lower, m.input.upper)]
+        if tube.certificate == "lmi" or tube.mode == "lmi":
+            how = (f"the LMI tube tightens the inputs by {', '.join(f'{t:.4g}' for t in tube.tightening)}")
+        elif tube.mode == "lemma" and (m.tube.mode != "lemma" or (m.tube.k == "auto" and m.tube.rho == "auto")):
+            how = (f"the least tightening Lemma 1 allows (k = {tube.k:.4g}, rho = {tube.rho:.4g}) is k (e_radius + "
+                   f"v_radius) = {tube.k:.4g} x ({e:.4g} + {v:.4g}) = {tube.input_tightening:.4g}")
+        else:
+            how = (f"the tightening of this tube (k = {tube.k:.4g}) is k (e_radius + v_radius) = {tube.k:.4g} x "
+                   f"({e:.4g} + {v:.4g}) = {tube.input_tightening:.4g}")
         add.error("tightened-input-empty",
-                  f"the tightened input set is empty: {gains} is k (e_radius + v_radius) = "
-                  f"{tube.k:.4g} x ({e:.4g} + {v:.4g}) = {tube.input_tightening:.4g}, more than the input "
-                  f"bound {half:.4g} (half the width of the input box), so no nominal input is left for the "
-                  "NMPC", "constraints.input")
+                  f"the tightened input set is empty: {how}, more than the input bound "
+                  f"{', '.join(f'{x:.4g}' for x in half)} (half the width of the input box), so no nominal input is "
+                  "left for the NMPC", "constraints.input")
     else:
         add.info("tightened-input", f"tightened input box {_vec(sets.input.lower)} .. {_vec(sets.input.upper)}",
                  "constraints.input")
@@ -323,6 +367,30 @@ def _check_sets(add: _Adder, m: Mission, tube: Tube, sets: TightenedSets) -> Non
     if not m.velocity.contains(m.robot.initial_velocity):
         add.error("initial-velocity", f"the initial velocity {_vec(m.robot.initial_velocity)} is outside the "
                   "velocity box", "robot.initial.velocity")
+
+
+def _report_advice(add: _Adder, m: Mission, advice: TubeAdvice) -> None:
+    d = m.dynamics.disturbance_bound
+    parts = []
+    if advice.largest_disturbance is None:
+        parts.append("the LMI conditions have no solution on this Jacobian enclosure, whatever the disturbance bound")
+    else:
+        parts.append(f"the LMI method certifies a tube that fits (every input's tightening below its bound, the "
+                     f"radii within their room) for disturbance_bound < {advice.largest_disturbance:.4g} with the "
+                     f"stated inputs (d~ = {d:g} now; the tube is proportional to d~)")
+    if advice.input_scale is not None:
+        lo, hi = advice.input_bounds
+        parts.append(f"for d~ = {d:g} the input box would have to grow {advice.input_scale:.3g} times, to "
+                     f"{_vec(lo)} .. {_vec(hi)}")
+    elif advice.worst >= 1:
+        parts.append(f"no input box up to 64 times the stated one suffices for d~ = {d:g}")
+    if advice.dominant:
+        parts.append("the Jacobian entries that cost the most (worst relative tightening with the entry fixed at "
+                     "its midpoint, now " + (f"{advice.worst:.3g}" if math.isfinite(advice.worst) else "none") + "): "
+                     + ", ".join(f"{name} in [{a:.4g}, {b:.4g}] ({w:.3g})" if math.isfinite(w) else
+                                 f"{name} in [{a:.4g}, {b:.4g}] (still none)"
+                                 for name, (a, b), w in advice.dominant))
+    add.info("tube-advice", "what would help: " + "; ".join(parts), "dynamics.disturbance_bound")
 
 
 def _skipped(m: Mission, region) -> bool:
@@ -396,6 +464,10 @@ def _check_holdability(add: _Adder, m: Mission, sets: TightenedSets, report: Che
             drift = _drift_explanation(m, point, box, u)
             if drift:
                 explain += "; " + drift
+            if which == "tightened":
+                full = holding_input(m, point, m.input)[0] < HOLD_TOLERANCE
+                explain += ("; the full input box could hold it: the tube's input tightening takes the room" if full
+                            else "; not even the full input box can hold it")
         else:
             explain = f"{what}: the dynamics are undefined there (f(c, 0, u) = {_vec(acc)})"
         if region is None:

@@ -3,9 +3,10 @@
 At every sampling time ``t_k`` the FHOCP (18) is solved for the nominal system from the nominal
 state (with ``nominal_reset``, 18b, the nominal state is first reset to the measured one, so that
 ``e_bar = e`` at ``t_k``). Over ``[t_k, t_k + h)`` the first nominal input ``u_bar`` drives the
-nominal system and the real system gets ``u = u_bar + kappa`` with the ancillary feedback of Lemma 1,
-``kappa = -k (e - e_bar) - k (v - v_bar)``, clipped to the input box; both are integrated together
-(RK4, ``substeps`` steps per ``h``) with the mission's disturbance acting on the real one.
+nominal system and the real system gets ``u = u_bar + kappa`` with the tube's ancillary feedback
+``kappa = K delta``, ``delta = (chi - chi_bar, v - v_bar)`` (for Lemma 1 and given tubes
+``K = -k [I I]``, the paper's ``-k (e - e_bar) - k (v - v_bar)``), clipped to the input box; both are
+integrated together (RK4, ``substeps`` steps per ``h``) with the disturbance acting on the real one.
 
 Algorithm 1 stops at the first sampling time with ``|chi_bar - chi_d| <= eps / sqrt(lambda_min(P))``
 and ``|v_bar| <= eps / sqrt(lambda_min(P))``; the transition time is the number of elapsed steps
@@ -13,8 +14,8 @@ times ``h``, an exact decimal on the sampling grid.
 
 The FHOCP of a pair treats as obstacles the regions near the segment between source and target
 (:func:`pair_obstacles`). A transition is accepted only when it can be certified along the real
-trajectory (checked at every substep): the real state stayed within the tube radii of the nominal
-one, the robot's ball touched no other region (obstacle of the FHOCP or not) and stayed inside the
+trajectory (checked at every substep): the real state stayed inside the tube around the nominal
+one (:meth:`~tubeplan.tube.Tube.ratio` at most 1), the robot's ball touched no other region (obstacle of the FHOCP or not) and stayed inside the
 workspace, the velocity stayed in its box, and at the end
 the ball lies wholly inside the target region. Otherwise it is rejected with the reason.
 
@@ -45,6 +46,7 @@ __all__ = [
     "simulate_transition",
     "simulate_dwell",
     "pair_obstacles",
+    "interval_expressions",
     "region_clearance",
     "workspace_clearance",
     "CORRIDOR",
@@ -58,6 +60,8 @@ log = logging.getLogger(__name__)
 MAX_CONSECUTIVE_FAILURES = 5
 SUBSTEPS = 10  # RK4 steps per sampling interval for the real and nominal systems
 _TOL = 1e-9
+#: Slack of the tube test ``ratio <= 1``: room for the rounding of the RK4 states, nothing more.
+_FILL_TOL = 1e-6
 #: A region is an obstacle of the FHOCP of a pair when its grown ball comes within
 #: ``CORRIDOR * |c_target - c_source|`` of the segment between the two centres (see pair_obstacles).
 CORRIDOR = 0.5
@@ -138,6 +142,7 @@ class TransitionResult:
     max_slack: float
     max_e_deviation: float
     max_v_deviation: float
+    max_tube_ratio: float
     min_obstacle_clearance: float
     min_workspace_clearance: float
     ended_inside_target: bool
@@ -163,6 +168,7 @@ class TransitionResult:
             "median_iterations": r(float(np.median(self.iterations)) if self.iterations else 0.0, 1),
             "max_terminal_slack": r(self.max_slack),
             "max_e_deviation": r(self.max_e_deviation), "max_v_deviation": r(self.max_v_deviation),
+            "max_tube_ratio": r(self.max_tube_ratio),
             "min_obstacle_clearance": r(self.min_obstacle_clearance),
             "min_workspace_clearance": r(self.min_workspace_clearance),
             "ended_inside_target": self.ended_inside_target,
@@ -241,26 +247,49 @@ def _interval_function(ctx: MissionContext, d: Optional[ca.Function]) -> ca.Func
     """``interval(z, u_bar, t0) -> (Z, U)``: real and nominal systems over one sampling interval.
 
     ``z = (chi, v, chi_bar, v_bar)``; ``Z`` holds ``z`` at the ``substeps + 1`` substep times and
-    ``U`` the clipped input applied to the real system over each substep (evaluated at its start;
-    inside the RK4 stages the feedback is evaluated at the stage's state).
+    ``U`` the clipped input applied to the real system over each substep. ``d`` is
+    ``d(t, chi, v, u)``, or ``d(t, z, u)`` for a disturbance that also sees the nominal state (an
+    adversary's).
+    """
+    n = ctx.mission.n
+    z = ca.SX.sym("z", 4 * n)
+    ub = ca.SX.sym("u_bar", n)
+    t0 = ca.SX.sym("t0")
+    if d is None:
+        def dist(t, zz, u):
+            return 0
+    elif d.n_in() == 3:
+        def dist(t, zz, u):
+            return d(t, zz, u)
+    else:
+        def dist(t, zz, u):
+            return d(t, zz[:n], zz[n:2 * n], u)
+    Z, U = interval_expressions(ctx, z, ub, t0, dist)
+    return ca.Function("interval", [z, ub, t0], [Z, U], ["z", "u_bar", "t0"], ["Z", "U"])
+
+
+def interval_expressions(ctx: MissionContext, z, ub, t0, dist) -> tuple:
+    """The closed loop over one sampling interval as CasADi expressions ``(Z, U)``.
+
+    RK4 with ``ctx.substeps`` steps on ``z = (chi, v, chi_bar, v_bar)``: the real system gets
+    ``u = clip(u_bar + K delta)`` and ``dist(t, z, u)``, the nominal system ``u_bar``. ``U`` is the
+    input at the start of each substep; inside the RK4 stages the feedback is evaluated at the
+    stage's state. The one integrator of the closed loop: the replay and the adversary's
+    optimisation both use it.
     """
     m = ctx.mission
     n = m.n
     f = m.dynamics.f_function()
-    k = ctx.tube.k
+    K = ca.DM(np.asarray(ctx.tube.gain, float))
     lo, hi = np.array(m.input.lower, float), np.array(m.input.upper, float)
-    z = ca.SX.sym("z", 4 * n)
-    ub = ca.SX.sym("u_bar", n)
-    t0 = ca.SX.sym("t0")
 
     def control(zz):
-        kappa = -k * (zz[:n] - zz[2 * n:3 * n]) - k * (zz[n:2 * n] - zz[3 * n:])
+        kappa = ca.mtimes(K, zz[:2 * n] - zz[2 * n:])
         return ca.fmin(ca.fmax(ub + kappa, lo), hi)
 
     def rhs(zz, t):
         u = control(zz)
-        dist = d(t, zz[:n], zz[n:2 * n], u) if d is not None else 0
-        return ca.vertcat(zz[n:2 * n], f(zz[:n], zz[n:2 * n], u) + dist,
+        return ca.vertcat(zz[n:2 * n], f(zz[:n], zz[n:2 * n], u) + dist(t, zz, u),
                           zz[3 * n:], f(zz[2 * n:3 * n], zz[3 * n:], ub))
 
     dt = ctx.h / ctx.substeps
@@ -275,8 +304,7 @@ def _interval_function(ctx: MissionContext, d: Optional[ca.Function]) -> ca.Func
         k4 = rhs(zz + dt * k3, t + dt)
         zz = zz + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         Z.append(zz)
-    return ca.Function("interval", [z, ub, t0], [ca.horzcat(*Z), ca.horzcat(*U)],
-                       ["z", "u_bar", "t0"], ["Z", "U"])
+    return ca.horzcat(*Z), ca.horzcat(*U)
 
 
 def build_context(mission: Mission, tube: Optional[Tube] = None, *, solver: Optional[str] = None,
@@ -289,7 +317,7 @@ def build_context(mission: Mission, tube: Optional[Tube] = None, *, solver: Opti
     tube = tube if tube is not None else compute_tube(mission)
     sets = tightened_sets(mission, tube)
     empty = [name for name, is_empty in sets.empty.items() if is_empty]
-    if empty or not all(math.isfinite(x) for x in (tube.e_radius, tube.v_radius, tube.k)):
+    if empty or not tube.finite:
         raise InfeasibleError(f"the tightened {', '.join(empty) or 'sets'} of the FHOCP "
                               f"{'is' if len(empty) == 1 else 'are'} empty; no transition can be computed")
     nm = mission.nmpc
@@ -352,7 +380,7 @@ def simulate_transition(ctx: MissionContext, start_state, source_id: str, target
     disturbance.
 
     ``disturbance`` is ``"mission"`` (the mission's d), ``"none"``, or a CasADi function
-    ``d(t, chi, v, u)``; ``t0`` is the absolute time at the start (the disturbance may depend on it).
+    ``d(t, chi, v, u)`` or ``d(t, z, u)`` with ``z = (chi, v, chi_bar, v_bar)``; ``t0`` is the absolute time at the start (the disturbance may depend on it).
     With ``dwell_steps`` the loop holds at ``target_id`` for exactly that many sampling steps
     instead (a stay self-loop), and the ball must stay inside the region throughout.
     """
@@ -387,6 +415,7 @@ def simulate_transition(ctx: MissionContext, start_state, source_id: str, target
     tail_steps = 0
     max_slack = 0.0
     dev_e = dev_v = 0.0
+    fill = 0.0  # largest Tube.ratio seen: 1 on the tube's boundary
     clear_obs = clear_ws = math.inf
     plan = None  # the last successful FHOCP solution
     plan_age = 0
@@ -444,6 +473,7 @@ def simulate_transition(ctx: MissionContext, start_state, source_id: str, target
         nom_ins.append(u_bar)  # held over the interval's substeps (repeated below, once)
         dev_e = max(dev_e, float(np.max(np.linalg.norm(real[:, :n] - nom[:, :n], axis=1))))
         dev_v = max(dev_v, float(np.max(np.linalg.norm(real[:, n:] - nom[:, n:], axis=1))))
+        fill = max(fill, float(np.max(ctx.tube.ratio(real - nom))))
         gaps = region_clearance(real[:, :n], other_centers, other_radii, r)
         clear_obs = min(clear_obs, float(gaps.min())) if others else clear_obs
         clear_ws = min(clear_ws, float(workspace_clearance(real[:, :n], ws_lo, ws_hi, r).min()))
@@ -453,9 +483,9 @@ def simulate_transition(ctx: MissionContext, start_state, source_id: str, target
         if not np.all(np.isfinite(z)):
             reason = f"the simulation diverged {when}"
             break
-        if dev_e > e_tube + _TOL or dev_v > v_tube + _TOL:
+        if fill > 1.0 + _FILL_TOL:
             reason = (f"left the tube {when}: position deviation {dev_e:.4g} (radius {e_tube:.4g}), "
-                      f"velocity deviation {dev_v:.4g} (radius {v_tube:.4g})")
+                      f"velocity deviation {dev_v:.4g} (radius {v_tube:.4g}), tube ratio {fill:.4g} > 1")
             break
         if clear_obs < -_TOL:
             hit = others[int(np.argmin(gaps.min(axis=0)))]
@@ -497,7 +527,7 @@ def simulate_transition(ctx: MissionContext, start_state, source_id: str, target
         inputs=in_arr, nominal_inputs=nin_arr, solves=len(solve_ms), failures=failures,
         fallbacks=fallbacks, tail_steps=tail_steps, solve_ms=tuple(solve_ms),
         iterations=tuple(iters), max_slack=max_slack, max_e_deviation=dev_e, max_v_deviation=dev_v,
-        min_obstacle_clearance=clear_obs, min_workspace_clearance=clear_ws,
+        max_tube_ratio=fill, min_obstacle_clearance=clear_obs, min_workspace_clearance=clear_ws,
         ended_inside_target=inside_end, start=tuple(float(x) for x in np.asarray(start_state, float).ravel()))
 
 

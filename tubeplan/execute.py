@@ -43,8 +43,10 @@ from tubeplan.evaluator import evaluate
 from tubeplan.formats import Run, RunStep
 from tubeplan.mission import Mission
 from tubeplan.mitl import (
-    And, Const, Eventually, Formula, Iff, Implies, Not, Or, Prop, Until, conjuncts, format_formula, parse,
+    Always, And, Const, Eventually, Formula, Iff, Implies, Next, Not, Or, Prop, Until, conjuncts, format_formula,
+    parse,
 )
+from tubeplan.tube import tightened_sets
 
 __all__ = [
     "REPORT_FORMAT",
@@ -53,6 +55,9 @@ __all__ = [
     "Execution",
     "formula_horizon",
     "avoided_propositions",
+    "split_polarities",
+    "robust_verdict",
+    "guarantee",
     "random_disturbance",
     "replay_run",
     "trajectory_run",
@@ -116,6 +121,37 @@ def avoided_propositions(f: Formula) -> frozenset:
     pol: dict = {}
     _polarities(f, True, pol)
     return frozenset(p for p, signs in pol.items() if signs == {False})
+
+
+def split_polarities(f: Formula, lower, upper, positive: bool = True) -> Formula:
+    """``f`` with every proposition ``p`` renamed ``lower(p)`` where it occurs positively, ``upper(p)``
+    where it occurs negatively.
+
+    ``->`` and ``<->`` are first written with ``!``, ``&`` and ``|``, so every occurrence has one
+    polarity. Every operator of the logic is monotone in its arguments, so if ``p+`` implies ``p``
+    and ``p`` implies ``p-`` at every position (``p+ = lower(p)``, ``p- = upper(p)``), a run that
+    satisfies the result satisfies ``f``.
+    """
+    def go(g, pos):
+        if isinstance(g, Prop):
+            return Prop(lower(g.name) if pos else upper(g.name))
+        if isinstance(g, Const):
+            return g
+        if isinstance(g, Not):
+            return Not(go(g.arg, not pos))
+        if isinstance(g, Implies):
+            return Or(Not(go(g.left, not pos)), go(g.right, pos))
+        if isinstance(g, Iff):
+            return And(Or(Not(go(g.left, not pos)), go(g.right, pos)), Or(Not(go(g.right, not pos)), go(g.left, pos)))
+        if isinstance(g, (And, Or)):
+            return type(g)(go(g.left, pos), go(g.right, pos))
+        if isinstance(g, Until):
+            return Until(g.interval, go(g.left, pos), go(g.right, pos))
+        if isinstance(g, (Next, Eventually, Always)):
+            return type(g)(g.interval, go(g.arg, pos))
+        raise TypeError(f"unknown formula node {g!r}")
+
+    return go(f, positive)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -420,6 +456,129 @@ def _tube_verdict(deviations: tuple, tube) -> dict:
     return {"satisfied": False, "explanation": "left the tube: " + "; ".join(which)}
 
 
+def _proposition_names(f: Formula) -> set:
+    from tubeplan.mitl import propositions
+
+    return set(propositions(f))
+
+
+#: The nominal input may exceed its tightened bound by this much (the FHOCP solver's tolerance).
+INPUT_TOLERANCE = 1e-6
+
+
+def robust_verdict(replay: Replay, mission: Mission, tube, formula: Formula) -> dict:
+    """Whether the nominal run meets the formula with every clearance shrunk by the tube.
+
+    The real position stays within ``e_radius`` of the nominal one whatever the admissible
+    disturbance when the tube is certified; so a proposition certainly holds for the real robot
+    where it holds for the nominal ball grown by ``e_radius``, and certainly fails where it fails
+    for the nominal ball shrunk by ``e_radius`` (inside a region), or grown (touching an avoided
+    one). The formula is judged on the nominal trajectory with those lower bounds in its positive
+    and upper bounds in its negative occurrences (:func:`split_polarities`). Also required: the
+    nominal keeps to the tightened workspace and velocity box at every substep and its input to the
+    tightened input box (so that the real state stays in the domain the tube's certificate covers
+    and the feedback is never clipped), and every arrival holds for the real ball: the nominal end
+    lies within ``radius - r - e_radius`` of the target's centre.
+    """
+    if not replay.complete or not replay.segments:
+        return {"satisfied": False, "explanation": replay.failure or "the replay did not complete"}
+    t, _, nominal, _ = replay.trajectory()
+    n = mission.n
+    e, r = tube.e_radius, mission.robot.radius
+    sets = tightened_sets(mission, tube)
+    problems = []
+    ws = workspace_clearance(nominal[:, :n], np.array(mission.workspace.lower), np.array(mission.workspace.upper), r + e)
+    if ws.min() < -1e-9:
+        i = int(np.argmin(ws))
+        problems.append(f"the nominal leaves the tightened workspace at t = {t[i]:.2f} s (by {-ws[i]:.3g})")
+    v_lo, v_hi = np.array(sets.velocity.lower), np.array(sets.velocity.upper)
+    over_v = np.maximum(nominal[:, n:] - v_hi, v_lo - nominal[:, n:]).max(axis=1)
+    if over_v.max() > 1e-9:
+        i = int(np.argmax(over_v))
+        problems.append(f"the nominal velocity leaves the tightened velocity box at t = {t[i]:.2f} s (by {over_v[i]:.3g})")
+    u_bar = np.concatenate([seg.result.nominal_inputs for seg in replay.segments]) if replay.segments else np.zeros((0, n))
+    if len(u_bar):
+        u_lo, u_hi = np.array(sets.input.lower), np.array(sets.input.upper)
+        over_u = np.maximum(u_bar - u_hi, u_lo - u_bar).max()
+        if over_u > INPUT_TOLERANCE:
+            problems.append(f"the nominal input exceeds the tightened input box by {over_u:.3g}")
+    for seg in replay.segments:
+        target = mission.region(seg.target)
+        end = seg.result.nominal[-1, :n]
+        gap = target.radius - r - e - float(np.linalg.norm(end - np.asarray(target.center, float)))
+        if gap < -1e-9:
+            problems.append(f"{seg.source} -> {seg.target}: the nominal ends {-gap:.3g} too far from {seg.target}'s "
+                            "centre for the real ball to be inside whatever the disturbance")
+            break
+    centers = np.array([g.center for g in mission.regions], float)
+    radii = np.array([g.radius for g in mission.regions], float)
+    dist = np.linalg.norm(nominal[:, None, :n] - centers[None, :, :], axis=2) - radii[None, :]
+    avoid = avoided_propositions(formula)
+    props = sorted({p for g in mission.regions for p in g.labels})
+    taken = set(props) | set(_proposition_names(formula))
+    tag = "_"
+    while any(f"{p}{tag}lo" in taken or f"{p}{tag}hi" in taken for p in taken):
+        tag += "_"
+
+    def lower(p):
+        return f"{p}{tag}lo"
+
+    def upper(p):
+        return f"{p}{tag}hi"
+
+    labels = [set() for _ in range(len(t))]
+    for p in props:
+        carriers = [j for j, g in enumerate(mission.regions) if p in g.labels]
+        d = dist[:, carriers]
+        if p in avoid:  # holds while the ball touches a carrier
+            lower_holds, upper_holds = (d + e < r).any(axis=1), (d - e < r).any(axis=1)
+        else:  # holds while the ball lies inside a carrier
+            lower_holds, upper_holds = (d + r + e <= 0).any(axis=1), (d + r - e <= 0).any(axis=1)
+        for i in np.flatnonzero(lower_holds):
+            labels[i].add(lower(p))
+        for i in np.flatnonzero(upper_holds):
+            labels[i].add(upper(p))
+    cycle_start_seg = replay.prefix_steps + (replay.repetitions - 1) * replay.cycle_len
+    cycle_index = int(np.searchsorted(t, replay.segments[cycle_start_seg].start - 1e-9))
+    run = _lasso([("x", t[i], labels[i]) for i in range(len(t))], cycle_index)
+    v = evaluate(split_polarities(formula, lower, upper), run)
+    if not v.satisfied:
+        problems.append("the formula fails on the nominal run with every clearance shrunk by the tube"
+                        + (f": {v.explanation}" if v.explanation else ""))
+    if problems:
+        return {"satisfied": False, "explanation": "; ".join(problems)}
+    return {"satisfied": True}
+
+
+def guarantee(mission: Mission, tube, verdicts: dict, robust: dict) -> dict:
+    """For which disturbances the verdict holds: every admissible one, or the simulated one only.
+
+    Every admissible disturbance when the tube is certified, ``nominal_reset`` is off (so the
+    nominal trajectory and Algorithm 1's times do not depend on the disturbance), the timed run
+    satisfies the formula and :func:`robust_verdict` holds. Otherwise the simulated disturbance
+    only, with each reason.
+    """
+    d = mission.dynamics.disturbance_bound
+    reasons = []
+    if not tube.certified:
+        why = "; ".join(tube.problems) or "no certificate"
+        reasons.append(f"the tube is not certified ({why})")
+    if mission.nmpc.nominal_reset:
+        reasons.append("nmpc.nominal_reset is true: the nominal trajectory, and Algorithm 1's times, depend on the "
+                       "disturbance")
+    if not verdicts["timed_run"]["satisfied"]:
+        reasons.append("the timed run does not satisfy the formula")
+    if not robust["satisfied"]:
+        reasons.append(robust["explanation"])
+    premises = [p.to_dict() for p in tube.premises] + [
+        {"statement": f"the real disturbance has norm at most d~ = {d:g} at all times", "proven": False,
+         "basis": "an assumption about the robot's environment (dynamics.disturbance_bound)"},
+    ]
+    scope = "all admissible disturbances" if not reasons else "the simulated disturbance only"
+    return {"scope": scope, "disturbance_bound": d, "certificate": tube.certificate, "robust": robust,
+            "premises": premises, "reasons": reasons}
+
+
 @dataclass(frozen=True)
 class Judgement:
     """The verdicts on one replay and its margins."""
@@ -427,6 +586,7 @@ class Judgement:
     realised: Optional[Run]
     verdicts: dict
     margins: dict
+    robust: dict = field(default_factory=dict)
 
     @property
     def satisfied(self) -> bool:
@@ -447,9 +607,11 @@ def judge_replay(replay: Replay, mission: Mission, tube, formula: Formula) -> Ju
         "tube": _tube_verdict(deviations, tube),
     }
     margins = _margins(replay, mission, tube, formula, deviations)
+    margins.setdefault("tube", {})["max_ratio"] = _round(max((s.result.max_tube_ratio for s in replay.segments),
+                                                             default=0.0), 6)
     if realised is not None:
         margins["windows"] = window_slacks(formula, realised)
-    return Judgement(realised, verdicts, margins)
+    return Judgement(realised, verdicts, margins, robust_verdict(replay, mission, tube, formula))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -477,6 +639,13 @@ class Execution:
                          + ("" if v["satisfied"] else f" ({v['explanation']})"))
         if r.get("failure"):
             lines.append(f"  stopped: {r['failure']}")
+        g = r.get("guarantee")
+        if g:
+            if g["reasons"]:
+                lines.append(f"  guarantee: {g['scope']}: " + "; ".join(g["reasons"]))
+            else:
+                lines.append(f"  guarantee: {g['scope']} (|d| <= {g['disturbance_bound']:g}; tube certified by "
+                             f"{g['certificate']}, nominal run robust to the tube)")
         for w in r["margins"].get("windows", []):
             if w["met_at"] is None:
                 lines.append(f"  {w['conjunct']}: never met")
@@ -495,9 +664,10 @@ class Execution:
                          f"largest velocity {mg['velocity']['ratio']:.0%} of its bound")
         if r.get("trials"):
             tr = r["trials"]
-            lines.append(f"  Monte Carlo: {tr['satisfied']}/{tr['count']} trials satisfied "
-                         f"({tr['rate']:.0%}); worst tube ratio {tr['worst']['e_ratio']}, "
-                         f"least avoided clearance {tr['worst']['least_avoided_clearance']}")
+            lines.append(f"  trials: {tr['satisfied']}/{tr['count']} satisfied ({tr['rate']:.0%}), "
+                         + ", ".join(f"{k['count']} {kind}" for kind, k in tr["kinds"].items())
+                         + f"; largest {tr['tube_measure']} = {tr['worst']['tube_ratio']}"
+                         + f", least avoided clearance {tr['worst']['least_avoided_clearance']}")
         return "\n".join(lines)
 
 
@@ -539,38 +709,92 @@ def execute_run(mission: Mission, run: Run, *, formula_text: Optional[str] = Non
             "cycle": [_step_dict(s) for s in realised.cycle],
             "period": float(realised.period)},
         "margins": margins,
+        "guarantee": guarantee(mission, ctx.tube, judged.verdicts, judged.robust),
         "tube": ctx.tube.to_dict(),
         "plots": [],  # the figures written (filled in by the caller that writes them)
         "generator": {"tubeplan": __version__},
     }
     trial_rows = []
     if trials:
-        rng = np.random.default_rng(seed)
-        span = float(run.cycle[0].time + run.period * (rp.repetitions + 1))
-        for i in range(trials):
-            d, label = random_disturbance(mission.n, mission.dynamics.disturbance_bound, rng, span)
-            tj = judge_replay(replay_run(ctx, run, formula, cycles=cycles, disturbance=d), mission, ctx.tube, formula)
-            mg = tj.margins
-            trial_rows.append({"trial": i, "disturbance": label, "satisfied": tj.satisfied,
-                               **{k: v["satisfied"] for k, v in tj.verdicts.items()},
-                               "e_ratio": mg.get("tube", {}).get("e_ratio"),
-                               "least_avoided_clearance": mg.get("least_avoided_clearance"),
-                               "windows": mg.get("windows", [])})
-        report["trials"] = _trial_summary(trial_rows, seed)
+        trial_rows = _trials(ctx, run, formula, rp, trials, seed, cycles)
+        report["trials"] = _trial_summary(trial_rows, seed, ctx.tube)
     report["stats"] = {"seconds": round(time.perf_counter() - started, 3)}
     return Execution(report, rp, ctx, formula, realised, satisfied, trial_rows)
 
 
-def _trial_summary(rows: list, seed: int) -> dict:
+def _trial_disturbance(ctx: MissionContext, kind: str, index: int, count: int, rng: np.random.Generator,
+                       rp: Replay, span: float):
+    """The disturbance of one trial of ``kind`` (see :mod:`tubeplan.adversary`)."""
+    from tubeplan import adversary
+
+    m = ctx.mission
+    n, bound = m.n, m.dynamics.disturbance_bound
+    P = ctx.tube.push_metric()
+    if kind == "worst-direction":
+        return adversary.worst_direction(n, bound, P)
+    if kind == "bang-bang":
+        return adversary.sign_feedback(n, bound, P) if index % 2 == 0 else adversary.bang_bang(n, bound, rng, span)
+    if kind == "optimised":
+        t, _, nominal, _ = rp.trajectory()
+        S = ctx.substeps
+        u_bar = np.concatenate([seg.result.nominal_inputs for seg in rp.segments])[::S]
+        steps = len(u_bar)
+        rate = ctx.tube.rate
+        window = int(min(40, max(5, math.ceil(4.0 / (rate * ctx.h))))) if rate else 20
+        end = min(steps, max(window, round((index + 1) / (count + 1) * steps)))
+        d, label, _ = adversary.optimised(ctx, t[::S], nominal[::S], u_bar, end, window, P, rng)
+        return d, label
+    return random_disturbance(n, bound, rng, span)
+
+
+def _trials(ctx: MissionContext, run: Run, formula: Formula, rp: Replay, trials: int, seed: int,
+            cycles: Optional[int]) -> list:
+    """Replay ``run`` under ``trials`` disturbances, the kinds of :data:`tubeplan.adversary.KINDS` in turn."""
+    from tubeplan.adversary import KINDS
+
+    mission = ctx.mission
+    rng = np.random.default_rng(seed)
+    span = float(run.cycle[0].time + run.period * (rp.repetitions + 1))
+    rows = []
+    for i in range(trials):
+        kind = KINDS[i % len(KINDS)]
+        count = len(range(i % len(KINDS), trials, len(KINDS)))
+        d, label = _trial_disturbance(ctx, kind, i // len(KINDS), count, rng, rp, span)
+        replay = replay_run(ctx, run, formula, cycles=cycles, disturbance=d)
+        tj = judge_replay(replay, mission, ctx.tube, formula)
+        mg = tj.margins
+        rows.append({"trial": i, "kind": kind, "disturbance": label, "satisfied": tj.satisfied,
+                     **{k: v["satisfied"] for k, v in tj.verdicts.items()},
+                     "e_ratio": mg.get("tube", {}).get("e_ratio"),
+                     "tube_ratio": mg.get("tube", {}).get("max_ratio"),
+                     "least_avoided_clearance": mg.get("least_avoided_clearance"),
+                     "failure": replay.failure,
+                     "windows": mg.get("windows", [])})
+    return rows
+
+
+def _trial_summary(rows: list, seed: int, tube) -> dict:
     ok = sum(r["satisfied"] for r in rows)
     e = [r["e_ratio"] for r in rows if r["e_ratio"] is not None]
+    fill = [r["tube_ratio"] for r in rows if r["tube_ratio"] is not None]
     c = [r["least_avoided_clearance"] for r in rows if r["least_avoided_clearance"] is not None]
     slack = [min(w["slack_after_start"], w["slack_before_end"] if w["slack_before_end"] is not None else math.inf)
              for r in rows for w in r["windows"] if w["met_at"] is not None]
+    kinds = {}
+    for r in rows:
+        k = kinds.setdefault(r["kind"], {"count": 0, "satisfied": 0, "worst_tube_ratio": None})
+        k["count"] += 1
+        k["satisfied"] += bool(r["satisfied"])
+        if r["tube_ratio"] is not None:
+            k["worst_tube_ratio"] = max(k["worst_tube_ratio"] or 0.0, r["tube_ratio"])
     return {"count": len(rows), "seed": seed, "satisfied": ok, "rate": ok / len(rows) if rows else None,
-            "worst": {"e_ratio": max(e) if e else None, "least_avoided_clearance": min(c) if c else None,
+            "tube_measure": ("delta^T M delta / c^2" if tube.metric is not None else
+                             "max(|e| / e_radius, |e_v| / v_radius)^2"),
+            "inside_tube": all(x <= 1.0 + 1e-6 for x in fill) if fill else None,
+            "worst": {"e_ratio": max(e) if e else None, "tube_ratio": max(fill) if fill else None,
+                      "least_avoided_clearance": min(c) if c else None,
                       "least_window_slack": _round(min(slack)) if slack else None},
-            "runs": rows}
+            "kinds": kinds, "runs": rows}
 
 
 def _step_dict(s: RunStep) -> dict:

@@ -15,14 +15,19 @@ Defaults of the optional keys
 - ``dynamics.disturbance``: zero (``"0"`` for every coordinate).
 - ``bounds``: both ``lipschitz`` and ``J_lower`` null, i.e. estimated from the Jacobians of ``f`` by
   :mod:`tubeplan.tube` (which says so).
-- ``tube``: ``{mode: lemma, k: auto, rho: auto}``.
+- ``tube``: ``{mode: auto}``: the LMI tube when it is certified, else Lemma 1's, else the less
+  conservative of the two with the reasons neither is certified (:mod:`tubeplan.tube`). ``mode: lmi``
+  and ``mode: auto`` take an optional ``max_gain`` (a bound on ``|K|_2``); ``mode: lemma`` takes ``k``
+  and ``rho`` (numbers or ``auto``); ``mode: given`` states ``k``, ``e_radius`` and ``v_radius``.
 - ``nmpc.Q`` and ``nmpc.P``: the 2n x 2n identity; ``nmpc.R``: the n x n identity.
 - ``nmpc.terminal_epsilon``: ``sqrt(lambda_min(P)) * (p_min - r) / 2`` where ``p_min`` is the
   smallest region radius and ``r`` the robot radius, so that the terminal ball
   ``eps / sqrt(lambda_min(P))`` of Theorem 1 takes at most half of the room the robot has inside
   the smallest region, leaving the other half to the tube. With ``P: auto`` it is computed as if
   ``lambda_min(P) = 1``.
-- ``nmpc.nominal_reset``: true; ``nmpc.max_transition_time``: 30 (seconds);
+- ``nmpc.nominal_reset``: false, so that the nominal trajectory, and with it Algorithm 1's
+  transition times, does not depend on the disturbance (``true`` is the paper's (18b), the nominal
+  state reset to the measured one at every sampling time); ``nmpc.max_transition_time``: 30 (seconds);
   ``nmpc.terminal``: ``soft``; ``nmpc.solver``: ``auto``.
 - ``abstraction``: ``{dwell: null, skip_labels: []}``.
 - ``initial_region``: the region whose ball contains the robot's initial ball.
@@ -175,7 +180,7 @@ class NmpcSettings:
     R: tuple
     P: Union[tuple, str]
     terminal_epsilon: float
-    nominal_reset: bool = True
+    nominal_reset: bool = False
     max_transition_time: float = DEFAULT_MAX_TRANSITION_TIME
     terminal: str = "soft"
     solver: str = "auto"
@@ -197,13 +202,18 @@ def _lambda_min(P) -> float:
 
 @dataclass(frozen=True)
 class TubeSettings:
-    """``mode: lemma`` (Lemma 1, ``k``/``rho`` numbers or ``'auto'``) or ``mode: given`` (radii as stated)."""
+    """How the tube is found: ``auto``, ``lmi``, ``lemma`` (Lemma 1) or ``given`` (radii as stated).
 
-    mode: str = "lemma"
+    ``k``/``rho`` are numbers or ``'auto'`` for ``lemma``; ``given`` states ``k``, ``e_radius`` and
+    ``v_radius``; ``max_gain`` (``auto`` and ``lmi``) bounds the spectral norm of the LMI gain.
+    """
+
+    mode: str = "auto"
     k: Union[float, str] = "auto"
     rho: Union[float, str, None] = "auto"
     e_radius: Optional[float] = None
     v_radius: Optional[float] = None
+    max_gain: Optional[float] = None
 
 
 @dataclass(frozen=True)
@@ -683,21 +693,26 @@ def _bounds(v: _Validator, value) -> Bounds:
 def _tube(v: _Validator, value) -> TubeSettings:
     if value is None:
         return TubeSettings()
-    v.mapping(value, "tube", (), ("mode", "k", "rho", "e_radius", "v_radius"))
-    mode = v.choice(value.get("mode", "lemma"), "tube.mode", ("lemma", "given"))
+    v.mapping(value, "tube", (), ("mode", "k", "rho", "e_radius", "v_radius", "max_gain"))
+    mode = v.choice(value.get("mode", "auto"), "tube.mode", ("auto", "lmi", "lemma", "given"))
+    used = {"auto": ("max_gain",), "lmi": ("max_gain",), "lemma": ("k", "rho"),
+            "given": ("k", "e_radius", "v_radius")}[mode]
+    for key in ("k", "rho", "e_radius", "v_radius", "max_gain"):
+        if key in value and key not in used:
+            takers = [m for m, keys in (("lemma", ("k", "rho")), ("given", ("k", "e_radius", "v_radius")),
+                                        ("lmi or auto", ("max_gain",))) if key in keys]
+            raise v.r.error(f"tube.{key}", f"is used only by mode: {' and '.join(takers)}, not by mode: {mode}",
+                            key=True)
 
     def number_or_auto(key):
         x = value.get(key, "auto")
         return "auto" if x == "auto" else v.number(x, f"tube.{key}", positive=True)
 
+    if mode in ("auto", "lmi"):
+        gain = value.get("max_gain")
+        return TubeSettings(mode, max_gain=None if gain is None else v.number(gain, "tube.max_gain", positive=True))
     if mode == "lemma":
-        for key in ("e_radius", "v_radius"):
-            if key in value:
-                raise v.r.error(f"tube.{key}", "is taken from Lemma 1 in mode lemma; state it only with mode: given",
-                                key=True)
         return TubeSettings("lemma", number_or_auto("k"), number_or_auto("rho"))
-    if "rho" in value:
-        raise v.r.error("tube.rho", "is used only by mode: lemma", key=True)
     for key in ("k", "e_radius", "v_radius"):
         if key not in value:
             raise v.r.error("tube", f"missing required key {key!r} (mode: given states k, e_radius, v_radius)",
@@ -775,7 +790,7 @@ def _nmpc(v: _Validator, value, n: int, regions, robot_radius: float) -> NmpcSet
         eps = v.number(value["terminal_epsilon"], "nmpc.terminal_epsilon", positive=True)
     else:
         eps = math.sqrt(_lambda_min(P)) * (min(r.radius for r in regions) - robot_radius) / 2
-    reset = v.boolean(value["nominal_reset"], "nmpc.nominal_reset") if "nominal_reset" in value else True
+    reset = v.boolean(value["nominal_reset"], "nmpc.nominal_reset") if "nominal_reset" in value else False
     tmax = (v.number(value["max_transition_time"], "nmpc.max_transition_time", positive=True)
             if "max_transition_time" in value else DEFAULT_MAX_TRANSITION_TIME)
     terminal = v.choice(value.get("terminal", "soft"), "nmpc.terminal", ("soft", "hard"))

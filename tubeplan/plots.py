@@ -174,7 +174,7 @@ def inputs_figure(ex: Execution) -> Figure:
                 ax.step(tt, r.nominal_inputs[:, i], where="post", color=NOMINAL, ls="--", label="$\\bar u$")
             for b in (m.input.lower[i], m.input.upper[i]):
                 ax.axhline(b, color=AVOID, lw=1, ls=":")
-            tight = ex.context.tube.input_tightening
+            tight = ex.context.tube.tightening[i]
             for b in (m.input.lower[i] + tight, m.input.upper[i] - tight):
                 ax.axhline(b, color="0.4", lw=1, ls="-.")
             ax.legend(fontsize=8, loc="upper right")
