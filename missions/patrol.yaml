@@ -1,7 +1,7 @@
 # Patrol: visit the two stations a and b again and again, forever, never entering the pond.
 # Shows an accepting cycle: `synth` returns a lasso whose cycle goes a -> ... -> b -> ... -> a,
-# and `execute` replays the cycle until it has been seen twice. The tube is certified by Lemma 1
-# (bounds L and J_lower estimated from the Jacobians of f, k and rho chosen automatically).
+# and `execute` replays the cycle until it has been seen twice. The tube is the certified LMI tube
+# (tube.mode auto, the default), so the plan holds for every disturbance of norm at most 0.075.
 tubeplan: 1
 name: patrol
 description: A damped robot with a weak position coupling patrols two stations around a pond

@@ -157,3 +157,34 @@ def test_commands_leave_the_working_directory_alone(tmp_path):
         subprocess.run([sys.executable, "-m", "tubeplan", "abstract", "-q", str(MISSIONS / "patrol.yaml"),
                         "--pairs", "home:a", "--workers", "1", "-o", "wts.json"], cwd=tmp_path, check=True)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["wts.json"]
+
+
+@pytest.mark.slow
+def test_main_example_is_guaranteed_for_every_admissible_disturbance(tmp_path):
+    out = tmp_path / "out"
+    result = invoke("run", "-q", MISSIONS / "paper-feasible.yaml", "--out", out)
+    assert result.exit_code == 0, result.output
+    report = json.loads((out / "report.json").read_text())
+    assert report["satisfied"] is True
+    assert report["tube"]["certified"] is True and report["tube"]["certificate"] == "lmi"
+    g = report["guarantee"]
+    assert g["scope"] == "all admissible disturbances" and g["reasons"] == [] and g["robust"]["satisfied"]
+    # the adversaries, one of each kind, cannot push the robot out of the certified tube
+    result = invoke("execute", MISSIONS / "paper-feasible.yaml", out / "run.json", "--trials", "4", "--seed", "3",
+                    "-o", out / "trials.json")
+    assert result.exit_code == 0, result.output
+    assert "guarantee: all admissible disturbances" in result.output
+    trials = json.loads((out / "trials.json").read_text())["trials"]
+    assert set(trials["kinds"]) == {"worst-direction", "optimised", "bang-bang", "random"}
+    assert trials["satisfied"] == 4 and trials["inside_tube"] is True
+    assert 0.2 < trials["worst"]["tube_ratio"] <= 1.0
+
+
+def test_a_given_tube_holds_for_the_simulated_disturbance_only(tmp_path):
+    mission = tmp_path / "line.yaml"
+    mission.write_text(LINE.replace("nmpc:", "tube: {mode: given, k: 3, e_radius: 0.05, v_radius: 0.1}\nnmpc:"))
+    result = invoke("run", "-q", mission, "--out", tmp_path / "out")
+    assert result.exit_code == 0, result.output
+    g = json.loads((tmp_path / "out" / "report.json").read_text())["guarantee"]
+    assert g["scope"] == "the simulated disturbance only"
+    assert any("not certified" in r for r in g["reasons"])

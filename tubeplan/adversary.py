@@ -37,15 +37,20 @@ def _feedback_inputs(n: int) -> tuple:
     return ca.SX.sym("t"), ca.SX.sym("z", 4 * n), ca.SX.sym("u", n)
 
 
-def worst_direction(n: int, bound: float, P: np.ndarray) -> tuple:
-    """``d(t, z, u) = d~ g / |g|`` with ``g = E^T P delta`` (plus a tiny fixed kick where ``g = 0``)."""
+def worst_direction(n: int, bound: float, P: np.ndarray, start: float = 0.0,
+                    kick: Optional[np.ndarray] = None) -> tuple:
+    """``d(t, z, u) = d~ g / |g|`` with ``g = E^T P delta``, from time ``start`` on (zero before).
+
+    Where ``g = 0`` (no error yet) a tiny fixed ``kick`` direction decides which way to push first.
+    """
     t, z, u = _feedback_inputs(n)
     delta = z[:2 * n] - z[2 * n:]
     g = ca.mtimes(ca.DM(P[n:, :]), delta)
-    kick = ca.DM(np.full(n, 1e-12 * max(1.0, float(np.abs(P).max())) / math.sqrt(n)))
-    g = g + kick
-    d = bound * g / ca.sqrt(ca.sumsqr(g))
-    return ca.Function("d_worst", [t, z, u], [d]), "worst direction (state feedback)"
+    kick = np.full(n, 1.0 / math.sqrt(n)) if kick is None else np.asarray(kick, float) / np.linalg.norm(kick)
+    g = g + ca.DM(kick * 1e-12 * max(1.0, float(np.abs(P).max())))
+    d = ca.if_else(t >= start, bound * g / ca.sqrt(ca.sumsqr(g)), ca.DM.zeros(n))
+    label = "worst direction (state feedback)" + (f" from {start:.1f} s" if start > 0 else "")
+    return ca.Function("d_worst", [t, z, u], [d]), label
 
 
 def sign_feedback(n: int, bound: float, P: np.ndarray) -> tuple:

@@ -206,7 +206,8 @@ def _progress_bar(settings: Settings, desc: str):
 @click.option("--cycles", type=int, default=None,
               help="Repetitions of the cycle to replay (default: until every finite bound has passed, plus one).")
 @click.option("--trials", type=int, default=0, show_default=True,
-              help="Monte Carlo trials over random admissible disturbances.")
+              help="Trials under admissible disturbances that try to break the plan: worst-direction, "
+                   "optimised, bang-bang and random, in turn.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the Monte Carlo disturbances.")
 @click.option("--formula", default=None, help="MITL formula; overrides the run's own.")
 def execute_command(settings, mission, run, output, plots, plot_format, cycles, trials, seed, formula):
@@ -234,7 +235,7 @@ def execute_command(settings, mission, run, output, plots, plot_format, cycles, 
 @click.option("--workers", type=int, default=None, help="Local worker processes for abstract.")
 @click.option("--scheduler", default=None, metavar="ADDRESS", help="Dask scheduler for abstract.")
 @click.option("--plot-format", default="png", show_default=True, help="png, svg or pdf.")
-@click.option("--trials", type=int, default=0, show_default=True, help="Monte Carlo trials in execute.")
+@click.option("--trials", type=int, default=0, show_default=True, help="Trials under adversarial and random disturbances in execute.")
 @click.option("--seed", type=int, default=0, show_default=True)
 def run_command(settings, mission, out, workers, scheduler, plot_format, trials, seed):
     """Check, abstract, synth and execute MISSION in one go, writing everything under --out.

@@ -730,8 +730,9 @@ def _trial_disturbance(ctx: MissionContext, kind: str, index: int, count: int, r
     m = ctx.mission
     n, bound = m.n, m.dynamics.disturbance_bound
     P = ctx.tube.push_metric()
-    if kind == "worst-direction":
-        return adversary.worst_direction(n, bound, P)
+    if kind == "worst-direction":  # the first from the start, the others switched on at a random time
+        start = 0.0 if index == 0 else float(rng.uniform(0.0, span / 2))
+        return adversary.worst_direction(n, bound, P, start, rng.normal(size=n))
     if kind == "bang-bang":
         return adversary.sign_feedback(n, bound, P) if index % 2 == 0 else adversary.bang_bang(n, bound, rng, span)
     if kind == "optimised":
