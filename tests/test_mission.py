@@ -9,7 +9,7 @@ import casadi
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from tubeplan.cli import cli
@@ -210,10 +210,16 @@ def test_expression_precedence_and_functions_against_python(text, oracle):
 # random fully parenthesised expressions, printed to text and evaluated directly with numpy
 _UNARY = {"exp": lambda a: np.exp(np.tanh(a)), "sin": np.sin, "cos": np.cos, "tanh": np.tanh, "abs": np.abs}
 _BINARY = {"+": np.add, "-": np.subtract, "*": np.multiply, "min": np.minimum, "max": np.maximum,
-           # CasADi folds every zero it can prove to +0.0 (-(0.0), -0.0/pi, ...), where numpy keeps -0.0;
-           # atan2 tells the two zeros apart at its branch cut, so the oracle drops the sign of zero
-           # (the sample points are random, so a zero here always comes from constants)
-           "atan2": lambda a, b: np.arctan2(a + 0.0, b + 0.0)}
+           # atan2 tells -0.0 from +0.0 on its branch cut (y = 0, x < 0), and whether a zero made of
+           # constants comes out signed depends on how CasADi folds them (-(pi - pi) is -0.0 there,
+           # -0.0/pi is +0.0): both answers are right, so such cases are left out (the sample points
+           # are random, so a zero here always comes from constants)
+           "atan2": lambda a, b: _atan2(a, b)}
+
+
+def _atan2(a, b):
+    assume(not np.any((np.asarray(a) == 0) & (np.asarray(b) < 0)))
+    return np.arctan2(a, b)
 
 
 def _leaf():

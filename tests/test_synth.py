@@ -52,12 +52,20 @@ def test_synth_agrees_with_brute_force(wts, formula):
     assert_valid_run(wts, run)
     assert check_holds(formula, run)
     if satisfying:
+        # the plan is the least WTS lasso: never longer than any lasso brute force finds
         best = min(satisfying, key=cost)
-        if cost(run) > cost(best):
-            # the product may need several turns of a WTS cycle (or a longer prefix, for the
-            # automaton's clocks to pass a bound) before it closes a cycle of its own; counted in
-            # the statistics of ``pytest --hypothesis-show-statistics``
-            event(f"longer than the best enumerated lasso by {float(cost(run) - cost(best)):g} s")
+        assert cost(run) <= cost(best), (cost(run), cost(best))
+
+
+def test_a_long_bounded_always_costs_no_more_than_the_unbounded_one():
+    """``G[0,100] !obs`` is met by the cycle that meets ``G !obs``; the product's own least lasso
+    must first let its clock pass 100 s, the robot need not."""
+    wts = wts_of([("h", []), ("a", ["a"]), ("o", ["obs"])],
+                 [("h", "a", 2), ("a", "h", 3), ("h", "o", 1), ("o", "h", 1), ("a", "a", 1)], ["h"])
+    always = synthesize(wts, mitl.parse("G !obs")).run
+    bounded = synthesize(wts, mitl.parse("G[0,100] !obs")).run
+    assert cost(bounded) == cost(always) == 3  # h -> a, then a's 1 s self-loop
+    assert bounded.extra["statistics"]["wts_lassos"]["complete"]
 
 
 # -- known answers ----------------------------------------------------------------------------

@@ -9,7 +9,11 @@ in near rest at the centre, so the transition is kept only when both starts succ
 duration.
 
 Pairs run in parallel: in local worker processes (each builds the FHOCP solver once, in its
-initializer) or on an existing Dask distributed cluster. With a cache folder, each finished pair is
+initializer, and ends as soon as its parent does, even after a ``kill -9``) or on an existing Dask
+distributed cluster (each thread of a worker builds its own solver; a scheduler that does not answer
+within the connect timeout, or a cluster that finishes no pair within the stall timeout, ends the
+run with :class:`ClusterError`). More pairs to simulate than ``max_pairs`` are refused before any
+simulation. With a cache folder, each finished pair is
 written at once to its own JSON file named by the sha256 of everything that decides its result (the
 dynamics, bounds, tube, NMPC settings, workspace, robot, the source and target regions, the geometry of
 the pair's obstacle regions, the number of regions, the solver and tubeplan versions), so an edit
@@ -30,8 +34,10 @@ import logging
 import math
 import multiprocessing
 import os
+import queue
 import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,10 +50,12 @@ from tubeplan import __version__
 from tubeplan.closedloop import (CORRIDOR, OBSTACLE_SLOTS, SUBSTEPS, MissionContext, build_context, pair_obstacles,
                                  region_clearance, simulate_dwell, simulate_transition)
 from tubeplan.check import HOLD_TOLERANCE
-from tubeplan.errors import InfeasibleError, InputError
+from tubeplan.errors import InfeasibleError, InputError, TubeplanError
 from tubeplan.fhocp import IPOPT_OPTIONS
 from tubeplan.formats import WTS_FORMAT, dumps, ensure_writable, write_text_atomic
 from tubeplan.mission import Mission
+from tubeplan.tempfiles import remove_stale, write_atomic
+from tubeplan.provenance import decision_hash
 from tubeplan.tube import Tube
 
 __all__ = [
@@ -63,11 +71,26 @@ __all__ = [
     "abstract_file",
     "check_errors_summary",
     "CACHE_VERSION",
+    "ClusterError",
+    "MAX_PAIRS",
+    "CONNECT_TIMEOUT",
+    "STALL_TIMEOUT",
 ]
 
 log = logging.getLogger(__name__)
 
 CACHE_VERSION = 2
+
+#: Most pairs one run simulates (``--max-pairs``): 200 regions make 39,800 pairs, hours of work.
+MAX_PAIRS = 10_000
+#: Seconds to wait for a Dask scheduler to answer (``--connect-timeout``).
+CONNECT_TIMEOUT = 30.0
+#: Seconds without a finished pair after which a Dask run gives up (``--stall-timeout``).
+STALL_TIMEOUT = 600.0
+
+
+class ClusterError(TubeplanError, RuntimeError):
+    """The Dask cluster stopped doing the work: no workers, lost ones, no progress (exit status 2)."""
 
 
 @dataclass(frozen=True)
@@ -104,11 +127,14 @@ class PairOutcome:
     trajectories: tuple = ()  # per start: list of real positions at the substeps
     cached: bool = False
     solve_ms: tuple = ()  # every FHOCP solve time of this run (not cached, not written)
+    wall_s: float = 0.0  # how long the simulation took (not cached, not written)
 
     def to_cache(self) -> dict:
-        return {"version": CACHE_VERSION, "key": self.key, "source": self.source, "target": self.target,
-                "accepted": self.accepted, "reason": self.reason, "duration": self.duration,
-                "stats": self.stats, "trajectories": [list(map(list, t)) for t in self.trajectories]}
+        entry = {"version": CACHE_VERSION, "key": self.key, "source": self.source, "target": self.target,
+                 "accepted": self.accepted, "reason": self.reason, "duration": self.duration,
+                 "stats": self.stats, "trajectories": [list(map(list, t)) for t in self.trajectories]}
+        entry["checksum"] = _checksum(entry)
+        return entry
 
     @classmethod
     def from_cache(cls, data: dict) -> "PairOutcome":
@@ -130,10 +156,6 @@ def parse_pairs(text: str) -> list:
             raise InputError(f"--pairs: item {i + 1} {item!r} is not SOURCE:TARGET")
         out.append((parts[0].strip(), parts[1].strip()))
     return out
-
-
-def _skipped(mission: Mission, region_id: str) -> bool:
-    return bool(set(mission.region(region_id).labels) & set(mission.abstraction.skip_labels))
 
 
 def _rest(mission: Mission, region_id: str) -> tuple:
@@ -173,7 +195,7 @@ def plan_pairs(mission: Mission, tube: Tube, holdable: dict, options: AbstractOp
             wanted += [(s, s) for s in ids]
     tasks, refused = [], []
     for s, t in wanted:
-        if _skipped(mission, s) or _skipped(mission, t):
+        if mission.skipped(s) or mission.skipped(t):
             continue
         if s == t and not holdable.get(s, False):
             refused.append(PairOutcome(s, t, False, f"{s} cannot be held at rest with the tightened input set "
@@ -220,12 +242,14 @@ def run_pair(ctx: MissionContext, task: PairTask) -> PairOutcome:
 
     A numerical failure inside the simulation rejects the pair with the error as its reason.
     """
+    t0 = time.perf_counter()
     try:
-        return _run_pair(ctx, task)
+        outcome = _run_pair(ctx, task)
     except (RuntimeError, ValueError, ArithmeticError) as exc:
         log.warning("%s -> %s: simulation failed: %s", task.source, task.target, exc)
-        return PairOutcome(task.source, task.target, False, f"simulation failed: {str(exc).splitlines()[0]}",
-                           None, {}, task.key)
+        outcome = PairOutcome(task.source, task.target, False, f"simulation failed: {str(exc).splitlines()[0]}",
+                              None, {}, task.key)
+    return dataclasses.replace(outcome, wall_s=time.perf_counter() - t0)
 
 
 def _run_pair(ctx: MissionContext, task: PairTask) -> PairOutcome:
@@ -297,10 +321,41 @@ def _recheck(mission: Mission, task: PairTask, outcome: PairOutcome, h: float, s
 # ---------------------------------------------------------------------------------------------
 # workers
 
-_WORKER: dict = {}  # per process: the mission context of the current mission (built once)
+_WORKER: dict = {}  # per local worker process: the mission context (built once)
+_THREAD = threading.local()  # per thread of a Dask worker: its own context (a FHOCP solver has memory)
+_BUILD_LOCK = threading.Lock()  # threads of one Dask worker build their contexts one at a time
+
+#: Seconds between two looks of a local worker at its parent, where no parent-death signal exists.
+PARENT_POLL = 0.5
 
 
-def _worker_init(mission: Mission, tube: Tube, options: AbstractOptions) -> None:
+def _die_with(parent: int) -> None:
+    """End this worker process as soon as its parent ``parent`` is gone, even after a ``kill -9``.
+
+    On Linux the kernel sends SIGKILL when the parent dies (``prctl(PR_SET_PDEATHSIG)``); elsewhere,
+    and as a second line, a daemon thread looks at the parent pid (an orphan is adopted by another
+    process). A worker has nothing to save: the parent writes the pair cache.
+    """
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL(None).prctl(1, int(signal.SIGKILL))  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # the parent died before the request above
+        os._exit(1)
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="tubeplan-parent-watch", daemon=True).start()
+
+
+def _worker_init(parent: int, mission: Mission, tube: Tube, options: AbstractOptions) -> None:
+    _die_with(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops the pool
     _WORKER["ctx"] = build_context(mission, tube, solver=options.solver, compile=options.compile)
 
@@ -310,41 +365,114 @@ def _worker_run(task: PairTask) -> PairOutcome:
 
 
 def _dask_run(mission: Mission, tube: Tube, options: AbstractOptions, task: PairTask) -> PairOutcome:
+    """One pair on a Dask worker; each of the worker's threads keeps its own mission context."""
     key = (mission.sha256, tube, options)  # the tube is an argument, not read from the mission file
-    if _WORKER.get("dask_key") != key:
-        _WORKER["dask_ctx"] = build_context(mission, tube, solver=options.solver, compile=options.compile)
-        _WORKER["dask_key"] = key
-    return run_pair(_WORKER["dask_ctx"], task)
+    if getattr(_THREAD, "key", None) != key:
+        with _BUILD_LOCK:
+            _THREAD.ctx = build_context(mission, tube, solver=options.solver, compile=options.compile)
+        _THREAD.key = key
+    return run_pair(_THREAD.ctx, task)
 
 
 # ---------------------------------------------------------------------------------------------
 # cache
 
 
+def _refuse_constant(name: str):
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def _checksum(entry: dict) -> str:
+    """sha256 of a cache entry's content without its checksum (canonical JSON)."""
+    body = {k: v for k, v in entry.items() if k != "checksum"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, allow_nan=False).encode()).hexdigest()
+
+
+def cache_entry_problem(data, task: PairTask, h: float, max_steps: int, n: int) -> Optional[str]:
+    """Why a cache entry cannot be trusted for ``task``, or None when it can.
+
+    Checked: the schema and every type, the version, its own key, the pair's ids, a duration that is
+    a finite positive multiple of ``h`` within the loop's step limit (null exactly when rejected),
+    trajectories of finite ``n``-vectors, one per start, and the checksum of the whole content.
+    """
+    if not isinstance(data, dict):
+        return "not a JSON object"
+    fields = {"version", "key", "source", "target", "accepted", "reason", "duration", "stats", "trajectories",
+              "checksum"}
+    if set(data) != fields:
+        return f"keys {sorted(set(data) ^ fields)} missing or unknown"
+    if data["version"] != CACHE_VERSION:
+        return f"cache version {data['version']!r}, not {CACHE_VERSION}"
+    if data["key"] != task.key:
+        return "stored under another pair's key"
+    if (data["source"], data["target"]) != (task.source, task.target):
+        return f"holds the pair {data['source']!r} -> {data['target']!r}"
+    if not isinstance(data["accepted"], bool) or not isinstance(data["reason"], str) \
+            or not isinstance(data["stats"], dict) or not isinstance(data["checksum"], str):
+        return "a field of the wrong type"
+    d = data["duration"]
+    if data["accepted"]:
+        if isinstance(d, bool) or not isinstance(d, (int, float)) or not math.isfinite(d) or d <= 0:
+            return f"duration {d!r} is not a finite positive number"
+        steps = d / h
+        if abs(steps - round(steps)) > 1e-6 or round(steps) > max_steps:
+            return f"duration {d!r} is not on the sampling grid within the step limit"
+    elif d is not None:
+        return "a rejected pair with a duration"
+    trajectories = data["trajectories"]
+    if not isinstance(trajectories, list) or (data["accepted"] and len(trajectories) != len(task.starts)):
+        return "trajectories missing"
+    for traj in trajectories:
+        if not isinstance(traj, list) or any(not isinstance(p, list) or len(p) != n for p in traj) or any(
+                isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x)
+                for p in traj for x in p):
+            return "a trajectory that is not a list of finite positions"
+    if data["checksum"] != _checksum(data):
+        return "its checksum does not match its content"
+    return None
+
+
 class _Cache:
     def __init__(self, folder: Optional[Path]):
         self.folder = Path(folder) if folder is not None else None
+        self.invalid: list = []  # (file name, why) of entries found untrustworthy and recomputed
         if self.folder is not None:
             try:
                 self.folder.mkdir(parents=True, exist_ok=True)
             except OSError as exc:
                 raise InputError(f"--cache: cannot create {self.folder}: {exc.strerror}") from None
+            remove_stale(self.folder)  # temporaries of runs that were killed while writing
 
-    def get(self, key: str) -> Optional[PairOutcome]:
+    def get(self, task: PairTask, h: float, max_steps: int, n: int) -> Optional[PairOutcome]:
+        """The cached outcome of ``task``; None when absent or untrustworthy (then noted in ``invalid``)."""
         if self.folder is None:
             return None
-        path = self.folder / f"{key}.json"
+        path = self.folder / f"{task.key}.json"
         try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-            if data.get("version") != CACHE_VERSION or data.get("key") != key:
-                return None
-            return PairOutcome.from_cache(data)
-        except (OSError, ValueError, KeyError, TypeError):
+            text = path.read_text(encoding="utf-8")
+        except FileNotFoundError:
             return None
+        except (OSError, UnicodeDecodeError) as exc:
+            self.invalid.append((path.name, f"unreadable ({exc})"))
+            return None
+        try:
+            data = json.loads(text, parse_constant=_refuse_constant)
+        except (ValueError, RecursionError):
+            self.invalid.append((path.name, "not valid JSON"))
+            return None
+        why = cache_entry_problem(data, task, h, max_steps, n)
+        if why is not None:
+            self.invalid.append((path.name, why))
+            return None
+        return PairOutcome.from_cache(data)
 
     def put(self, outcome: PairOutcome) -> None:
         if self.folder is not None and outcome.key:
-            write_text_atomic(self.folder / f"{outcome.key}.json", json.dumps(outcome.to_cache()))
+            path = self.folder / f"{outcome.key}.json"
+            try:  # through a temporary named after this process (see tubeplan.tempfiles)
+                write_atomic(path, json.dumps(outcome.to_cache()))
+            except OSError as exc:
+                raise InputError(f"--cache: cannot write {path}: {exc.strerror or exc}") from None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -354,14 +482,31 @@ class _Cache:
 def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = None,
                      scheduler: Optional[str] = None, cache_dir=None, pairs: Optional[list] = None,
                      options: AbstractOptions = AbstractOptions(), progress: bool = False,
-                     on_outcome: Optional[Callable] = None) -> dict:
+                     on_outcome: Optional[Callable] = None, max_pairs: int = MAX_PAIRS,
+                     connect_timeout: float = CONNECT_TIMEOUT, stall_timeout: float = STALL_TIMEOUT,
+                     say: Optional[Callable[[str], None]] = None) -> dict:
     """Simulate every pair of ``mission`` and return the WTS document (a dict ready for ``dumps``).
 
     ``workers``: local processes (default: the number of CPUs; 1 runs in this process);
-    ``scheduler``: the address of a Dask distributed scheduler (then ``workers`` is ignored).
+    ``scheduler``: the address of a Dask distributed scheduler (then ``workers`` is ignored), given
+    up with :class:`ClusterError` when it does not answer within ``connect_timeout`` seconds or
+    finishes no pair for ``stall_timeout`` seconds (the finished pairs stay in the cache).
+    More than ``max_pairs`` pairs to simulate (not counting cached ones) raise :class:`InputError`
+    before any simulation. ``say`` receives, once the first pair is simulated, a line with the
+    number of pairs and an estimate of the time they take.
     """
     if workers is not None and workers < 1:
         raise InputError(f"--workers must be at least 1, got {workers}")
+    if max_pairs < 1:
+        raise InputError(f"--max-pairs must be at least 1, got {max_pairs}")
+    for option, value in (("--connect-timeout", connect_timeout), ("--stall-timeout", stall_timeout)):
+        if not value > 0:
+            raise InputError(f"{option} must be positive, got {value:g}")
+    if pairs is None:  # planning 39,800 pairs alone takes a minute: refuse at once what is surely too many
+        least = _least_to_simulate(mission, cache_dir)
+        if least > max_pairs:
+            raise InputError(f"{least} pairs to simulate, more than --max-pairs {max_pairs}; choose pairs with "
+                             "--pairs or raise --max-pairs")
     t_start = time.perf_counter()
     ctx = build_context(mission, tube, solver=options.solver, compile=options.compile)
     holdable = {rid: res < HOLD_TOLERANCE for rid, (_, res) in ctx.hold.items()}
@@ -369,13 +514,27 @@ def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = N
     cache = _Cache(cache_dir)
     outcomes: dict = {}
     todo = []
+    max_steps = int(math.floor(mission.nmpc.max_transition_time / ctx.h + 1e-9))
+    if mission.abstraction.dwell is not None:
+        max_steps = max(max_steps, int(math.ceil(mission.abstraction.dwell / ctx.h - 1e-9)))
     for task in tasks:
-        hit = cache.get(task.key)
+        hit = cache.get(task, ctx.h, max_steps, mission.n)
         if hit is not None:
             outcomes[(task.source, task.target)] = _recheck(mission, task, hit, ctx.h, ctx.substeps)
         else:
             todo.append(task)
+    if cache.invalid:
+        name, why = cache.invalid[0]
+        more = f" (and {len(cache.invalid) - 1} more)" if len(cache.invalid) > 1 else ""
+        log.warning("warning: %d pair cache entr%s could not be trusted and will be recomputed: %s: %s%s",
+                    len(cache.invalid), "y" if len(cache.invalid) == 1 else "ies", name, why, more)
     log.info("%d pairs: %d cached, %d to simulate", len(tasks), len(tasks) - len(todo), len(todo))
+    if len(todo) > max_pairs:
+        raise InputError(f"{len(todo)} pairs to simulate, more than --max-pairs {max_pairs}; choose pairs with "
+                         "--pairs or raise --max-pairs")
+    n_workers = workers if workers is not None else (os.cpu_count() or 1)
+    estimate = _Estimate(say, len(todo), len(tasks) - len(todo),
+                         1 if n_workers <= 1 or len(todo) == 1 else min(n_workers, len(todo)))
     bar = None
     if progress:
         from tqdm import tqdm
@@ -388,15 +547,16 @@ def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = N
         outcomes[(outcome.source, outcome.target)] = outcome
         if on_outcome is not None:
             on_outcome(outcome)
+        estimate(outcome, bar)
         if bar is not None:
             bar.update(1)
 
-    n_workers = workers if workers is not None else (os.cpu_count() or 1)
     try:
         if not todo:
             pass
         elif scheduler is not None:
-            _run_dask(scheduler, mission, tube, options, todo, done)
+            _run_dask(scheduler, mission, tube, options, todo, done, connect_timeout=connect_timeout,
+                      stall_timeout=stall_timeout, estimate=estimate, cached=cache.folder is not None)
         elif n_workers <= 1 or len(todo) == 1:
             for task in todo:
                 done(run_pair(ctx, task))
@@ -408,7 +568,7 @@ def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = N
     wall = time.perf_counter() - t_start
     return _wts(mission, tube, ctx, tasks, refused, outcomes, {
         "wall_s": round(wall, 3), "pairs": len(tasks), "simulated": len(todo),
-        "cached": len(tasks) - len(todo), "workers": None if scheduler else n_workers,
+        "cached": len(tasks) - len(todo), "cache_invalid": len(cache.invalid), "workers": None if scheduler else n_workers,
         "scheduler": scheduler, "compiled_solver": ctx.solver.compiled,
     })
 
@@ -416,7 +576,7 @@ def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = N
 def _run_local(n_workers, mission, tube, options, todo, done) -> None:
     method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
     pool = cf.ProcessPoolExecutor(max_workers=min(n_workers, len(todo)), mp_context=multiprocessing.get_context(method),
-                                  initializer=_worker_init, initargs=(mission, tube, options))
+                                  initializer=_worker_init, initargs=(os.getpid(), mission, tube, options))
     futures = [pool.submit(_worker_run, task) for task in todo]
     handled = set()
     try:
@@ -439,32 +599,176 @@ def _run_local(n_workers, mission, tube, options, todo, done) -> None:
     pool.shutdown(wait=True)
 
 
-def _run_dask(address, mission, tube, options, todo, done) -> None:
+def _least_to_simulate(mission: Mission, cache_dir) -> int:
+    """A lower bound of the pairs an abstraction of every pair simulates, from the mission alone.
+
+    The ordered pairs of distinct regions that are not skipped (stay loops not counted: a region
+    that cannot be held has none), less the entries of the pair cache (each may hold one of them).
+    """
+    kept = sum(not mission.skipped(r.id) for r in mission.regions)
+    least = kept * (kept - 1)
+    if cache_dir is not None and Path(cache_dir).is_dir():
+        least -= sum(1 for _ in Path(cache_dir).glob("*.json"))
+    return max(least, 0)
+
+
+class _Estimate:
+    """Says, when the first pair has been simulated, how many there are and about how long they take.
+
+    The estimate is the first pair's simulation time times the pairs to simulate, over the workers
+    that run them at once: rough (pairs differ, workers share cores), hence "about".
+    """
+
+    def __init__(self, say: Optional[Callable[[str], None]], todo: int, cached: int, slots: int):
+        self.say, self.todo, self.cached, self.slots = say, todo, cached, slots
+        self.said = say is None or todo < 2
+
+    def __call__(self, outcome: PairOutcome, bar=None) -> None:
+        if self.said or outcome.cached:
+            return
+        self.said = True
+        slots = max(self.slots, 1)
+        seconds = outcome.wall_s * self.todo / slots
+        line = (f"abstract: {self.todo} pairs to simulate ({self.cached} from cache); about {_duration(seconds)} "
+                f"with {slots} worker{'s' if slots > 1 else ''}")
+        if bar is None:
+            self.say(line)
+        else:
+            with bar.external_write_mode(file=sys.stderr):
+                self.say(line)
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 10:
+        return f"{seconds:.1f} s"
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+def _check_address(address: str) -> None:
+    """A malformed ``--scheduler`` address raises InputError before any connection.
+
+    Checked here because ``Client()`` on such an address fails and then hangs 20 s on exit.
+    """
+    from distributed.comm import get_address_host_port, parse_address
+    from distributed.comm.registry import get_backend
+
     try:
-        from distributed import Client, as_completed
-        from distributed.comm import get_address_host_port, parse_address
-    except ImportError:
-        raise InputError("--scheduler needs Dask distributed: pip install 'tubeplan[dask]'") from None
-    try:
-        # checked before Client(), which on a malformed address fails and then hangs 20 s on exit
-        if parse_address(address)[0] in ("tcp", "tls"):
+        scheme = parse_address(address)[0]
+        get_backend(scheme)
+        if scheme in ("tcp", "tls"):
             get_address_host_port(address)
     except ValueError as exc:
         raise InputError(f"--scheduler: {exc} (expected tcp://HOST:PORT)") from None
-    try:
-        client = Client(address, timeout="10s", set_as_default=False)
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise InputError(f"--scheduler: cannot connect to {address}: {exc}") from None
-    try:
-        futures = [client.submit(_dask_run, mission, tube, options, task, pure=False) for task in todo]
+
+
+def _probe(address: str, timeout: float) -> None:
+    """Connect to the scheduler once and read its greeting, all within ``timeout`` seconds.
+
+    ``Client()`` waits forever for the greeting of a server that accepts connections and never
+    answers; this probe runs in a thread of its own (with its own event loop) and gives up in time.
+    """
+    import asyncio
+
+    from distributed.comm import connect
+    from distributed.security import Security
+
+    failure: list = []
+    arguments = Security().get_connection_args("client")  # TLS settings of the Dask configuration, as Client's
+
+    async def attempt():
+        comm = await asyncio.wait_for(connect(address, timeout=timeout, **arguments), timeout)
+        await comm.close()
+
+    def run():
         try:
-            for fut in as_completed(futures, loop=client.loop):
-                done(fut.result())
-        except BaseException:
+            asyncio.run(attempt())
+        except BaseException as exc:  # noqa: BLE001 - reported by the caller
+            failure.append(exc)
+
+    thread = threading.Thread(target=run, name="tubeplan-scheduler-probe", daemon=True)
+    thread.start()
+    thread.join(timeout + 5)
+    if thread.is_alive() or (failure and isinstance(failure[0], asyncio.TimeoutError)):
+        raise InputError(f"--scheduler: {address} did not answer within {timeout:g} s (--connect-timeout)")
+    if failure:
+        raise InputError(f"--scheduler: cannot connect to {address}: {_first_line(failure[0])}")
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _run_dask(address, mission, tube, options, todo, done, *, connect_timeout: float, stall_timeout: float,
+              estimate: _Estimate, cached: bool) -> None:
+    try:
+        from distributed import Client
+    except ModuleNotFoundError:
+        raise InputError("--scheduler needs Dask distributed: pip install 'tubeplan[dask]'") from None
+    _check_address(address)
+    _probe(address, connect_timeout)
+    try:
+        client = Client(address, timeout=connect_timeout, set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise InputError(f"--scheduler: cannot connect to {address}: {_first_line(exc)}") from None
+    futures = []
+    try:
+        estimate.slots = _threads(client, connect_timeout) or estimate.slots
+        finished: queue.Queue = queue.Queue()
+        futures = [client.submit(_dask_run, mission, tube, options, task, pure=False) for task in todo]
+        for fut in futures:
+            fut.add_done_callback(finished.put)
+        for count in range(len(futures)):
+            try:
+                fut = finished.get(timeout=stall_timeout)
+                outcome = fut.result(timeout=stall_timeout)
+            except (queue.Empty, TimeoutError):
+                raise ClusterError(_stalled(client, stall_timeout, count, len(futures), cached)) from None
+            except Exception as exc:  # noqa: BLE001 - a task that failed or a lost scheduler
+                kept = _kept(cached, count)
+                if isinstance(exc, cf.CancelledError):
+                    raise ClusterError(f"--scheduler: lost the connection to the scheduler; {count} of "
+                                       f"{len(futures)} pairs finished{kept}") from None
+                raise ClusterError(f"--scheduler: a pair failed on the cluster ({_first_line(exc)}); {count} of "
+                                   f"{len(futures)} pairs finished{kept}") from None
+            done(outcome)
+    except BaseException:
+        try:
             client.cancel(futures)
-            raise
+        except Exception:  # noqa: BLE001 - best effort while stopping
+            pass
+        raise
     finally:
-        client.close()
+        try:
+            client.close(timeout=min(connect_timeout, 10))
+        except Exception:  # noqa: BLE001 - the scheduler may be gone
+            pass
+
+
+def _threads(client, timeout: float) -> Optional[int]:
+    """Worker threads of the cluster now (None when the scheduler does not say)."""
+    try:
+        return int(sum(client.nthreads(callback_timeout=min(timeout, 10)).values()))
+    except Exception:  # noqa: BLE001 - only for the estimate and the messages
+        return None
+
+
+def _kept(cached: bool, finished: int) -> str:
+    if not finished:
+        return ""
+    return " (kept in the pair cache)" if cached else " (not kept: no pair cache)"
+
+
+def _stalled(client, stall_timeout: float, finished: int, total: int, cached: bool) -> str:
+    threads = _threads(client, 5)
+    why = ("the scheduler does not answer" if threads is None else "the cluster has no workers" if threads == 0
+           else f"the cluster has {threads} worker threads")
+    return (f"--scheduler: no pair finished in {stall_timeout:g} s (--stall-timeout); {why}; "
+            f"{finished} of {total} pairs finished{_kept(cached, finished)}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -487,7 +791,8 @@ def _wts(mission: Mission, tube: Tube, ctx: MissionContext, tasks, refused, outc
     P_doc = ctx.P_label if nm.P == "auto" else [list(row) for row in nm.P]
     return {
         "format": WTS_FORMAT,
-        "mission": {"name": mission.name, "sha256": mission.sha256, "specification": mission.specification},
+        "mission": {"name": mission.name, "sha256": mission.sha256, "specification": mission.specification,
+                    "decision": decision_hash(mission, tube)},
         "states": [{"id": r.id, "labels": sorted(r.labels), "center": list(r.center), "radius": r.radius}
                    for r in mission.regions],
         "initial": [mission.initial_region],
@@ -530,7 +835,9 @@ def check_errors_summary(report) -> str:
 
 
 def abstract_file(mission_path, output="-", *, workers: Optional[int] = None, scheduler: Optional[str] = None,
-                  cache_dir=None, pairs: Optional[str] = None, progress: bool = False) -> dict:
+                  cache_dir=None, pairs: Optional[str] = None, progress: bool = False, max_pairs: int = MAX_PAIRS,
+                  connect_timeout: float = CONNECT_TIMEOUT, stall_timeout: float = STALL_TIMEOUT,
+                  say: Optional[Callable[[str], None]] = None) -> dict:
     """``tubeplan abstract``: load and check the mission, simulate its pairs, write the WTS.
 
     Raises :class:`~tubeplan.errors.MissionError` for a malformed mission (exit 2) and
@@ -547,6 +854,7 @@ def abstract_file(mission_path, output="-", *, workers: Optional[int] = None, sc
         raise InfeasibleError(f"{mission.source or 'mission'}: {check_errors_summary(report)} "
                               "(run `tubeplan check` for all)")
     document = abstract_mission(mission, report.tube, workers=workers, scheduler=scheduler, cache_dir=cache_dir,
-                                pairs=only, progress=progress)
+                                pairs=only, progress=progress, max_pairs=max_pairs, connect_timeout=connect_timeout,
+                                stall_timeout=stall_timeout, say=say)
     write_wts(document, output)
     return document

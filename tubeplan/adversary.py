@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from tubeplan.closedloop import MissionContext, interval_expressions
+from tubeplan.fhocp import deferred_sigint
 
 __all__ = ["KINDS", "worst_direction", "bang_bang", "sign_feedback", "optimised"]
 
@@ -114,7 +115,8 @@ def optimised(ctx: MissionContext, grid_t: np.ndarray, nominal: np.ndarray, nomi
         x0 = rng.normal(size=(n, count))
         x0 = bound * x0 / np.linalg.norm(x0, axis=0, keepdims=True)
         try:
-            sol = solver(x0=x0.ravel(order="F"), lbg=0, ubg=bound ** 2)
+            with deferred_sigint():  # a Ctrl-C inside IPOPT surfaces after it
+                sol = solver(x0=x0.ravel(order="F"), lbg=0, ubg=bound ** 2)
         except RuntimeError:
             continue
         value = -float(sol["f"])

@@ -67,12 +67,14 @@ from typing import Optional
 
 from tubeplan import mitl
 from tubeplan.errors import InputError
+from tubeplan.limits import MAX_CLOCK_TICKS
 
 __all__ = [
     "BELOW",
     "INSIDE",
     "AT_END",
     "PAST",
+    "ClockRangeError",
     "Node",
     "Location",
     "Edge",
@@ -190,10 +192,18 @@ def formula_constants(f: mitl.Formula) -> set:
     return out
 
 
-def _ticks(x: Fraction, unit: Fraction) -> int:
+class ClockRangeError(InputError):
+    """A time bound of the formula beyond the ticks a clock may count (exit status 2)."""
+
+
+def _ticks(x: Fraction, unit: Fraction, max_ticks: Optional[int] = None) -> int:
     q = Fraction(x) / unit
     if q.denominator != 1:
         raise InputError(f"time bound {x} is not a multiple of the time unit {unit}")
+    if max_ticks is not None and q > max_ticks:
+        raise ClockRangeError(
+            f"time bound {_dec(x)} s is {int(q)} ticks of the time unit {_dec(unit)} s (the greatest common "
+            f"divisor of the durations and the bounds); at most {max_ticks} ticks (raise --max-clock-ticks)")
     return int(q)
 
 
@@ -206,11 +216,16 @@ class TimedBuchiAutomaton:
         The MITL AST.
     time_unit:
         Seconds per clock tick; every bound of the formula must be a multiple of it.
+    max_ticks:
+        The largest bound, in ticks, a clock may be compared with (:class:`ClockRangeError`
+        beyond it): the product has up to that many clock values per obligation.
     """
 
-    def __init__(self, formula: mitl.Formula, time_unit: Fraction = Fraction(1)):
+    def __init__(self, formula: mitl.Formula, time_unit: Fraction = Fraction(1),
+                 max_ticks: Optional[int] = MAX_CLOCK_TICKS):
         self.formula = formula
         self.time_unit = Fraction(time_unit)
+        self.max_ticks = max_ticks
         self.nodes: list[Node] = []
         self._ids: dict[Node, int] = {}
         self.root = self._nnf(formula, False)
@@ -264,9 +279,9 @@ class TimedBuchiAutomaton:
             kind=kind,
             left=left,
             right=right,
-            lo=_ticks(interval.lo, u),
+            lo=_ticks(interval.lo, u, self.max_ticks),
             lo_closed=interval.lo_closed,
-            hi=None if interval.hi is None else _ticks(interval.hi, u),
+            hi=None if interval.hi is None else _ticks(interval.hi, u, self.max_ticks),
             hi_closed=interval.hi_closed,
         )
 

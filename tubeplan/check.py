@@ -18,7 +18,7 @@ severity ``error`` (the method cannot work), ``warning`` (legal but suspicious) 
   region centre (``f(c, 0, u) = 0``), found by a small IPOPT least-squares problem;
 - the formula's propositions against the region labels.
 
-A region whose labels are all in ``abstraction.skip_labels`` is never a target, so its holdability
+A region carrying a label of ``abstraction.skip_labels`` is never a target, so its holdability
 and size are reported as info only.
 """
 from __future__ import annotations
@@ -33,7 +33,8 @@ import casadi
 import numpy as np
 
 from tubeplan import mitl
-from tubeplan.errors import MissionError
+from tubeplan.errors import MissionError, printable
+from tubeplan.fhocp import deferred_sigint
 from tubeplan.formats import finite_or_none
 from tubeplan.mission import Box, Mission
 from tubeplan.interval import entry_name
@@ -131,6 +132,7 @@ class CheckReport:
     def render(self) -> str:
         """The report for people: a brief, then one line (or paragraph) per finding, then a verdict."""
         m = self.mission
+        # every entry is one line: the user text in it (names, ids, file names) is escaped
         lines = [f"mission {m.name} ({m.source or 'text'}): n = {m.n}, {len(m.regions)} regions, "
                  f"starts in {m.initial_region}",
                  f"  specification: {m.specification}", ""]
@@ -149,7 +151,7 @@ class CheckReport:
             lines.append(f"infeasible: {n_err} error(s), {n_warn} warning(s)")
         else:
             lines.append(f"ok: no errors, {n_warn} warning(s)")
-        return "\n".join(lines) + "\n"
+        return "\n".join(printable(line) for line in lines) + "\n"
 
 
 def _vec(x, digits: int = 4) -> str:
@@ -187,7 +189,8 @@ def holding_input(mission: Mission, point, box: Box) -> tuple[float, tuple, tupl
     starts = [centre] + [centre + 0.5 * (np.array(c) - centre) for c in itertools.product(*zip(lower, upper))]
     best = None
     for start in starts[: 1 + 2 ** min(mission.n, 3)]:
-        sol = solver(x0=start, p=list(point), lbx=lower, ubx=upper)
+        with deferred_sigint():  # a Ctrl-C inside IPOPT surfaces after it
+            sol = solver(x0=start, p=list(point), lbx=lower, ubx=upper)
         u = np.clip(np.array(sol["x"]).ravel(), lower, upper)
         a = np.array(acc(list(point), u)).ravel()
         residual = float(np.linalg.norm(a))
@@ -274,8 +277,9 @@ def _check_tube(add: _Adder, m: Mission, tube: Tube, sampled: JacobianBounds) ->
                  f"velocity error within {tube.v_radius:.4g}, input tightening k (e + v) = "
                  f"{tube.input_tightening:.4g}\n{premises}", "tube")
     else:
-        which = {"lmi": "the LMI", "lemma": "Lemma 1"}.get(m.tube.mode, "neither the LMI nor Lemma 1")
-        add.error("tube-not-certified", f"{which} does not certify the tube: " + "; ".join(tube.problems)
+        which = {"lmi": "the LMI does not certify the tube", "lemma": "Lemma 1 does not certify the tube"}.get(
+            m.tube.mode, "neither the LMI nor Lemma 1 certifies a tube")
+        add.error("tube-not-certified", f"{which}: " + "; ".join(tube.problems)
                   + (f"\n{premises}" if premises else ""), "tube")
     if tube.enclosure is not None and tube.enclosure.finite and tube.mode != "given":
         enc = tube.enclosure
@@ -393,10 +397,6 @@ def _report_advice(add: _Adder, m: Mission, advice: TubeAdvice) -> None:
     add.info("tube-advice", "what would help: " + "; ".join(parts), "dynamics.disturbance_bound")
 
 
-def _skipped(m: Mission, region) -> bool:
-    return bool(region.labels) and region.labels <= set(m.abstraction.skip_labels)
-
-
 def _check_geometry(add: _Adder, m: Mission, tube: Tube) -> None:
     r, e = m.robot.radius, tube.e_radius
     if not math.isfinite(e):
@@ -411,8 +411,8 @@ def _check_geometry(add: _Adder, m: Mission, tube: Tube) -> None:
         if gap <= need:
             bad.append((gap, i, j, a, b))
     for gap, i, j, a, b in bad:
-        add.error("assumption-4", f"regions {a.id} and {b.id} are too close for the robot with its tube to "
-                  f"pass between them: gap {gap:.4g} <= 2 r + 2 e_radius = {need:.4g} (Assumption 4, read as "
+        add.error("assumption-4", f"regions {printable(a.id)} and {printable(b.id)} are too close for the robot "
+                  f"with its tube to pass between them: gap {gap:.4g} <= 2 r + 2 e_radius = {need:.4g} (Assumption 4, read as "
                   "distance between centres minus both radii)", f"regions[{j}]")
     if not bad:
         add.info("assumption-4", f"Assumption 4 holds: every gap between two regions exceeds 2 r + 2 e_radius = "
@@ -425,13 +425,13 @@ def _check_geometry(add: _Adder, m: Mission, tube: Tube) -> None:
     for i, region in enumerate(m.regions):
         if not shrunk.contains(region.center):
             add.error("region-outside-tightened-workspace",
-                      f"the centre {_vec(region.center)} of region {region.id} is outside the tightened workspace "
-                      f"(the workspace shrunk by r + e_radius = {r + e:.4g}), so the robot cannot be driven "
+                      f"the centre {_vec(region.center)} of region {printable(region.id)} is outside the tightened "
+                      f"workspace (the workspace shrunk by r + e_radius = {r + e:.4g}), so the robot cannot be driven "
                       "there with its tube inside the workspace", f"regions[{i}]")
-        if reach > region.radius and not _skipped(m, region):
+        if reach > region.radius and not m.skipped(region):
             too_small.append(region)
     if too_small:
-        ids = ", ".join(x.id for x in too_small)
+        ids = ", ".join(printable(x.id) for x in too_small)
         fit = min(x.radius for x in too_small) - e - r
         advice = (f"make nmpc.terminal_epsilon at most {fit * math.sqrt(lam):.4g}" if fit > 0 else
                   "no terminal_epsilon can help: the regions are smaller than robot plus tube")
@@ -449,7 +449,8 @@ def _check_holdability(add: _Adder, m: Mission, sets: TightenedSets, report: Che
     else:
         box, which = sets.input, "tightened"
     points = [("start", m.robot.initial_position, "robot.initial.position", None)]
-    points += [(f"region {reg.id}", reg.center, f"regions[{i}].center", reg) for i, reg in enumerate(m.regions)]
+    points += [(f"region {printable(reg.id)}", reg.center, f"regions[{i}].center", reg)
+               for i, reg in enumerate(m.regions)]
     for name, point, path, region in points:
         residual, u, acc = holding_input(m, point, box)
         hold = Hold(name, tuple(point), residual < HOLD_TOLERANCE, residual, u, acc, which)
@@ -457,7 +458,8 @@ def _check_holdability(add: _Adder, m: Mission, sets: TightenedSets, report: Che
         if hold.holdable:
             continue
         what = (f"the robot cannot stay at its start {_vec(point)}" if region is None else
-                f"region {region.id} cannot be held: no input keeps the robot at rest at its centre {_vec(point)}")
+                f"region {printable(region.id)} cannot be held: no input keeps the robot at rest at its centre "
+                f"{_vec(point)}")
         if math.isfinite(residual):
             explain = (f"{what}; with the best input u = {_vec(u)} in the {which} input box it still accelerates "
                        f"by {_vec(acc)} (||f(c, 0, u)|| = {residual:.4g})")
@@ -472,7 +474,7 @@ def _check_holdability(add: _Adder, m: Mission, sets: TightenedSets, report: Che
             explain = f"{what}: the dynamics are undefined there (f(c, 0, u) = {_vec(acc)})"
         if region is None:
             add.error("start-not-holdable", explain, path)
-        elif _skipped(m, region):
+        elif m.skipped(region):
             add.info("region-not-holdable", explain + " (never a target: its labels are skipped)", path)
         else:
             add.error("region-not-holdable", explain + "; a transition to it cannot end as Algorithm 1 requires",

@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import functools
 import logging
+import os
+import signal
 import sys
 
 import click
 
-from tubeplan import __version__
-from tubeplan.errors import TubeplanError
+from tubeplan import __version__, limits
+from tubeplan.errors import OutputError, TubeplanError, printable
+from tubeplan.streams import STDERR, STDOUT, stream_error, write_stdout, write_stream
 
 __all__ = ["main", "cli", "Settings"]
 
@@ -29,12 +32,59 @@ class Settings:
     @property
     def show_progress(self) -> bool:
         """Progress bars only when not quiet and stderr is a terminal."""
-        return not self.quiet and sys.stderr.isatty()
+        return not self.quiet and sys.stderr is not None and sys.stderr.isatty()
 
     def info(self, message: str) -> None:
-        """A human message on stderr (suppressed by ``-q``)."""
+        """A human message on stderr (suppressed by ``-q``); its lines are the library's, escaped there."""
         if not self.quiet:
-            click.echo(message, err=True)
+            _stderr(message)
+
+    def warn(self, message: str) -> None:
+        """``warning: MESSAGE`` on stderr, one line (suppressed by ``-q``, like the log's warnings)."""
+        if not self.quiet:
+            _stderr(f"warning: {printable(message)}")
+
+
+def _stderr(line: str) -> None:
+    """One line on stderr; a stderr that cannot take it is an :class:`OutputError` (exit status 2)."""
+    write_stream(sys.stderr, line + "\n", STDERR)
+
+
+def _exit_with_error(message: str, status: int):
+    """Print ``error: MESSAGE`` and exit with ``status``, or with 2 when even that cannot be written."""
+    try:
+        _stderr(f"error: {message}")
+    except OutputError:
+        status = 2
+    sys.exit(status)
+
+
+class _CheckedStream:
+    """A standard stream whose failed writes raise :class:`OutputError` naming it.
+
+    Installed by :func:`main` for the text click writes itself (``--help``, ``--version``, a usage
+    message), which would otherwise end in a traceback, or, for a broken pipe, in a silent exit 1.
+    """
+
+    def __init__(self, stream, name: str):
+        self._stream, self._name = stream, name
+
+    def write(self, text):
+        if isinstance(text, str) and not text:  # click probes streams with empty writes: nothing to write
+            return 0
+        try:
+            return self._stream.write(text)
+        except (OSError, ValueError) as exc:
+            raise stream_error(self._stream, self._name, exc) from None
+
+    def flush(self):
+        try:
+            self._stream.flush()
+        except (OSError, ValueError) as exc:
+            raise stream_error(self._stream, self._name, exc) from None
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
 
 
 def _set_quiet(ctx, _param, value):
@@ -52,11 +102,20 @@ def _set_debug(ctx, _param, value):
         ctx.ensure_object(Settings).debug = True
 
 
+class _PrintableFormatter(logging.Formatter):
+    """Log messages with their control characters escaped: they carry region ids and file names."""
+
+    def formatMessage(self, record):
+        return printable(super().formatMessage(record))
+
+
 def _configure_logging(settings: Settings) -> None:
     level = logging.DEBUG if settings.verbose > 1 else logging.INFO if settings.verbose else logging.WARNING
     if settings.quiet:
         level = logging.ERROR
     logging.basicConfig(level=level, format="%(message)s", stream=sys.stderr, force=True)
+    for handler in logging.getLogger().handlers:
+        handler.setFormatter(_PrintableFormatter("%(message)s"))
 
 
 def common_options(fn):
@@ -83,12 +142,14 @@ def command(group, name=None, **kwargs):
             except TubeplanError as exc:
                 if settings.debug:
                     raise
-                click.echo(f"error: {exc}", err=True)
-                sys.exit(exc.exit_status)
+                _exit_with_error(str(exc), exc.exit_status)
             except KeyboardInterrupt:
                 if settings.debug:
                     raise
-                click.echo("interrupted", err=True)
+                try:
+                    _stderr("interrupted")
+                except OutputError:
+                    pass
                 sys.exit(130)
 
         return group.command(name, **kwargs)(common_options(wrapper))
@@ -110,8 +171,62 @@ def cli(ctx):
     ctx.ensure_object(Settings)
 
 
+def _hold_closed_descriptors() -> None:
+    """Open the null device on standard descriptors closed at start (``>&-``).
+
+    Python already reports such a stream as ``None`` (and a write to it fails as closed); without
+    this, the next file opened (a lock, an output) would get descriptor 1 or 2, and whatever a
+    solver library prints would land in it.
+    """
+    for fd in (0, 1, 2):
+        try:
+            os.fstat(fd)
+        except OSError:
+            os.open(os.devnull, os.O_RDWR)  # the lowest free descriptor: fd, the lower ones being open
+
+
 def main():
-    cli(prog_name="tubeplan")
+    _hold_closed_descriptors()
+    if sys.stdout is not None:
+        sys.stdout = _CheckedStream(sys.stdout, STDOUT)
+    if sys.stderr is not None:
+        sys.stderr = _CheckedStream(sys.stderr, STDERR)
+    try:
+        cli(prog_name="tubeplan")
+    except OutputError as exc:  # click's own text (help, version, usage) could not be written
+        _exit_with_error(str(exc), 2)
+    except (KeyboardInterrupt, ImportError) as exc:
+        # a Ctrl-C between a command's own handler and the exit, or inside the import of a compiled
+        # module (which turns it into "ImportError: initialization failed")
+        if isinstance(exc, ImportError) and not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
+            raise
+        try:
+            _stderr("interrupted")
+        except OutputError:
+            pass
+        sys.exit(130)
+    finally:
+        # the command is over: a late Ctrl-C ends the process by the signal (status 130 in a
+        # shell), not by a KeyboardInterrupt in the interpreter's shutdown
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+# The defaults are the library's (tubeplan.abstract), repeated so that --help stays fast.
+_MAX_PAIRS, _CONNECT_TIMEOUT, _STALL_TIMEOUT = 10_000, 30.0, 600.0
+
+
+def cluster_options(fn):
+    """``--max-pairs``, ``--connect-timeout`` and ``--stall-timeout`` of ``abstract`` and ``run``."""
+    fn = click.option("--stall-timeout", type=click.FloatRange(min=0, min_open=True), default=_STALL_TIMEOUT,
+                      show_default=True, metavar="SECONDS",
+                      help="With --scheduler: give up (exit 2) when no pair finishes for this long; "
+                           "finished pairs stay in the cache.")(fn)
+    fn = click.option("--connect-timeout", type=click.FloatRange(min=0, min_open=True), default=_CONNECT_TIMEOUT,
+                      show_default=True, metavar="SECONDS",
+                      help="With --scheduler: give up (exit 2) when the scheduler does not answer within this.")(fn)
+    fn = click.option("--max-pairs", type=click.IntRange(min=1), default=_MAX_PAIRS, show_default=True,
+                      help="Refuse (exit 2) to simulate more pairs than this (cached pairs do not count).")(fn)
+    return fn
 
 
 
@@ -132,7 +247,7 @@ def check_command(settings, mission, as_json):
     from tubeplan.formats import dumps
 
     report = check_file(mission)
-    click.echo(dumps(report.to_dict()) if as_json else report.render(), nl=False)
+    write_stdout(dumps(report.to_dict()) if as_json else report.render())
     sys.exit(report.exit_status)
 
 
@@ -142,16 +257,24 @@ def check_command(settings, mission, as_json):
 @click.option("-o", "--output", default="-", show_default=True, help="Run file to write (- = stdout).")
 @click.option("--export-tba", type=click.Path(dir_okay=False), default=None,
               help="Also write the timed Büchi automaton (.tck for TChecker, .dot, .json).")
-def synth_command(settings, wts, formula, output, export_tba):
+@click.option("--max-formula-size", type=click.IntRange(min=1), default=limits.MAX_FORMULA_SIZE, show_default=True,
+              help="Most operators and propositions of the formula.")
+@click.option("--max-product-nodes", type=click.IntRange(min=1), default=limits.MAX_PRODUCT_NODES,
+              show_default=True, help="Most nodes of the product of the WTS and the automaton (about 1.5 kB each).")
+@click.option("--max-clock-ticks", type=click.IntRange(min=1), default=limits.MAX_CLOCK_TICKS, show_default=True,
+              help="Largest time bound of the formula, in ticks of the time unit (the GCD of durations and bounds).")
+def synth_command(settings, wts, formula, output, export_tba, max_formula_size, max_product_nodes,
+                  max_clock_ticks):
     """Find a run of WTS of least duration that satisfies the MITL formula.
 
     Exit status 0: run found; 1: no accepting run (the run file says why); 2: malformed input.
     """
     from tubeplan.synth import synth_file
 
-    run = synth_file(wts, formula, output, export_tba)
+    run = synth_file(wts, formula, output, export_tba, max_formula_size=max_formula_size,
+                     max_product_nodes=max_product_nodes, max_clock_ticks=max_clock_ticks)
     if not run.satisfiable:
-        settings.info(f"no accepting run: {run.reason}")
+        settings.info(printable(f"no accepting run: {run.reason}"))
         sys.exit(1)
     prefix = run.cycle[0].time
     settings.info(f"run found: prefix {float(prefix):g} s + period {float(run.period):g} s = "
@@ -167,15 +290,19 @@ def synth_command(settings, wts, formula, output, export_tba):
 @click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None,
               help="Folder of per-pair results; unchanged pairs are not simulated again.")
 @click.option("--pairs", default=None, metavar="A:B,...", help="Only these ordered pairs.")
-def abstract_command(settings, mission, output, workers, scheduler, cache_dir, pairs):
+@cluster_options
+def abstract_command(settings, mission, output, workers, scheduler, cache_dir, pairs, max_pairs, connect_timeout,
+                     stall_timeout):
     """Simulate the tube-NMPC closed loop for every ordered pair of regions; write the WTS.
 
-    Exit status 0: WTS written; 1: mission infeasible (errors of `tubeplan check`); 2: malformed input.
+    Exit status 0: WTS written; 1: mission infeasible (errors of `tubeplan check`); 2: malformed input,
+    or a cluster that does not answer or makes no progress.
     """
     from tubeplan.abstract import abstract_file
 
     doc = abstract_file(mission, output, workers=workers, scheduler=scheduler, cache_dir=cache_dir,
-                        pairs=pairs, progress=settings.show_progress)
+                        pairs=pairs, progress=settings.show_progress, max_pairs=max_pairs,
+                        connect_timeout=connect_timeout, stall_timeout=stall_timeout, say=settings.info)
     st = doc["stats"]
     settings.info(f"{len(doc['transitions'])} transitions, {len(doc['rejected'])} rejected "
                   f"({st['simulated']} simulated, {st['cached']} cached) in {st['wall_s']:.1f} s")
@@ -208,9 +335,13 @@ def _progress_bar(settings: Settings, desc: str):
 @click.option("--trials", type=int, default=0, show_default=True,
               help="Trials under admissible disturbances that try to break the plan: worst-direction, "
                    "optimised, bang-bang and random, in turn.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the Monte Carlo disturbances.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed of the Monte Carlo disturbances.")
 @click.option("--formula", default=None, help="MITL formula; overrides the run's own.")
-def execute_command(settings, mission, run, output, plots, plot_format, cycles, trials, seed, formula):
+@click.option("--allow-mismatch", is_flag=True,
+              help="Execute a run planned on another mission (or before an edit); the report says so.")
+def execute_command(settings, mission, run, output, plots, plot_format, cycles, trials, seed, formula,
+                    allow_mismatch):
     """Replay RUN through the controller on the uncertain system of MISSION and check the formula.
 
     Exit status 0: satisfied (on the realised timed run and on the sampled trajectory); 1: violated;
@@ -221,7 +352,8 @@ def execute_command(settings, mission, run, output, plots, plot_format, cycles, 
     update, close = _progress_bar(settings, "execute")
     try:
         ex = execute_file(mission, run, output, plots=plots, plot_format=plot_format, cycles=cycles,
-                          trials=trials, seed=seed, formula=formula, progress=update)
+                          trials=trials, seed=seed, formula=formula, progress=update,
+                          allow_mismatch=allow_mismatch, warn=settings.warn)
     finally:
         close()
     settings.info(ex.summary())
@@ -236,8 +368,14 @@ def execute_command(settings, mission, run, output, plots, plot_format, cycles, 
 @click.option("--scheduler", default=None, metavar="ADDRESS", help="Dask scheduler for abstract.")
 @click.option("--plot-format", default="png", show_default=True, help="png, svg or pdf.")
 @click.option("--trials", type=int, default=0, show_default=True, help="Trials under adversarial and random disturbances in execute.")
-@click.option("--seed", type=int, default=0, show_default=True)
-def run_command(settings, mission, out, workers, scheduler, plot_format, trials, seed):
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed of the Monte Carlo disturbances.")
+@click.option("--allow-unused-propositions", is_flag=True,
+              help="Go on when the formula names a proposition that no region carries (it is false everywhere).")
+@cluster_options
+def run_command(settings, mission, out, workers, scheduler, plot_format, trials, seed, allow_unused_propositions,
+                max_pairs, connect_timeout,
+                stall_timeout):
     """Check, abstract, synth and execute MISSION in one go, writing everything under --out.
 
     Exit status: that of the first failing stage, else 0.
@@ -245,9 +383,11 @@ def run_command(settings, mission, out, workers, scheduler, plot_format, trials,
     from tubeplan.pipeline import run_mission
 
     result = run_mission(mission, out, workers=workers, scheduler=scheduler, plot_format=plot_format,
-                         trials=trials, seed=seed, progress=settings.show_progress, say=settings.info)
+                         trials=trials, seed=seed, progress=settings.show_progress, say=settings.info,
+                         warn=settings.warn, max_pairs=max_pairs, connect_timeout=connect_timeout,
+                         stall_timeout=stall_timeout, allow_unused_propositions=allow_unused_propositions)
     if result.status:
-        click.echo(result.message, err=True)
+        _stderr(result.message)
     else:
         settings.info(result.message)
     times = ", ".join(f"{k} {v:.1f} s" for k, v in result.seconds.items())
@@ -258,7 +398,9 @@ def run_command(settings, mission, out, workers, scheduler, plot_format, trials,
 @command(cli, "evaluate")
 @click.argument("run", type=click.Path(dir_okay=False, allow_dash=True))
 @click.option("--formula", default=None, metavar="TEXT", help="Formula to check (default: the run's own).")
-def evaluate_command(settings, run, formula):
+@click.option("--max-formula-size", type=click.IntRange(min=1), default=limits.MAX_FORMULA_SIZE, show_default=True,
+              help="Most operators and propositions of the formula.")
+def evaluate_command(settings, run, formula, max_formula_size):
     """Check the timed run in RUN (- for stdin) against a formula with the reference evaluator.
 
     Prints "satisfied" or "violated: CONJUNCT: why" on stdout. Exit status 0: satisfied;
@@ -267,6 +409,6 @@ def evaluate_command(settings, run, formula):
     from tubeplan.evaluator import evaluate_run
     from tubeplan.formats import load_run
 
-    verdict = evaluate_run(load_run(run), formula)
-    click.echo(str(verdict))
+    verdict = evaluate_run(load_run(run), formula, max_formula_size=max_formula_size)
+    write_stdout(printable(verdict) + "\n")
     sys.exit(0 if verdict.satisfied else 1)

@@ -33,7 +33,7 @@ from typing import Optional, Union
 import casadi as ca
 import numpy as np
 
-from tubeplan.errors import InfeasibleError, MissionError
+from tubeplan.errors import InfeasibleError, InputError
 from tubeplan.check import holding_input
 from tubeplan.fhocp import SOLVERS, BufferedFunction, FhocpSolver, OcpData, terminal_weight
 from tubeplan.mission import Mission
@@ -323,9 +323,7 @@ def build_context(mission: Mission, tube: Optional[Tube] = None, *, solver: Opti
     nm = mission.nmpc
     chosen = solver or nm.solver
     if chosen not in SOLVERS:
-        line, column = mission.location("nmpc.solver")
-        raise MissionError(f"must be one of {', '.join(SOLVERS)}, got {chosen!r}", file=mission.source or None,
-                           path="nmpc.solver", line=line, column=column)
+        raise InputError(f"the FHOCP solver must be one of {', '.join(SOLVERS)}, got {chosen!r}")
     n = mission.n
     f = mission.dynamics.f_function()
     Q, R = np.array(nm.Q, float), np.array(nm.R, float)

@@ -5,9 +5,13 @@ error's ``exit_status`` (SPEC section 2): 2 for malformed input, 1 for infeasibl
 """
 from __future__ import annotations
 
+import unicodedata
+
 __all__ = [
+    "printable",
     "TubeplanError",
     "InputError",
+    "OutputError",
     "MissionError",
     "SpecSyntaxError",
     "FormatError",
@@ -16,14 +20,57 @@ __all__ = [
 ]
 
 
+_NAMED = {"\n": "\\n", "\r": "\\r"}
+# Not control characters, but they move text on a terminal: bidirectional overrides and isolates,
+# and the line and paragraph separators that some terminals and editors break lines at.
+_MOVERS = set("\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069\u2028\u2029")
+
+
+def _escape(char: str) -> str:
+    if char in _NAMED:
+        return _NAMED[char]
+    code = ord(char)
+    return f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}"
+
+
+def printable(text) -> str:
+    """``text`` with its control characters escaped (``\\n``, ``\\x1b``, ``\\u202e``), tabs kept.
+
+    User text (a region id, a mission name, a file name) goes through it on its way into a
+    message, so that a newline in an id cannot start a line of its own (a forged ``error:``) and
+    an escape sequence cannot repaint the terminal.
+    """
+    text = str(text)
+    if text.isprintable():
+        return text
+    return "".join(_escape(c) if c != "\t" and (unicodedata.category(c) == "Cc" or c in _MOVERS) else c
+                   for c in text)
+
+
 class TubeplanError(Exception):
-    """Root of every error tubeplan reports to a user."""
+    """Root of every error tubeplan reports to a user.
+
+    ``str(err)`` is one message with control characters escaped (see :func:`printable`); the
+    subclasses that show several lines (a caret under a column) escape each part themselves.
+    """
 
     exit_status = 2
+
+    def __str__(self):
+        return printable(super().__str__())
 
 
 class InputError(TubeplanError, ValueError):
     """Malformed input of any kind (exit status 2)."""
+
+
+class OutputError(TubeplanError, OSError):
+    """A file or standard stream that cannot be written, or an output folder in use (exit status 2)."""
+
+    exit_status = 2
+
+    def __str__(self):
+        return printable(self.args[0] if self.args else "")
 
 
 class MissionError(InputError):
@@ -52,9 +99,9 @@ class MissionError(InputError):
                     where.append(str(self.column))
         head = ":".join(where)
         parts = [p for p in (head, self.path) if p]
-        text = ": ".join(parts + [self.message])
+        text = printable(": ".join(parts + [str(self.message)]))
         if self.context:
-            text += "\n" + self.context
+            text += "".join("\n" + printable(line) for line in str(self.context).split("\n"))
         return text
 
 
@@ -70,10 +117,11 @@ class SpecSyntaxError(InputError):
 
     @property
     def caret(self):
-        return f"  {self.text}\n  {' ' * (max(self.column, 1) - 1)}^"
+        before = printable(self.text[:max(self.column, 1) - 1])  # the caret stays under its character
+        return f"  {printable(self.text)}\n  {' ' * len(before)}^"
 
     def __str__(self):
-        return f"{self.what} syntax error at column {self.column}: {self.message}\n{self.caret}"
+        return f"{self.what} syntax error at column {self.column}: {printable(self.message)}\n{self.caret}"
 
 
 class FormatError(InputError):

@@ -38,8 +38,9 @@ from bisect import bisect_left, bisect_right
 from math import floor
 from typing import Optional, Union
 
-from tubeplan.errors import InputError
-from tubeplan.formats import Run
+from tubeplan.errors import InputError, SpecSyntaxError
+from tubeplan.formats import Run, where
+from tubeplan.limits import MAX_FORMULA_SIZE
 from tubeplan.mitl import (
     UNBOUNDED,
     Always,
@@ -122,7 +123,8 @@ class _Lasso:
 
     def __init__(self, run: Run):
         if not run.satisfiable or not run.cycle:
-            raise InputError("the run file holds no run (satisfiable: false): nothing to evaluate")
+            raise InputError(f"{where(run, 'satisfiable')}: the run file holds no run (satisfiable: false): "
+                             "nothing to evaluate")
         self.run = run
         self.P = len(run.prefix)
         self.L = len(run.cycle)
@@ -345,17 +347,29 @@ def evaluate(formula: Union[Formula, str], run: Run) -> Verdict:
     return Verdict(True)
 
 
-def evaluate_run(run: Run, formula: Union[Formula, str, None] = None) -> Verdict:
+def evaluate_run(run: Run, formula: Union[Formula, str, None] = None, *,
+                 max_formula_size: int = MAX_FORMULA_SIZE) -> Verdict:
     """What ``tubeplan evaluate`` does: check ``formula``, or the run's own, on the run.
 
     Raises :class:`~tubeplan.errors.InputError` (exit status 2) when there is no formula or the
-    file holds no run, and :class:`~tubeplan.errors.SpecSyntaxError` for a malformed formula.
+    file holds no run, and :class:`~tubeplan.errors.SpecSyntaxError` for a malformed formula or
+    one of more than ``max_formula_size`` operators and propositions.
     """
     if not run.satisfiable:
         why = f"; reason: {run.reason}" if run.reason else ""
-        raise InputError(f"the run file holds no run (satisfiable: false{why}): nothing to evaluate")
+        raise InputError(f"{where(run, 'satisfiable')}: the run file holds no run (satisfiable: false{why}): "
+                         "nothing to evaluate")
+    from_run = formula is None
     if formula is None:
         formula = run.formula
     if formula is None:
-        raise InputError("no formula to evaluate: give --formula or a run file with a 'formula' field")
+        raise InputError(f"{where(run, 'formula')}: no formula to evaluate: give --formula or a run file with a "
+                         "'formula' field")
+    if isinstance(formula, str):
+        try:
+            formula = parse(formula, max_size=max_formula_size)
+        except SpecSyntaxError as exc:
+            if not from_run:
+                raise
+            raise InputError(f"{where(run, 'formula')}: {exc}") from None
     return evaluate(formula, run)

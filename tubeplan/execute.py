@@ -38,14 +38,16 @@ import numpy as np
 from tubeplan import __version__
 from tubeplan.closedloop import (MissionContext, TransitionResult, build_context, region_clearance, simulate_dwell,
                                  simulate_transition, workspace_clearance)
-from tubeplan.errors import InputError
+from tubeplan.errors import InputError, SpecSyntaxError, printable
 from tubeplan.evaluator import evaluate
-from tubeplan.formats import Run, RunStep
+from tubeplan.formats import Run, RunStep, where
+from tubeplan.limits import MAX_REPLAY_SECONDS, MAX_REPLAY_STEPS
 from tubeplan.mission import Mission
 from tubeplan.mitl import (
     Always, And, Const, Eventually, Formula, Iff, Implies, Next, Not, Or, Prop, Until, conjuncts, format_formula,
     parse,
 )
+from tubeplan.provenance import check_provenance
 from tubeplan.tube import tightened_sets
 
 __all__ = [
@@ -257,6 +259,28 @@ def _repetitions_needed(run: Run, formula: Formula, cycles: Optional[int]) -> in
     return max(1, math.ceil((reach - start) / run.period) if reach > start else 1)
 
 
+def _refuse_long_replay(mission: Mission, run: Run, formula: Formula, cycles: Optional[int], origin: str) -> None:
+    """Refuse, before any simulation, a replay longer than the limits of :mod:`tubeplan.limits`.
+
+    ``origin`` locates what asked for it: the formula (its time bounds) or ``--cycles``.
+    """
+    def short(x) -> str:  # bounds may have hundreds of digits, beyond any float
+        if abs(x) >= 10**15:
+            return f"about 1e{len(str(int(abs(x)))) - 1}"
+        return str(x) if isinstance(x, int) else f"{float(x):g}"
+
+    reps = _repetitions_needed(run, formula, cycles)
+    end = run.cycle[0].time + reps * run.period
+    h = mission.nmpc.sampling_time
+    steps = end / Fraction(repr(h))
+    if end > MAX_REPLAY_SECONDS or steps > MAX_REPLAY_STEPS:
+        why = f"{short(reps)} repetitions" if cycles is not None else \
+            f"its time bounds (up to {short(formula_horizon(formula))} s) ask for {short(reps)} repetitions"
+        raise InputError(f"{origin}: {why} of the run's cycle, {short(end)} s of mission time, "
+                         f"{short(steps)} sampling steps of {h:g} s; execute replays at most "
+                         f"{MAX_REPLAY_SECONDS} s and {MAX_REPLAY_STEPS} steps")
+
+
 def replay_run(ctx: MissionContext, run: Run, formula: Formula, *, cycles: Optional[int] = None,
                disturbance="mission", progress: Optional[Callable[[int, int], None]] = None) -> Replay:
     """Replay ``run`` through the closed loop from the mission's initial state."""
@@ -264,9 +288,11 @@ def replay_run(ctx: MissionContext, run: Run, formula: Formula, *, cycles: Optio
     reps = _repetitions_needed(run, formula, cycles)
     steps = _planned_steps(run, reps)
     ids = {r.id for r in m.regions}
-    for sid, _ in steps:
-        if sid not in ids:
-            raise InputError(f"run state {sid!r} is not a region of mission {m.name!r}")
+    for key, part in (("prefix", run.prefix), ("cycle", run.cycle)):
+        for i, step in enumerate(part):
+            if step.state not in ids:
+                raise InputError(f"{where(run, f'{key}[{i}].state')}: run state {step.state!r} is not a region "
+                                 f"of mission {m.name!r}")
     z = np.array(list(m.robot.initial_position) + list(m.robot.initial_velocity), float)
     zbar = None  # without nominal_reset the nominal runs on across transitions
     t = 0.0
@@ -634,6 +660,9 @@ class Execution:
         """A short human summary (what the CLI prints on stderr)."""
         r = self.report
         lines = [f"{r['mission']['name']}: {'SATISFIED' if self.satisfied else 'VIOLATED'}  {r['formula']}"]
+        prov = r.get("provenance") or {}
+        if prov.get("status") == "mismatch":
+            lines.append("  warning: executed with --allow-mismatch: " + "; ".join(prov["problems"]))
         for key, v in r["verdicts"].items():
             lines.append(f"  {key.replace('_', ' ')}: {'satisfied' if v['satisfied'] else 'violated'}"
                          + ("" if v["satisfied"] else f" ({v['explanation']})"))
@@ -668,7 +697,7 @@ class Execution:
                          + ", ".join(f"{k['count']} {kind}" for kind, k in tr["kinds"].items())
                          + f"; largest {tr['tube_measure']} = {tr['worst']['tube_ratio']}"
                          + f", least avoided clearance {tr['worst']['least_avoided_clearance']}")
-        return "\n".join(lines)
+        return "\n".join(printable(line) for line in lines)  # one line each: names and ids escaped
 
 
 def _verdict_dict(formula: Formula, run: Optional[Run], failure: Optional[str]) -> dict:
@@ -683,15 +712,38 @@ def _verdict_dict(formula: Formula, run: Optional[Run], failure: Optional[str]) 
 
 
 def execute_run(mission: Mission, run: Run, *, formula_text: Optional[str] = None, cycles: Optional[int] = None,
-                trials: int = 0, seed: int = 0, ctx: Optional[MissionContext] = None,
+                trials: int = 0, seed: int = 0, ctx: Optional[MissionContext] = None, allow_mismatch: bool = False,
+                run_name: str = "the run",
                 progress: Optional[Callable[[int, int], None]] = None) -> Execution:
-    """Replay ``run`` on ``mission`` under its disturbance (and ``trials`` random ones); judge it."""
+    """Replay ``run`` on ``mission`` under its disturbance (and ``trials`` others); judge it.
+
+    A run planned on another mission (or on this one before an edit) is refused with
+    :class:`InputError`, unless ``allow_mismatch``; the report's ``provenance`` says which.
+    """
     if not run.satisfiable:
-        raise InputError("the run file holds no run (satisfiable: false): nothing to execute")
+        raise InputError(f"{where(run, 'satisfiable')}: the run file holds no run (satisfiable: false): "
+                         "nothing to execute")
     text = formula_text or run.formula or mission.specification
-    formula = parse(text)
+    if formula_text or not run.formula:
+        formula = parse(text)  # --formula has its caret; the mission's specification was parsed on loading
+    else:
+        try:
+            formula = parse(text)
+        except SpecSyntaxError as exc:
+            raise InputError(f"{where(run, 'formula')}: {exc}") from None
+    if cycles is not None:
+        origin = "--cycles"
+    elif formula_text:
+        origin = "--formula"
+    elif run.formula:
+        origin = where(run, "formula")
+    else:
+        line, column = mission.location("specification")
+        origin = ":".join(str(x) for x in (mission.source, line, column) if x) + ": specification"
+    _refuse_long_replay(mission, run, formula, cycles, origin)
     started = time.perf_counter()
     ctx = ctx or build_context(mission)
+    provenance = check_provenance(mission, ctx.tube, run, allow_mismatch=allow_mismatch, run_name=run_name)
     rp = replay_run(ctx, run, formula, cycles=cycles, disturbance="mission", progress=progress)
     judged = judge_replay(rp, mission, ctx.tube, formula)
     realised, margins, satisfied = judged.realised, judged.margins, judged.satisfied
@@ -710,6 +762,7 @@ def execute_run(mission: Mission, run: Run, *, formula_text: Optional[str] = Non
             "period": float(realised.period)},
         "margins": margins,
         "guarantee": guarantee(mission, ctx.tube, judged.verdicts, judged.robust),
+        "provenance": provenance,
         "tube": ctx.tube.to_dict(),
         "plots": [],  # the figures written (filled in by the caller that writes them)
         "generator": {"tubeplan": __version__},

@@ -2,7 +2,9 @@
 
 The grammar ``grammar/expr.lark`` gives ``+ - * / ^ **``, unary minus, parentheses, numbers, the
 functions of :data:`FUNCTIONS`, the constant ``pi`` and names. ``^`` and ``**`` are right-associative
-and bind tighter than unary minus (``-x^2 == -(x^2)``). Parsing yields a small frozen tree
+and bind tighter than unary minus (``-x^2 == -(x^2)``). An expression is nested at most
+:data:`~tubeplan.limits.MAX_NESTING` levels deep (``a + b + c`` nests one level per ``+``), so
+that compiling it stays within Python's recursion limit. Parsing yields a small frozen tree
 (:class:`Num`, :class:`Name`, :class:`Call`, :class:`BinOp`, :class:`Neg`); :func:`compile_expr`
 maps it onto CasADi symbols. Nothing is ever passed to Python's ``eval``.
 
@@ -27,6 +29,7 @@ import casadi
 import lark
 
 from tubeplan.errors import SpecSyntaxError
+from tubeplan.limits import MAX_NESTING
 from tubeplan.resources import grammar_text
 
 __all__ = [
@@ -152,10 +155,24 @@ def _parser() -> lark.Lark:
                      maybe_placeholders=True)
 
 
-def parse_expr(text: str) -> Expr:
+def _check_depth(tree: lark.Tree, text: str, max_depth: int) -> None:
+    """Refuse a parse tree nested deeper than ``max_depth``, caret at the first node past it (iterative)."""
+    stack = [(tree, 1)]
+    while stack:
+        node, depth = stack.pop()
+        if not isinstance(node, lark.Tree):
+            continue
+        if depth > max_depth:
+            raise SpecSyntaxError(f"the expression is nested more than {max_depth} levels deep", text=text,
+                                  column=getattr(node.meta, "column", 1), what="expression")
+        stack.extend((child, depth + 1) for child in reversed(node.children))
+
+
+def parse_expr(text: str, max_depth: int = MAX_NESTING) -> Expr:
     """Parse ``text`` into a tree; raise :class:`SpecSyntaxError` (``what='expression'``) if malformed.
 
-    Function names and their arity are checked here too, so a tree always denotes a function.
+    Function names and their arity are checked here too, so a tree always denotes a function;
+    a tree nested more than ``max_depth`` levels deep is refused.
     """
     if not isinstance(text, str) or not text.strip():
         raise SpecSyntaxError("empty expression", text=str(text or ""), column=1, what="expression")
@@ -174,6 +191,7 @@ def parse_expr(text: str) -> Expr:
         column = exc.column if isinstance(exc.column, int) and exc.column > 0 else len(text) + 1
         raise SpecSyntaxError(f"unexpected {str(exc.token)!r}", text=text, column=column,
                               what="expression") from None
+    _check_depth(tree, text, max_depth)
     result = _ToTree().transform(tree)
     _check_calls(result, text)
     return result

@@ -24,9 +24,17 @@ step of every pair, and editing a region's geometry does not change the compiled
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import os
+import re
 import shutil
+import signal
+import stat
+import subprocess
+import sys
+import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,6 +53,7 @@ __all__ = [
     "IPOPT_OPTIONS",
     "SOLVERS",
     "BufferedFunction",
+    "deferred_sigint",
 ]
 
 log = logging.getLogger(__name__)
@@ -77,6 +86,9 @@ INACTIVE = 1e4
 #: C compiler flags of the compiled solver: -O1 compiles in half the time of -O2 (about 5 s against
 #: 9 s for the 12-region benchmark problem) and solves as fast.
 JIT_FLAGS = ("-O1",)
+
+#: IPOPT's linear solver MUMPS keeps global state: threads of one process solve with IPOPT one at a time.
+_IPOPT_LOCK = threading.Lock()
 
 FATROP_OPTIONS = {"print_level": 0, "max_iter": 200, "tol": 1e-6, "mu_init": 1e-1}
 
@@ -334,33 +346,68 @@ def _build_nlp(d: OcpData):
 
 def _cache_dir() -> Path:
     base = os.environ.get("TUBEPLAN_CACHE") or os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
-    return Path(base) / "tubeplan" / f"casadi-{ca.__version__}"
+    return Path(os.path.abspath(base)) / "tubeplan" / f"casadi-{ca.__version__}"
 
 
-def _lock(handle) -> None:
+class deferred_sigint:
+    """Context manager: a Ctrl-C (SIGINT) arriving inside is held back until the block ends.
+
+    CasADi checks for interrupts inside its calls; a KeyboardInterrupt raised there leaves the call
+    returning a result with an exception set (``SystemError``). Within the block, in the main
+    thread, SIGINT only records that it came; on leaving, the previous handler is back and gets the
+    signal (by default: ``KeyboardInterrupt`` raised here, outside CasADi). Elsewhere, and where
+    SIGINT is ignored, the block changes nothing.
+    """
+
+    __slots__ = ("_previous", "_pending")
+
+    def __enter__(self):
+        self._previous = None
+        self._pending = False
+        if threading.current_thread() is not threading.main_thread():
+            return self
+        previous = signal.getsignal(signal.SIGINT)
+        if callable(previous):
+            signal.signal(signal.SIGINT, self._hold)
+            self._previous = previous
+        return self
+
+    def _hold(self, signum, frame):
+        self._pending = True
+
+    def __exit__(self, exc_type, exc, tb):
+        previous = self._previous
+        if previous is None:
+            return False
+        signal.signal(signal.SIGINT, previous)
+        if self._pending:
+            previous(signal.SIGINT, None)  # default_int_handler raises KeyboardInterrupt
+        return False
+
+
+def _lock(handle, block: bool = True) -> bool:
+    """Take an exclusive lock on an open file; without ``block``, False when another holds it."""
     try:
         import fcntl
     except ImportError:  # not POSIX: no lock, at worst two processes compile the same problem
-        return
-    fcntl.flock(handle, fcntl.LOCK_EX)
+        return block  # and nothing is removed as abandoned
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | (0 if block else fcntl.LOCK_NB))
+    except BlockingIOError:
+        return False
+    return True
 
 
 def _load_solver(path: Path):
     """A compiled solver saved by :meth:`FhocpSolver._compiled_fatrop`, or None.
 
-    CasADi writes the generated source of a jitted function to the working directory again when it
-    loads one (and removes it when the function is destroyed); loading from inside the solver's
-    folder keeps the user's working directory clean.
+    Loading reads the solver and the library it links to; it writes nothing (the solver was built
+    with fixed file names, so CasADi reserves no temporary source file for it).
     """
     if not path.exists():
         return None
-    cwd = os.getcwd()
     try:
-        os.chdir(path.parent)
-        try:
-            return ca.Function.load(path.name)
-        finally:
-            os.chdir(cwd)
+        return ca.Function.load(str(path))
     except (RuntimeError, OSError):
         log.info("ignoring unreadable compiled solver %s", path)
         return None
@@ -368,6 +415,96 @@ def _load_solver(path: Path):
 
 def _have_compiler() -> bool:
     return shutil.which("gcc") is not None or shutil.which("cc") is not None
+
+
+#: Characters of a path a POSIX shell reads as one plain word. CasADi's compiler plugin runs the C
+#: compiler through the shell with the absolute paths of its files unquoted, so compiled solvers
+#: only ever live in folders whose absolute path consists of these.
+_SHELL_SAFE = re.compile(r"[A-Za-z0-9_./+,=@%:-]+")
+
+#: How the compiled solver is built and stored; part of its cache key.
+_LAYOUT = "link fhocp_jit libfhocp v2"
+
+#: The compile runs in a child process, in the solver's folder (CasADi writes its files to the
+#: working directory; changing the directory of this process would affect every thread). It gets
+#: the problem as a serialised CasADi function and the solver options as JSON on stdin.
+_COMPILE = r"""
+import ctypes, json, os, signal, sys
+request = json.load(sys.stdin)
+try:  # die with the parent (Linux)
+    ctypes.CDLL(None).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+except (AttributeError, OSError):
+    pass
+if os.getppid() != request["parent"]:
+    sys.exit(3)
+import casadi as ca
+solver = ca.nlpsol(request["name"], "fatrop", ca.Function.deserialize(request["nlp"]), request["options"])
+solver.save(request["output"])
+"""
+
+
+def _private_folder(path: Path) -> bool:
+    """Create ``path`` (mode 0700) or check that it is a real folder only this user can write."""
+    try:
+        path.mkdir(mode=0o700, parents=True, exist_ok=True)
+        st = path.lstat()
+    except OSError:
+        return False
+    return (stat.S_ISDIR(st.st_mode) and st.st_uid == os.getuid() and not st.st_mode & 0o022)
+
+
+def _solver_store(cache_dir: Path) -> Optional[Path]:
+    """The folder for compiled solvers: the cache folder, or a shell-safe private one.
+
+    When the cache folder's absolute path holds characters a shell would interpret (a space, ``;``,
+    quotes...), the compiled libraries go to ``<temp>/tubeplan-<uid>/<hash of the cache path>/``
+    instead, checked to be owned and writable by this user only (a library is code that gets run).
+    None when no such folder exists (the solver is then not compiled).
+    """
+    if _SHELL_SAFE.fullmatch(str(cache_dir)):
+        return cache_dir
+    uid = os.getuid() if hasattr(os, "getuid") else None
+    tag = hashlib.sha256(str(cache_dir).encode()).hexdigest()[:16]
+    root = Path(os.path.abspath(tempfile.gettempdir())) / f"tubeplan-{uid}"
+    store = root / tag / cache_dir.name
+    if uid is None or not _SHELL_SAFE.fullmatch(str(store)) or not _private_folder(root):
+        log.warning("warning: the solver cache %s has characters a shell would interpret and no safe "
+                    "folder was found for compiled solvers; the solver is not compiled", cache_dir)
+        return None
+    log.info("compiled solvers go to %s (the path of the cache %s has characters a shell would interpret)",
+             store, cache_dir)
+    return store
+
+
+def _remove_stale(store: Path) -> None:
+    """Remove what runs killed while compiling left in ``store``.
+
+    Temporaries of dead processes (see :mod:`tubeplan.tempfiles`), a problem folder without its
+    solver whose lock nobody holds (a compile that never finished), and the empty ``jit_tmp*.c``
+    files that earlier versions left behind when loading.
+    """
+    from tubeplan.tempfiles import UNNAMED_AGE, remove_stale
+
+    remove_stale(store)
+    now = time.time()
+    for folder in store.glob("fhocp-fatrop-*"):
+        if not folder.is_dir():
+            continue
+        remove_stale(folder)
+        for junk in folder.glob("jit_tmp*.c"):
+            try:
+                if junk.stat().st_size == 0 and now - junk.stat().st_mtime > UNNAMED_AGE:
+                    junk.unlink()
+            except OSError:
+                pass
+        if (folder / "solver.casadi").exists():
+            continue
+        try:
+            with open(store / f"{folder.name}.lock", "a") as lock:
+                if _lock(lock, block=False) and not (folder / "solver.casadi").exists():
+                    shutil.rmtree(folder, ignore_errors=True)
+        except OSError:
+            pass
 
 
 class BufferedFunction:
@@ -388,7 +525,8 @@ class BufferedFunction:
     def __call__(self, **kwargs) -> dict:
         for name, value in kwargs.items():
             self.inputs[self.index_in[name]][:] = value
-        self._eval()
+        with deferred_sigint():
+            self._eval()
         return {name: self.outputs[i] for name, i in self.index_out.items()}
 
     def stats(self) -> dict:
@@ -456,44 +594,66 @@ class FhocpSolver:
     def _compiled_fatrop(self, nlp, opts):
         """fatrop with its problem functions compiled to C, from the disk cache when present.
 
-        The compiled library and the serialised solver (which links to it) live in one folder per
-        problem, ``<cache>/fhocp-fatrop-<hash>/``; a lock file makes concurrent processes compile
-        a problem once, and loading only reads the folder.
+        The compiled library ``libfhocp.so`` and the serialised solver ``solver.casadi`` (which
+        links to the library by its absolute path) live in one folder per problem,
+        ``<store>/fhocp-fatrop-<hash>/`` (see :func:`_solver_store`); a lock file makes concurrent
+        processes compile a problem once, and loading only reads the folder. The compile runs in a
+        child process; no path ever reaches a shell unless it is made of plain characters.
         """
-        fn = ca.Function("fhocp_nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
-        text = fn.serialize() + repr(sorted(opts.items())) + repr(JIT_FLAGS) + ca.__version__
+        fn = ca.Function("fhocp_nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]], ["x", "p"], ["f", "g"])
+        serialized = fn.serialize()
+        text = serialized + repr(sorted(opts.items())) + repr(JIT_FLAGS) + _LAYOUT + ca.__version__
         key = hashlib.sha256(text.encode()).hexdigest()[:24]
-        folder = self.cache_dir / f"fhocp-fatrop-{key}"
+        store = _solver_store(self.cache_dir)
+        if store is None:
+            return None
+        folder = store / f"fhocp-fatrop-{key}"
         saved = folder / "solver.casadi"
         loaded = _load_solver(saved)
         if loaded is not None:
             return loaded
-        jit = dict(opts, jit=True, compiler="shell", jit_serialize="link", jit_cleanup=True,
-                   jit_options={"flags": list(JIT_FLAGS), "cleanup": False, "verbose": False})
-        cwd = os.getcwd()
+        jit = dict(opts, jit=True, compiler="shell", jit_serialize="link", jit_cleanup=False,
+                   jit_temp_suffix=False, jit_name="fhocp_jit",
+                   jit_options={"flags": list(JIT_FLAGS), "cleanup": False, "verbose": False,
+                                "temp_suffix": False, "name": "libfhocp"})
         try:
-            self.cache_dir.mkdir(parents=True, exist_ok=True)
-            with open(self.cache_dir / f"fhocp-fatrop-{key}.lock", "w") as lock:
+            store.mkdir(parents=True, exist_ok=True)
+            _remove_stale(store)
+            with open(store / f"fhocp-fatrop-{key}.lock", "a") as lock:
                 _lock(lock)
                 loaded = _load_solver(saved)  # compiled by another process meanwhile
                 if loaded is not None:
                     return loaded
                 shutil.rmtree(folder, ignore_errors=True)
                 folder.mkdir()
-                os.chdir(folder)  # the JIT writes its sources and library to the working directory
                 try:
-                    solver = ca.nlpsol("fhocp_fatrop", "fatrop", nlp, jit)
-                    solver.save("solver.tmp")
-                    del solver
-                    os.replace("solver.tmp", "solver.casadi")
-                    for junk in list(Path(".").glob("*.c")) + list(Path(".").glob("*.o")):
-                        junk.unlink()
-                finally:
-                    os.chdir(cwd)
+                    self._compile_in_child(serialized, jit, folder, saved)
+                except BaseException:
+                    shutil.rmtree(folder, ignore_errors=True)
+                    raise
         except (RuntimeError, OSError) as exc:
-            log.info("compiling the FHOCP failed (%s); using the uncompiled solver", exc)
+            log.warning("warning: compiling the FHOCP failed (%s); using the uncompiled solver", exc)
             return None
         return _load_solver(saved)
+
+    @staticmethod
+    def _compile_in_child(serialized: str, options: dict, folder: Path, saved: Path) -> None:
+        from tubeplan.tempfiles import temporary_path
+
+        output = temporary_path(saved)
+        request = {"parent": os.getpid(), "name": "fhocp_fatrop", "nlp": serialized, "options": options,
+                   "output": output.name}
+        # the child imports the CasADi this process uses, wherever it was found
+        here = os.path.dirname(os.path.dirname(os.path.abspath(ca.__file__)))
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH")) if p))
+        child = subprocess.run([sys.executable, "-c", _COMPILE], input=json.dumps(request), cwd=folder, env=env,
+                               capture_output=True, text=True)
+        if child.returncode != 0 or not output.exists():
+            lines = (child.stderr or "").strip().splitlines() or [f"exit status {child.returncode}"]
+            raise RuntimeError(lines[-1])
+        for junk in ("fhocp_jit.c", "libfhocp.o"):
+            (folder / junk).unlink(missing_ok=True)
+        os.replace(output, saved)
 
     # -- solving -----------------------------------------------------------------------------
     def params(self, x0, target, u_ref, P, obstacles) -> np.ndarray:
@@ -559,7 +719,9 @@ class FhocpSolver:
         else:
             if lam is not None:
                 args["lam_g0"], args["lam_x0"] = lam
-            out = {k: np.array(v).ravel() for k, v in solver(**args).items()}
+            with _IPOPT_LOCK, deferred_sigint():
+                raw = solver(**args)
+            out = {k: np.array(v).ravel() for k, v in raw.items()}
             stats = solver.stats()
         ms = (time.perf_counter() - t0) * 1e3
         w = np.array(out["x"], float).ravel()

@@ -5,20 +5,25 @@ held as :class:`fractions.Fraction`; they are written back as the same shortest 
 """
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import math
 import os
 import re
+import stat
 import sys
-import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
 from typing import Any, Optional
 
-from tubeplan.errors import FormatError
+from tubeplan.errors import FormatError, OutputError
+from tubeplan.limits import MAX_NESTING
 from tubeplan.mitl import format_number
+from tubeplan.streams import STDOUT, write_stdout
+from tubeplan.tempfiles import temporary_path
 
 __all__ = [
     "WTS_FORMAT",
@@ -29,6 +34,7 @@ __all__ = [
     "RunStep",
     "Run",
     "read_json",
+    "where",
     "load_wts",
     "load_run",
     "wts_from_dict",
@@ -39,6 +45,7 @@ __all__ = [
     "finite_or_none",
     "dumps",
     "write_text_atomic",
+    "open_output",
     "ensure_writable",
     "sha256_text",
 ]
@@ -75,6 +82,9 @@ class WTS:
     tube: Optional[dict] = field(default=None, compare=False, hash=False)
     generator: Optional[dict] = field(default=None, compare=False, hash=False)
     sha256: Optional[str] = field(default=None, compare=False, hash=False)
+    #: the file name and JSON text the WTS was read from, to locate later findings (see :func:`where`)
+    source: Optional[str] = field(default=None, compare=False, hash=False, repr=False)
+    text: Optional[str] = field(default=None, compare=False, hash=False, repr=False)
 
     def state(self, sid: str) -> State:
         for s in self.states:
@@ -111,6 +121,9 @@ class Run:
     formula: Optional[str] = None
     reason: Optional[str] = None
     extra: dict = field(default_factory=dict, compare=False, hash=False)
+    #: the file name and JSON text the run was read from, to locate later findings (see :func:`where`)
+    source: Optional[str] = field(default=None, compare=False, hash=False, repr=False)
+    text: Optional[str] = field(default=None, compare=False, hash=False, repr=False)
 
     def position(self, i: int) -> tuple:
         """The ``i``-th position of the infinite run as ``(state, time, labels)``."""
@@ -156,15 +169,55 @@ def _display_name(path) -> str:
     return "<stdin>" if str(path) == "-" else str(path)
 
 
-def read_json(path, what: str) -> tuple:
-    """Read JSON from ``path`` (``-`` is stdin) with exact numbers; return ``(data, text)``."""
-    name = _display_name(path)
+# a JSON string (to its end, or to the end of the text when it is not closed) or a bracket
+_NESTING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"?|[][{}]', re.DOTALL)
+
+
+def _too_deep(text: str, limit: int) -> Optional[int]:
+    """The offset of the first bracket nested more than ``limit`` deep, or None (a linear scan)."""
+    depth = 0
+    for m in _NESTING.finditer(text):
+        c = text[m.start()]
+        if c in "[{":
+            depth += 1
+            if depth > limit:
+                return m.start()
+        elif c in "]}":
+            depth -= 1
+    return None
+
+
+def _read_text(path, name: str, what: str) -> str:
+    """The UTF-8 text of ``path`` (``-``: stdin); a byte that is not UTF-8 is located."""
     try:
-        text = sys.stdin.read() if str(path) == "-" else Path(path).read_text(encoding="utf-8")
+        if str(path) != "-":
+            data = Path(path).read_bytes()
+        elif hasattr(sys.stdin, "buffer"):
+            data = sys.stdin.buffer.read()
+        else:
+            return sys.stdin.read()
     except OSError as exc:
         raise FormatError(f"{name}: cannot read {what}: {exc.strerror or exc}") from None
+    try:
+        return data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise FormatError(f"{name}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+        line = data.count(b"\n", 0, exc.start) + 1
+        column = len(data[data.rfind(b"\n", 0, exc.start) + 1:exc.start].decode("utf-8", "replace")) + 1
+        raise FormatError(f"{name}:{line}:{column}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+
+
+def read_json(path, what: str) -> tuple:
+    """Read JSON from ``path`` (``-`` is stdin) with exact numbers; return ``(data, text)``.
+
+    A document nested more than :data:`~tubeplan.limits.MAX_NESTING` levels deep is refused
+    before it is parsed (Python's JSON reader recurses once per level).
+    """
+    name = _display_name(path)
+    text = _read_text(path, name, what)
+    deep = _too_deep(text, MAX_NESTING)
+    if deep is not None:
+        line, column = _line_column(text, deep)
+        raise FormatError(f"{name}:{line}:{column}: nested more than {MAX_NESTING} levels deep")
     try:
         data = json.loads(text, parse_float=_exact_number, parse_int=_exact_number, parse_constant=_refuse_constant)
     except json.JSONDecodeError as exc:
@@ -243,6 +296,18 @@ def _value_offsets(text: str, stop=None) -> dict:
     return out
 
 
+def where(doc, path: str) -> str:
+    """``FILE:LINE:COL: path`` of the value at key ``path`` of the file a WTS or run was read from.
+
+    ``FILE:LINE:COL`` of the nearest enclosing value when ``path`` is missing from the file, and
+    ``path`` alone when ``doc`` was not read from a file.
+    """
+    if getattr(doc, "source", None) is None:
+        return path
+    at = _Checker(doc.source, doc.text)._where(path)
+    return f"{at}: {path}" if path else at
+
+
 class _Checker:
     """Type checks that raise ``FILE:LINE:COL: key.path: message`` (the position when ``text`` is known)."""
 
@@ -283,6 +348,14 @@ class _Checker:
             self.fail(path, f"must be a number, got {_kind(value)}")
         return value
 
+    def real(self, value, path) -> float:
+        """A number as a float; one beyond the largest float is refused."""
+        value = self.number(value, path)
+        try:
+            return float(value)
+        except OverflowError:
+            self.fail(path, "is out of range (beyond the largest number, about 1.8e308)")
+
     def labels(self, value, path):
         items = self.lst(value, path)
         return frozenset(self.string(x, f"{path}[{i}]") for i, x in enumerate(items))
@@ -306,7 +379,8 @@ def _kind(value) -> str:
 def _plain(value):
     """Exact numbers back to ints/floats (for optional, informational parts of a file)."""
     if isinstance(value, Fraction):
-        return int(value) if value.denominator == 1 else float(value)
+        # beyond 2^53 every float is a whole number; and an int holds what no float can (1e400)
+        return int(value) if value.denominator == 1 or abs(value) >= 2**53 else float(value)
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items()}
     if isinstance(value, list):
@@ -336,10 +410,10 @@ def wts_from_dict(data: Any, name: str = "<wts>", sha256: Optional[str] = None,
         labels = c.labels(c.require(s, "labels", p), f"{p}.labels")
         center = s.get("center")
         if center is not None:
-            center = tuple(float(c.number(x, f"{p}.center[{j}]")) for j, x in enumerate(c.lst(center, f"{p}.center")))
+            center = tuple(c.real(x, f"{p}.center[{j}]") for j, x in enumerate(c.lst(center, f"{p}.center")))
         radius = s.get("radius")
         if radius is not None:
-            radius = float(c.number(radius, f"{p}.radius"))
+            radius = c.real(radius, f"{p}.radius")
         states.append(State(sid, labels, center, radius))
     if not states:
         c.fail("states", "must list at least one state")
@@ -376,6 +450,8 @@ def wts_from_dict(data: Any, name: str = "<wts>", sha256: Optional[str] = None,
         tube=_plain(data.get("tube")) if isinstance(data.get("tube"), dict) else None,
         generator=_plain(data.get("generator")) if isinstance(data.get("generator"), dict) else None,
         sha256=sha256,
+        source=name if text is not None else None,
+        text=text,
     )
 
 
@@ -401,11 +477,13 @@ def run_from_dict(data: Any, name: str = "<run>", text: Optional[str] = None) ->
     formula = data.get("formula")
     if formula is not None:
         c.string(formula, "formula")
+    source = name if text is not None else None
     known = {"format", "formula", "satisfiable", "prefix", "cycle", "period", "reason"}
     extra = {k: _plain(v) for k, v in data.items() if k not in known}
     if not sat:
         reason = data.get("reason")
-        return Run(False, formula=formula, reason=str(reason) if reason is not None else None, extra=extra)
+        return Run(False, formula=formula, reason=str(reason) if reason is not None else None, extra=extra,
+                   source=source, text=text)
 
     def steps(key):
         out = []
@@ -432,7 +510,7 @@ def run_from_dict(data: Any, name: str = "<run>", text: Optional[str] = None) ->
     closing = period - (cycle[-1].time - cycle[0].time)
     if closing <= 0:
         c.fail("period", f"must exceed the cycle's span {decimal_number(cycle[-1].time - cycle[0].time)}")
-    return Run(True, prefix, cycle, period, formula, None, extra)
+    return Run(True, prefix, cycle, period, formula, None, extra, source, text)
 
 
 def load_run(path) -> Run:
@@ -534,57 +612,151 @@ def sha256_text(text: str) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
+def _into_proc(path) -> bool:
+    """Whether ``path`` leads, link by link, into ``/proc``: ``/dev/stdout`` is ``/proc/self/fd/1``,
+    an open descriptor to write through (its link text names whatever the descriptor is open on)."""
+    p = os.path.abspath(path)
+    for _ in range(40):  # the kernel's own limit on links followed
+        head, tail = os.path.split(p)
+        p = os.path.join(os.path.realpath(head), tail)
+        if p == "/proc" or p.startswith("/proc/"):
+            return True
+        if not os.path.islink(p):
+            return False
+        p = os.path.join(os.path.dirname(p), os.readlink(p))
+    return False
+
+
+def _target(path: Path) -> tuple:
+    """``(file, its stat or None, atomic)``: what writing ``path`` writes, and whether by rename.
+
+    Only a regular file, new or old, is replaced by rename, once the links to it are followed (the
+    links stay). A device, a FIFO or a descriptor under ``/proc`` is written in place: a rename
+    would put a regular file where it was.
+    """
+    try:
+        st = os.stat(path)
+    except OSError:
+        st = None
+    if (st is not None and not stat.S_ISREG(st.st_mode)) or _into_proc(path):
+        return path, st, False
+    if os.path.islink(path):
+        return Path(os.path.realpath(path)), st, True
+    return path, st, True
+
+
+def _cannot_write(path, exc: OSError) -> OutputError:
+    return OutputError(f"{path}: cannot write: {exc.strerror or exc}")
+
+
 def ensure_writable(path) -> None:
-    """Fail early, with one clear message, when ``path`` could not be written (``-`` always can).
+    """Fail early, with one clear message, when ``path`` could not be written (``-``: when stdout is closed).
 
     Commands call it before long work, so that a mistyped ``-o`` does not waste a whole simulation.
     The folder is created if it is missing, as :func:`write_text_atomic` would.
     """
     if str(path) == "-":
+        if sys.stdout is None:
+            raise OutputError(f"{STDOUT}: cannot write: it is closed")
         return
     path = Path(path)
     if path.is_dir():
-        raise FormatError(f"{path}: is a folder, not a file to write")
-    existing = path.parent
+        raise OutputError(f"{path}: is a folder, not a file to write")
+    target, st, atomic = _target(path)
+    if not atomic:
+        if st is not None and not os.access(target, os.W_OK):
+            raise OutputError(f"{path}: not writable")
+        return
+    existing = target.parent
     while not existing.exists() and existing != existing.parent:
         existing = existing.parent
     if not existing.is_dir():
-        raise FormatError(f"{path}: {existing} is a file, not a folder")
+        raise OutputError(f"{path}: {existing} is a file, not a folder")
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        target.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise FormatError(f"{path}: cannot create its folder: {exc.strerror or exc}") from None
-    if not os.access(path.parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
-        raise FormatError(f"{path}: not writable")
+        raise OutputError(f"{path}: cannot create its folder: {exc.strerror or exc}") from None
+    if not os.access(target.parent, os.W_OK) or (st is not None and not os.access(target, os.W_OK)):
+        raise OutputError(f"{path}: not writable")
 
 
-def write_text_atomic(path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (temporary file in the same folder, then rename).
+def _temporary(folder: Path, name: str) -> tuple:
+    """A new temporary file for ``NAME`` in ``folder``, open for writing: ``(descriptor, path)``.
 
-    ``-`` writes to stdout. A failure or interruption never leaves a truncated file behind; a
-    path that cannot be written is a :class:`FormatError` (exit status 2), not a traceback.
+    Created with mode 0666, which the umask (and a default ACL of the folder) narrows, as for any
+    new file; the name is unique, so that concurrent writers of one file never share it.
     """
-    if str(path) == "-":
-        sys.stdout.write(text)
-        sys.stdout.flush()
-        return
-    ensure_writable(path)
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
+    for _ in range(100):  # a name taken: left by a killed process whose pid is in use again
+        tmp = temporary_path(folder / name)
+        try:
+            return os.open(tmp, flags, 0o666), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(errno.EEXIST, "no unused temporary name", str(folder))
+
+
+@contextmanager
+def open_output(path, binary: bool = False):
+    """A file object to write ``path`` with, closed and put in place when the block ends.
+
+    A regular file (new, or the one a symlink leads to; the link stays) is written as a temporary
+    file in its folder, then renamed over it: a failure or an interruption leaves the old file or
+    none, never a truncated one. A new file gets mode ``0666 & ~umask``, a replaced one keeps its
+    mode (and, where allowed, its owner). A device, a FIFO or ``/dev/stdout`` is written in place.
+    A failed write is an :class:`OutputError` naming ``path`` (exit status 2).
+    """
     path = Path(path)
+    mode, encoding = ("wb", None) if binary else ("w", "utf-8")
+    target, st, atomic = _target(path)
+    if not atomic:
+        try:
+            with open(target, mode, encoding=encoding) as fh:
+                yield fh
+        except OutputError:
+            raise
+        except OSError as exc:
+            raise _cannot_write(path, exc) from None
+        return
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        fd, tmp = _temporary(target.parent, target.name)
     except OSError as exc:
-        raise FormatError(f"{path}: cannot write: {exc.strerror or exc}") from None
+        raise _cannot_write(path, exc) from None
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
+        if st is not None:  # the file replaced keeps its owner and mode
+            if (st.st_uid, st.st_gid) != (os.geteuid(), os.getegid()):
+                try:
+                    os.fchown(fd, st.st_uid, st.st_gid)
+                except OSError:
+                    pass  # only root may give a file away; the mode is still kept
+            os.fchmod(fd, stat.S_IMODE(st.st_mode))
+        with os.fdopen(fd, mode, encoding=encoding) as fh:
+            fd = None
+            yield fh
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        os.replace(tmp, target)
     except BaseException as exc:
+        if fd is not None:
+            os.close(fd)
         try:
             os.unlink(tmp)
         except OSError:
             pass
-        if isinstance(exc, OSError):
-            raise FormatError(f"{path}: cannot write: {exc.strerror or exc}") from None
+        if isinstance(exc, OSError) and not isinstance(exc, OutputError):
+            raise _cannot_write(path, exc) from None
         raise
+
+
+def write_text_atomic(path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (see :func:`open_output`); ``-`` writes to stdout.
+
+    A failure or interruption never leaves a truncated file behind; a path that cannot be
+    written is an :class:`OutputError` (exit status 2), not a traceback.
+    """
+    if str(path) == "-":
+        write_stdout(text)
+        return
+    ensure_writable(path)
+    with open_output(path) as fh:
+        fh.write(text)

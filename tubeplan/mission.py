@@ -35,6 +35,11 @@ Defaults of the optional keys
 Propositions of the specification that no region carries are legal; they are collected as
 :class:`MissionWarning` in ``Mission.warnings``.
 
+Limits (:mod:`tubeplan.limits`): the document is nested at most ``MAX_NESTING`` levels deep (also
+once its aliases are expanded), its aliases reach at most ``MAX_YAML_ALIAS_NODES`` nodes in all
+(a "billion laughs" file is refused before it is expanded), an alias may not refer to a node that
+contains it, and the FHOCP horizon is at most ``MAX_HORIZON_STEPS`` sampling times.
+
 The dataclasses hold only strings, numbers and tuples so that a mission pickles to worker
 processes; CasADi functions of the dynamics are built on demand and cached per process.
 """
@@ -57,6 +62,7 @@ import yaml
 from tubeplan import mitl
 from tubeplan.errors import MissionError, SpecSyntaxError
 from tubeplan.expr import RESERVED, compile_expr, parse_expr, undeclared
+from tubeplan.limits import MAX_HORIZON_STEPS, MAX_NESTING, MAX_YAML_ALIAS_NODES
 
 __all__ = [
     "Box",
@@ -75,6 +81,8 @@ __all__ = [
 ]
 
 DEFAULT_MAX_TRANSITION_TIME = 30.0
+#: The FHOCP solvers a mission may name (``auto``: fatrop, IPOPT when it fails).
+SOLVERS = ("auto", "ipopt", "fatrop")
 
 Vector = tuple  # tuple[float, ...]
 
@@ -298,6 +306,11 @@ class Mission:
             path = _parent(path)
         return (None, None)  # a top-level key the file leaves out: nothing to point at
 
+    def skipped(self, region) -> bool:
+        """Whether ``region`` (a Region or an id) is never a target: it carries a label of ``skip_labels``."""
+        labels = (self.region(region) if isinstance(region, str) else region).labels
+        return bool(labels & set(self.abstraction.skip_labels))
+
     def formula(self):
         """The parsed specification (:mod:`tubeplan.mitl` AST)."""
         return mitl.parse(self.specification)
@@ -346,6 +359,68 @@ def _show(value) -> str:
 _MAX_INT_DIGITS = 1000
 
 
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader, refusing documents too deep or too large through aliases as it composes them.
+
+    PyYAML composes recursively (one Python frame per level) and leaves aliases for its users to
+    expand; both limits are checked before the composer descends or an alias is taken.
+    """
+
+    def __init__(self, text: str, file: Optional[str]):
+        self._file, self._text = file, text
+        self._depth = 0
+        self._expanded = 0  # nodes reached through aliases so far
+        self._sizes: dict = {}  # id(node) -> its number of nodes, aliases expanded
+        self._done: set = set()  # ids of collection nodes composed to their end
+        super().__init__(text)
+
+    def _refuse(self, message: str, mark) -> None:
+        line, column = mark.line + 1, mark.column + 1
+        raise MissionError(message, file=self._file, line=line, column=column,
+                           context=_caret_line(self._text, line, column))
+
+    def _size(self, node) -> int:
+        size = self._sizes.get(id(node))
+        if size is None:
+            if isinstance(node, yaml.MappingNode):
+                children = [n for pair in node.value for n in pair]
+            elif isinstance(node, yaml.SequenceNode):
+                children = node.value
+            else:
+                children = []
+            size = self._sizes[id(node)] = 1 + sum(self._size(child) for child in children)
+        return size
+
+    def compose_node(self, parent, index):
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent) and event.anchor in self.anchors:
+            node = self.anchors[event.anchor]
+            if isinstance(node, yaml.CollectionNode) and id(node) not in self._done:
+                self._refuse(f"recursive alias *{event.anchor}: the node anchored &{event.anchor} contains itself",
+                             event.start_mark)
+            self._expanded += self._size(node)
+            if self._expanded > MAX_YAML_ALIAS_NODES:
+                self._refuse(f"aliases expand the document beyond {MAX_YAML_ALIAS_NODES} nodes (an alias of an "
+                             "alias of ... grows exponentially); write the values out", event.start_mark)
+            return super().compose_node(parent, index)
+        if not isinstance(event, (yaml.SequenceStartEvent, yaml.MappingStartEvent)):
+            return super().compose_node(parent, index)
+        if self._depth >= MAX_NESTING:
+            self._refuse(f"nested more than {MAX_NESTING} levels deep", event.start_mark)
+        self._depth += 1
+        try:
+            node = super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+        self._done.add(id(node))
+        return node
+
+
+def _line_column(text: str, offset: int) -> tuple:
+    """1-based line and column of the character at ``offset``."""
+    return text.count("\n", 0, offset) + 1, offset - text.rfind("\n", 0, offset)
+
+
 class _Reader:
     """The document's values and the position of every node; raises located MissionErrors."""
 
@@ -354,14 +429,21 @@ class _Reader:
         self.marks: dict[str, tuple[int, int]] = {}
         self.key_marks: dict[str, tuple[int, int]] = {}
         self.scalars: dict[str, yaml.ScalarNode] = {}
-        loader = yaml.SafeLoader(text)
+        loader = None
         try:
+            loader = _Loader(text, file)  # reading the text already refuses control characters
             node = loader.get_single_node()
             if node is None:
                 raise MissionError("the file is empty; a mission is a YAML mapping starting with 'tubeplan: 1'",
                                    file=file, line=1, column=1)
-            self._walk(node, "")
+            self._walk(node, "", 1)
             self.data = loader.construct_document(node)
+        except yaml.reader.ReaderError as exc:
+            line, column = _line_column(text, exc.position)
+            char = chr(exc.character) if isinstance(exc.character, int) else exc.character
+            raise MissionError(f"invalid YAML: the character {char!r} is not allowed (YAML text holds no "
+                               "control characters other than tab and line breaks)", file=file, line=line,
+                               column=column, context=_caret_line(text, line, column)) from None
         except yaml.MarkedYAMLError as exc:
             mark = exc.problem_mark or exc.context_mark
             problem = exc.problem or exc.context or "malformed YAML"
@@ -369,11 +451,16 @@ class _Reader:
             raise MissionError(f"invalid YAML: {problem}", file=file, line=line, column=column,
                                context=_caret_line(text, line, column)) from None
         except yaml.YAMLError as exc:
-            raise MissionError(f"invalid YAML: {exc}", file=file) from None
+            raise MissionError(f"invalid YAML: {exc}", file=file, line=1, column=1) from None
         finally:
-            loader.dispose()
+            if loader is not None:
+                loader.dispose()
 
-    def _walk(self, node, path: str) -> None:
+    def _walk(self, node, path: str, depth: int) -> None:
+        if depth > MAX_NESTING:  # deeper through aliases than the text itself
+            raise MissionError(f"nested more than {MAX_NESTING} levels deep once its aliases are expanded",
+                               file=self.file, path=path, line=node.start_mark.line + 1,
+                               column=node.start_mark.column + 1)
         self.marks[path] = (node.start_mark.line + 1, node.start_mark.column + 1)
         if isinstance(node, yaml.MappingNode):
             seen = set()
@@ -385,10 +472,10 @@ class _Reader:
                                        line=key_node.start_mark.line + 1, column=key_node.start_mark.column + 1)
                 seen.add(key)
                 self.key_marks[child] = (key_node.start_mark.line + 1, key_node.start_mark.column + 1)
-                self._walk(value_node, child)
+                self._walk(value_node, child, depth + 1)
         elif isinstance(node, yaml.SequenceNode):
             for i, item in enumerate(node.value):
-                self._walk(item, _join(path, i))
+                self._walk(item, _join(path, i), depth + 1)
         else:
             if node.tag == "tag:yaml.org,2002:int" and len(node.value) > _MAX_INT_DIGITS:
                 # YAML would build the integer, and Python refuses more than 4300 digits
@@ -475,7 +562,11 @@ class _Validator:
             value = float(value)  # YAML 1.1 reads 1e-3 (no dot) as a string; mean what the user wrote
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.r.error(path, f"must be a number, got {_kind(value)} {_show(value)}")
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an integer beyond the largest float, about 1.8e308
+            raise self.r.error(path, f"an integer of {len(str(abs(value)))} digits is out of range "
+                               "(beyond the largest number, about 1.8e308)") from None
         if not math.isfinite(value):
             raise self.r.error(path, f"must be a finite number, got {_show(value)}")
         if positive and value <= 0:
@@ -602,17 +693,23 @@ _TOP_OPTIONAL = ("name", "description", "bounds", "tube", "abstraction", "initia
 def load_mission(path) -> Mission:
     """Read and validate the mission file at ``path`` (``-`` reads stdin)."""
     if str(path) == "-":
-        text, file, stem = sys.stdin.read(), "<stdin>", "stdin"
+        file, stem = "<stdin>", "stdin"
+        data = sys.stdin.buffer.read() if hasattr(sys.stdin, "buffer") else sys.stdin.read()
     else:
         file, stem = str(path), Path(path).stem
         try:
-            text = Path(path).read_text(encoding="utf-8")
+            data = Path(path).read_bytes()
         except FileNotFoundError:
             raise MissionError("no such file", file=file) from None
-        except UnicodeDecodeError as exc:
-            raise MissionError(f"not UTF-8 text ({exc.reason} at byte {exc.start})", file=file) from None
         except OSError as exc:
             raise MissionError(f"cannot read: {exc.strerror}", file=file) from None
+    try:
+        text = data if isinstance(data, str) else data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        column = len(data[data.rfind(b"\n", 0, exc.start) + 1:exc.start].decode("utf-8", "replace")) + 1
+        raise MissionError(f"not UTF-8 text ({exc.reason} at byte {exc.start})", file=file, line=line,
+                           column=column) from None
     return load_mission_text(text, stem, file=file)
 
 
@@ -783,6 +880,9 @@ def _nmpc(v: _Validator, value, n: int, regions, robot_radius: float) -> NmpcSet
     if steps < 1 - 1e-9 or abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
         raise v.r.error("nmpc.horizon", f"must be a whole number (at least 1) of sampling times "
                         f"{_show(h)}, got {_show(horizon)} = {steps:.6g} sampling times")
+    if round(steps) > MAX_HORIZON_STEPS:
+        raise v.r.error("nmpc.horizon", f"the horizon {_show(horizon)} s is {round(steps)} sampling times of "
+                        f"{_show(h)} s; at most {MAX_HORIZON_STEPS} (the FHOCP has variables for every step)")
     Q = v.matrix(value["Q"], "nmpc.Q", 2 * n) if "Q" in value else _eye(2 * n)
     R = v.matrix(value["R"], "nmpc.R", n) if "R" in value else _eye(n)
     P = v.matrix(value["P"], "nmpc.P", 2 * n, allow_auto=True) if "P" in value else _eye(2 * n)
@@ -794,7 +894,7 @@ def _nmpc(v: _Validator, value, n: int, regions, robot_radius: float) -> NmpcSet
     tmax = (v.number(value["max_transition_time"], "nmpc.max_transition_time", positive=True)
             if "max_transition_time" in value else DEFAULT_MAX_TRANSITION_TIME)
     terminal = v.choice(value.get("terminal", "soft"), "nmpc.terminal", ("soft", "hard"))
-    solver = v.string(value.get("solver", "auto"), "nmpc.solver")
+    solver = v.choice(value.get("solver", "auto"), "nmpc.solver", SOLVERS)
     return NmpcSettings(h, horizon, Q, R, P, eps, reset, tmax, terminal, solver)
 
 
@@ -844,9 +944,11 @@ def _check_formula(v: _Validator, specification: str, regions) -> list:
     warnings = []
     line, column = v.r.text_start("specification")
     for prop in sorted(mitl.propositions(formula) - carried):
+        close = difflib.get_close_matches(prop, sorted(carried), n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
         warnings.append(MissionWarning(
             "unused-proposition",
             f"proposition {prop!r} of the formula is carried by no region, so it is false everywhere "
-            f"(labels in use: {', '.join(sorted(carried)) or 'none'})",
+            f"(labels in use: {', '.join(sorted(carried)) or 'none'}){hint}",
             file=v.r.file, path="specification", line=line, column=column))
     return warnings

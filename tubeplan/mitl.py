@@ -15,6 +15,11 @@ Syntax decisions where SPEC section 6 leaves room (the grammar file says the sam
   or implies next eventually always until inf`` are never propositions.
 - Bounds are decimals (``2``, ``0.25``); ``[a,inf]`` means ``[a,inf)``. ``a > b`` is a syntax
   error; an empty interval such as ``[2,2)`` is legal (``F`` over it is false, ``G`` true).
+- A formula has at most :data:`~tubeplan.limits.MAX_FORMULA_SIZE` operators and propositions
+  (``max_size`` of :func:`parse`) and is nested at most :data:`~tubeplan.limits.MAX_NESTING`
+  levels deep (a chain ``a & b & c`` nests one level per operator); beyond either the caret
+  points at the first subformula past the limit. Every algorithm on the AST recurses once per
+  level, so the depth limit is what keeps them within Python's recursion limit.
 - The printer writes ASCII with the fewest parentheses, leaves out ``[0,inf)`` and writes
   bounds as exact decimals; a bound such as 1/3, which no decimal expresses, cannot be printed.
 """
@@ -26,10 +31,11 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import Optional
 
-from lark import Lark, Transformer, v_args
+from lark import Lark, Transformer, Tree, v_args
 from lark.exceptions import LarkError, UnexpectedCharacters, UnexpectedInput, UnexpectedToken, VisitError
 
 from tubeplan.errors import SpecSyntaxError
+from tubeplan.limits import MAX_FORMULA_SIZE, MAX_NESTING
 
 __all__ = [
     "Interval",
@@ -397,11 +403,43 @@ def _syntax_error(text: str, exc) -> SpecSyntaxError:
     return SpecSyntaxError(message, text=_line_of(text, line), column=column)
 
 
-def parse(text: str) -> Formula:
+# the rules of grammar/mitl.lark that build a formula node (the others build intervals)
+_FORMULA_RULES = frozenset(["prop", "true", "false", "not_op", "and_op", "or_op", "implies_op", "iff_op",
+                            "next_op", "eventually_op", "always_op", "until_op"])
+
+
+def _check_shape(text: str, tree, max_size: int, max_depth: int) -> None:
+    """Refuse a parse tree of more than ``max_size`` formula nodes or nested deeper than ``max_depth``.
+
+    The walk is iterative and in reading order, so the caret points at the first subformula past
+    the limit; the recursive algorithms on the AST only ever see formulas within both limits.
+    """
+    size = 0
+    stack = [(tree, 1)]
+    while stack:
+        node, depth = stack.pop()
+        if not isinstance(node, Tree) or node.data not in _FORMULA_RULES:
+            continue
+        size += 1
+        message = None
+        if depth > max_depth:
+            message = f"the formula is nested more than {max_depth} levels deep"
+        elif size > max_size:
+            message = (f"the formula has more than {max_size} operators and propositions "
+                       f"(raise the limit with --max-formula-size)")
+        if message:
+            line, column = getattr(node.meta, "line", 1), getattr(node.meta, "column", 1)
+            raise SpecSyntaxError(message, text=_line_of(text, line), column=column)
+        stack.extend((child, depth + 1) for child in reversed(node.children))
+
+
+def parse(text: str, *, max_size: int = MAX_FORMULA_SIZE, max_depth: int = MAX_NESTING) -> Formula:
     """Parse MITL ``text`` (SPEC section 6) into the frozen AST.
 
     Raises :class:`~tubeplan.errors.SpecSyntaxError` (with the column and a caret) on any
-    syntax error, including an interval whose lower bound exceeds its upper bound.
+    syntax error, including an interval whose lower bound exceeds its upper bound, and on a
+    formula of more than ``max_size`` operators and propositions or nested more than
+    ``max_depth`` levels deep.
 
     Examples
     --------
@@ -416,6 +454,7 @@ def parse(text: str) -> Formula:
         tree = _parser().parse(text)
     except UnexpectedInput as exc:
         raise _syntax_error(text, exc) from None
+    _check_shape(text, tree, max_size, max_depth)
     try:
         return _ToAst(text).transform(tree)
     except VisitError as exc:

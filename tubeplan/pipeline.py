@@ -2,24 +2,42 @@
 
 ``run_mission`` chains check, abstract (with a cache under the output folder, so a second run
 after a small edit recomputes only the pairs the edit affects), synth and execute, and writes
-``wts.json``, ``run.json``, ``report.json`` and the figures under ``plots/``.
+``check.json``, ``wts.json``, ``run.json``, ``report.json`` and the figures under ``plots/``.
+
+A run is built in a staging folder inside the output folder and swapped in when it ends, however
+it ends (a stage that fails, an error, Ctrl-C): every output it wrote replaces the previous run's,
+and every output of the previous run that it did not write is removed, so the folder never mixes
+two runs (a ``report.json`` saying SATISFIED next to the ``check.json`` of a run that stopped at
+check). Each output is written whole (atomically) or not at all. The pair cache stays.
 """
 from __future__ import annotations
 
+import errno
+import fcntl
 import logging
+import os
+import shutil
+import stat
+import tempfile
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
-from tubeplan.errors import InputError
+from tubeplan.errors import InputError, OutputError, printable
 from tubeplan.formats import dumps, ensure_writable, load_run, load_wts, run_to_dict, write_text_atomic
 
-__all__ = ["execute_file", "run_mission", "PipelineResult", "PLOT_FORMATS"]
+__all__ = ["execute_file", "run_mission", "PipelineResult", "PLOT_FORMATS", "LOCK_NAME"]
 
 log = logging.getLogger(__name__)
 
 PLOT_FORMATS = ("png", "svg", "pdf")
+#: What ``tubeplan run`` writes into its output folder (besides the pair cache ``cache/``).
+RUN_OUTPUTS = ("check.json", "wts.json", "run.json", "report.json", "plots")
+STAGING_PREFIX = ".tubeplan-staging."
+#: The file in the output folder of ``tubeplan run`` that the running run holds locked.
+LOCK_NAME = ".tubeplan.lock"
 
 
 def _plot_format(fmt: str) -> str:
@@ -29,9 +47,29 @@ def _plot_format(fmt: str) -> str:
     return fmt
 
 
+def _figures(ex, folder, fmt: str, warn: Callable[[str], None]) -> None:
+    """Draw the figures into ``folder``: their paths in ``report["plots"]``, and what failed in
+    ``report["plot_warnings"]`` (and through ``warn``), since no figure is worth the report."""
+    from tubeplan.plots import save_figures
+
+    failures = []
+
+    def failed(message: str) -> None:
+        failures.append(message)
+        warn(message)
+
+    ex.report["plots"] = [str(p) for p in save_figures(ex, folder, fmt, on_error=failed)]
+    if failures:
+        ex.report["plot_warnings"] = failures
+
+
 def execute_file(mission_path, run_path, output="-", *, plots=None, plot_format="png", cycles=None,
-                 trials=0, seed=0, formula=None, progress: Optional[Callable] = None):
-    """``tubeplan execute``: replay RUN on MISSION, write the report (and figures); return the Execution."""
+                 trials=0, seed=0, formula=None, progress: Optional[Callable] = None, allow_mismatch: bool = False,
+                 warn: Callable[[str], None] = log.warning):
+    """``tubeplan execute``: replay RUN on MISSION, write the report (and figures); return the Execution.
+
+    A figure that cannot be drawn or written is a warning (``warn``, and the report's ``plot_warnings``).
+    """
     from tubeplan.execute import execute_run
     from tubeplan.mission import load_mission
 
@@ -44,11 +82,10 @@ def execute_file(mission_path, run_path, output="-", *, plots=None, plot_format=
     run = load_run(run_path)
     ensure_writable(output)
     ex = execute_run(mission, run, formula_text=formula, cycles=cycles, trials=trials, seed=seed,
-                     progress=progress)
+                     progress=progress, allow_mismatch=allow_mismatch,
+                     run_name="standard input" if str(run_path) == "-" else str(run_path))
     if plots:
-        from tubeplan.plots import save_figures
-
-        ex.report["plots"] = [str(p) for p in save_figures(ex, plots, fmt)]
+        _figures(ex, plots, fmt, warn)
     write_text_atomic(output, dumps(ex.report))
     return ex
 
@@ -64,22 +101,99 @@ class PipelineResult:
     execution: object = None
 
 
-def run_mission(mission_path, out, *, workers=None, scheduler=None, plot_format="png", trials=0, seed=0,
-                progress: bool = False, say: Callable[[str], None] = lambda s: None) -> PipelineResult:
-    """``tubeplan run``: check, abstract, synth, execute, writing everything under ``out``."""
-    from tubeplan.abstract import abstract_mission, check_errors_summary, write_wts
-    from tubeplan.check import check_mission
-    from tubeplan.execute import execute_run
-    from tubeplan.mission import load_mission
-    from tubeplan.plots import save_figures
-    from tubeplan.synth import synthesize
+@contextmanager
+def _folder_lock(out: Path):
+    """Hold the output folder ``out`` for one run; a second run into it meanwhile is refused.
 
+    The lock is ``flock`` on ``out/.tubeplan.lock``: the kernel releases it when the run ends,
+    however it ends, so a lock file left by a killed run blocks nothing.
+    """
+    try:
+        fd = os.open(out / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot lock the folder: {exc.strerror or exc}") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN):  # a file system without locks
+                log.warning("warning: %s: cannot lock the folder (%s); runs into it are not kept apart",
+                            printable(out), exc.strerror or exc)
+            else:
+                raise OutputError(f"{out}: another tubeplan run is writing into this folder") from None
+        yield
+    finally:
+        os.close(fd)
+
+
+def run_mission(mission_path, out, *, workers=None, scheduler=None, plot_format="png", trials=0, seed=0,
+                progress: bool = False, say: Callable[[str], None] = lambda s: None,
+                warn: Callable[[str], None] = log.warning, max_pairs: int = 10_000,
+                connect_timeout: float = 30.0, stall_timeout: float = 600.0,
+                allow_unused_propositions: bool = False) -> PipelineResult:
+    """``tubeplan run``: check, abstract, synth, execute, writing everything under ``out``.
+
+    One run at a time writes into ``out`` (see :func:`_folder_lock`). ``report.json`` is written
+    before the figures are drawn and again with their list; a figure that fails is a warning
+    (``warn``, and the report's ``plot_warnings``), not a lost run.
+    """
     fmt = _plot_format(plot_format)
     out = Path(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"--out: cannot create {out}: {exc.strerror}") from None
+    with _folder_lock(out):
+        for stale in out.glob(STAGING_PREFIX + "*"):  # left by a killed run: we hold the lock
+            shutil.rmtree(stale, ignore_errors=True)
+        try:
+            staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=out))
+        except OSError as exc:
+            raise OutputError(f"{out}: cannot write into the folder: {exc.strerror or exc}") from None
+        try:
+            return _run_stages(mission_path, staging, final=out, workers=workers, scheduler=scheduler, fmt=fmt,
+                               trials=trials, seed=seed, progress=progress, say=say, warn=warn,
+                               allow_unused=allow_unused_propositions,
+                               abstract_limits={"max_pairs": max_pairs, "connect_timeout": connect_timeout,
+                                                "stall_timeout": stall_timeout})
+        finally:
+            try:
+                _swap_in(staging, out)
+            finally:
+                shutil.rmtree(staging, ignore_errors=True)
+
+
+def _swap_in(staging: Path, out: Path) -> None:
+    """Move this run's outputs from ``staging`` into ``out``; remove the previous run's others.
+
+    A file that is replaced keeps its mode.
+    """
+    for name in RUN_OUTPUTS:
+        new, old = staging / name, out / name
+        try:
+            if os.path.lexists(old) and not new.exists():
+                shutil.rmtree(old) if old.is_dir() and not old.is_symlink() else old.unlink()
+            elif new.is_dir():
+                if os.path.lexists(old):
+                    shutil.rmtree(old) if old.is_dir() and not old.is_symlink() else old.unlink()
+                os.replace(new, old)
+            elif new.exists():
+                if old.is_file() and not old.is_symlink():
+                    os.chmod(new, stat.S_IMODE(old.stat().st_mode))
+                os.replace(new, old)
+        except OSError as exc:
+            raise OutputError(f"{old}: cannot write: {exc.strerror or exc}") from None
+
+
+def _run_stages(mission_path, out: Path, *, final: Path, workers, scheduler, fmt, trials, seed, progress, say,
+                warn, allow_unused: bool, abstract_limits: dict) -> PipelineResult:
+    """The stages, writing into ``out`` (the staging folder); ``final`` is where the outputs will be."""
+    from tubeplan.abstract import abstract_mission, check_errors_summary, write_wts
+    from tubeplan.check import check_mission
+    from tubeplan.execute import execute_run
+    from tubeplan.mission import load_mission
+    from tubeplan.synth import synthesize
+
     seconds = {}
 
     t0 = time.perf_counter()
@@ -88,13 +202,17 @@ def run_mission(mission_path, out, *, workers=None, scheduler=None, plot_format=
     seconds["check"] = time.perf_counter() - t0
     write_text_atomic(out / "check.json", dumps(report.to_dict()))
     if report.errors:
-        return PipelineResult(1, "check", f"check: {check_errors_summary(report)} (all in {out / 'check.json'})",
-                              seconds)
+        return PipelineResult(1, "check", printable(f"check: {check_errors_summary(report)} "
+                                                    f"(all in {final / 'check.json'})"), seconds)
+    unused = [w for w in mission.warnings if w.code == "unused-proposition"]
+    if unused and not allow_unused:
+        return PipelineResult(2, "check", printable(
+            f"error: {unused[0]}; run stops before abstract (--allow-unused-propositions goes on)"), seconds)
     say(f"check: ok ({len(report.warnings)} warning(s)) in {seconds['check']:.1f} s")
 
     t0 = time.perf_counter()
     document = abstract_mission(mission, report.tube, workers=workers, scheduler=scheduler,
-                                cache_dir=out / "cache", progress=progress)
+                                cache_dir=final / "cache", progress=progress, say=say, **abstract_limits)
     write_wts(document, out / "wts.json")
     seconds["abstract"] = time.perf_counter() - t0
     st = document["stats"]
@@ -107,7 +225,7 @@ def run_mission(mission_path, out, *, workers=None, scheduler=None, plot_format=
     write_text_atomic(out / "run.json", dumps(run_to_dict(result.run)))
     seconds["synth"] = time.perf_counter() - t0
     if not result.run.satisfiable:
-        return PipelineResult(1, "synth", f"synth: no accepting run: {result.run.reason}", seconds)
+        return PipelineResult(1, "synth", printable(f"synth: no accepting run: {result.run.reason}"), seconds)
     say(f"synth: run of prefix {float(result.run.cycle[0].time):g} s + period {float(result.run.period):g} s "
         f"in {seconds['synth']:.1f} s")
 
@@ -115,11 +233,16 @@ def run_mission(mission_path, out, *, workers=None, scheduler=None, plot_format=
     run = load_run(out / "run.json")
     ex = execute_run(mission, run, trials=trials, seed=seed)
     seconds["execute"] = time.perf_counter() - t0
+    ex.report["plots"] = []
+    ex.report["stages_seconds"] = {k: round(v, 3) for k, v in seconds.items()}
+    write_text_atomic(out / "report.json", dumps(ex.report))  # first: whatever befalls the figures
     t0 = time.perf_counter()
-    ex.report["plots"] = [str(p) for p in save_figures(ex, out / "plots", fmt)]
+    _figures(ex, out / "plots", fmt, warn)
+    ex.report["plots"] = [str(final / Path(p).relative_to(out)) for p in ex.report["plots"]]
     seconds["plots"] = time.perf_counter() - t0
     ex.report["stages_seconds"] = {k: round(v, 3) for k, v in seconds.items()}
     write_text_atomic(out / "report.json", dumps(ex.report))
-    say(f"execute: {'satisfied' if ex.satisfied else 'violated'} in {seconds['execute']:.1f} s; "
-        f"figures in {out / 'plots'}")
+    drawn = len(ex.report["plots"])
+    say(printable(f"execute: {'satisfied' if ex.satisfied else 'violated'} in {seconds['execute']:.1f} s; "
+                  f"{drawn} figure(s) in {final / 'plots'}"))
     return PipelineResult(0 if ex.satisfied else 1, "execute", ex.summary(), seconds, ex)

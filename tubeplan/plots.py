@@ -7,6 +7,7 @@ position coordinates, and are left out when the position has only one.
 """
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -14,8 +15,9 @@ from matplotlib.collections import PatchCollection
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 
-from tubeplan.errors import InputError
+from tubeplan.errors import OutputError
 from tubeplan.execute import Execution, avoided_propositions
+from tubeplan.formats import open_output
 from tubeplan.mitl import Always, Eventually, conjuncts, format_formula, propositions
 
 __all__ = [
@@ -35,6 +37,21 @@ NOMINAL = "black"
 SAFE = "tab:blue"
 AVOID = "tab:red"
 TUBE = "0.8"
+
+log = logging.getLogger(__name__)
+
+
+def _text(text) -> str:
+    """User text (a region id, a mission name, a formula) to draw as it is written.
+
+    Matplotlib reads text between two ``$`` as mathtext (and fails on what it cannot parse);
+    escaped, every ``$`` is drawn as itself.
+    """
+    return str(text).replace("$", "\\$")
+
+
+def _pair(seg) -> str:
+    return _text(f"{seg.source} → {seg.target}")
 
 
 def _first_transition(ex: Execution):
@@ -57,7 +74,7 @@ def _draw_regions(ax, ex: Execution, label_times: bool = True):
         ax.add_patch(Circle(g.center[:2], g.radius, facecolor=colour, alpha=0.25, edgecolor=colour, lw=1.2))
         extra = sorted(g.labels - {g.id})
         name = g.id + (f"\n{{{','.join(extra)}}}" if extra else "")
-        ax.text(g.center[0], g.center[1], name, ha="center", va="center", fontsize=7, color="0.15")
+        ax.text(g.center[0], g.center[1], _text(name), ha="center", va="center", fontsize=7, color="0.15")
         if label_times and g.id in arrivals:
             times = ", ".join(f"{t:.1f}" for t in arrivals[g.id][:3])
             ax.text(g.center[0], g.center[1] - g.radius - 0.12, f"t = {times} s", ha="center", va="top",
@@ -90,7 +107,7 @@ def workspace_figure(ex: Execution) -> Figure:
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     verdict = "satisfied" if ex.satisfied else "violated"
-    ax.set_title(f"{m.name}: {format_formula(ex.formula)}  ({verdict})", fontsize=9)
+    ax.set_title(_text(f"{m.name}: {format_formula(ex.formula)}  ({verdict})"), fontsize=9)
     handles = [Circle((0, 0), 1, fc=SAFE, alpha=0.25), Circle((0, 0), 1, fc=AVOID, alpha=0.25),
                Circle((0, 0), 1, fc=TUBE)]
     lines = ax.get_lines()[:2]
@@ -115,7 +132,7 @@ def errors_figure(ex: Execution) -> Figure:
     fig = Figure(figsize=(7, 4.5), layout="constrained")
     seg = _first_transition(ex)
     n = ex.context.mission.n
-    axes = _segment_axes(fig, "position errors" + (f", {seg.source} → {seg.target}" if seg else ""),
+    axes = _segment_axes(fig, "position errors" + (f", {_pair(seg)}" if seg else ""),
                          [f"$e_{i + 1}$ [m]" for i in range(n)])
     if seg:
         r = seg.result
@@ -145,7 +162,7 @@ def velocities_figure(ex: Execution) -> Figure:
     m = ex.context.mission
     fig = Figure(figsize=(7, 4.5), layout="constrained")
     seg = _first_transition(ex)
-    axes = _segment_axes(fig, "velocities" + (f", {seg.source} → {seg.target}" if seg else ""),
+    axes = _segment_axes(fig, "velocities" + (f", {_pair(seg)}" if seg else ""),
                          [f"$v_{i + 1}$ [m/s]" for i in range(m.n)])
     if seg:
         r = seg.result
@@ -163,7 +180,7 @@ def inputs_figure(ex: Execution) -> Figure:
     m = ex.context.mission
     fig = Figure(figsize=(7, 4.5), layout="constrained")
     seg = _first_transition(ex)
-    axes = _segment_axes(fig, "inputs" + (f", {seg.source} → {seg.target}" if seg else ""),
+    axes = _segment_axes(fig, "inputs" + (f", {_pair(seg)}" if seg else ""),
                          [f"$u_{i + 1}$" for i in range(m.n)])
     if seg:
         r = seg.result
@@ -206,7 +223,7 @@ def tube_zoom_figure(ex: Execution) -> Figure:
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.legend(fontsize=8, handles=[Circle((0, 0), 1, fc=TUBE, label="tube"), *ax.get_lines()[:2]])
-        ax.set_title(f"{seg.source} → {seg.target}: zoom where the deviation is largest (t = {r.t[worst]:.1f} s)",
+        ax.set_title(f"{_pair(seg)}: zoom where the deviation is largest (t = {r.t[worst]:.1f} s)",
                      fontsize=9)
         ax2.plot(r.t, dev, color=REAL, label="$\\|\\chi - \\bar\\chi\\|$")
         ax2.axhline(e, color=AVOID, ls=":", label=f"tube radius {e:.3f}")
@@ -229,7 +246,7 @@ def timeline_figure(ex: Execution) -> Figure:
     bounds = [float(c.interval.hi) for c in windows if c.interval.hi is not None]
     end = max([s.end for s in segs] + bounds + [1.0])
     avoid = avoided_propositions(ex.formula)
-    rows = [format_formula(c) for c in windows] + ["regions"]
+    rows = [_text(format_formula(c)) for c in windows] + ["regions"]
     for y, c in enumerate(windows):
         iv = c.interval
         hi = float(iv.hi) if iv.hi is not None else end
@@ -242,20 +259,20 @@ def timeline_figure(ex: Execution) -> Figure:
                 moved = s.source != s.target
                 ax.plot(s.end, y, "v" if moved else "|", color="black", ms=7 if moved else 5)
                 if moved:
-                    ax.annotate(f"{s.target} {s.end:.1f} s", (s.end, y), xytext=(0, 9), textcoords="offset points",
-                                ha="center", fontsize=7)
+                    ax.annotate(_text(f"{s.target} {s.end:.1f} s"), (s.end, y), xytext=(0, 9),
+                                textcoords="offset points", ha="center", fontsize=7)
     y = len(windows)
     for s in segs:
         labels = m.region(s.target).labels
         colour = AVOID if labels & avoid else SAFE
         ax.barh(y, s.end - s.start, left=s.start, height=0.5, color=colour, alpha=0.5, edgecolor="white")
         if s.end - s.start > 0.06 * end:
-            ax.text((s.start + s.end) / 2, y, f"→{s.target}", ha="center", va="center", fontsize=7)
+            ax.text((s.start + s.end) / 2, y, _text(f"→{s.target}"), ha="center", va="center", fontsize=7)
     failed = [s for s in ex.replay.segments if s.end is None]
     for s in failed:
         stop = float(s.result.t[-1]) if len(s.result.t) else s.start
         ax.barh(y, stop - s.start, left=s.start, height=0.5, color="white", edgecolor=AVOID, hatch="//")
-        ax.text((s.start + stop) / 2, y + 0.32, f"{s.source}→{s.target} failed", ha="center", fontsize=7,
+        ax.text((s.start + stop) / 2, y + 0.32, _text(f"{s.source}→{s.target} failed"), ha="center", fontsize=7,
                 color=AVOID)
     ax.set_yticks(range(len(rows)), rows, fontsize=8)
     ax.set_xlim(0, end * 1.03)
@@ -279,27 +296,44 @@ FIGURES = {
 PLANE_FIGURES = ("workspace", "tube")
 
 
-def save_figures(ex: Execution, folder, fmt: str = "png") -> list:
+def save_figures(ex: Execution, folder, fmt: str = "png", on_error=None) -> list:
     """Write every figure as ``<folder>/<name>.<fmt>``; return the paths written.
 
     With a one-coordinate position there is no plane: the ``PLANE_FIGURES`` are not written.
+    Each file is written as :func:`tubeplan.formats.open_output` writes (a temporary file of
+    its own, then renamed; a device in place). Without ``on_error`` the first figure that cannot be
+    drawn or written raises; with it, ``on_error(message)`` is called instead and the others are
+    still written (a figure is a by-product: it must not cost the report).
     """
     folder = Path(folder)
+
+    def failed(message: str, error: OutputError):
+        if on_error is None:
+            raise error
+        log.debug(message, exc_info=True)
+        on_error(message)
+
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise InputError(f"cannot create the figures folder {folder}: {exc.strerror}") from None
+        message = f"figures not written: cannot create the folder {folder}: {exc.strerror or exc}"
+        failed(message, OutputError(f"cannot create the figures folder {folder}: {exc.strerror or exc}"))
+        return []
     paths = []
     for name, make in FIGURES.items():
         if name in PLANE_FIGURES and ex.context.mission.n < 2:
             continue
-        fig = make(ex)
         path = folder / f"{name}.{fmt}"
-        tmp = folder / f".{name}.tmp.{fmt}"
         try:
-            fig.savefig(tmp, dpi=130, format=fmt)
-            tmp.replace(path)
-        finally:  # a failed or interrupted save leaves no partial file behind
-            tmp.unlink(missing_ok=True)
+            fig = make(ex)
+            with open_output(path, binary=True) as fh:
+                fig.savefig(fh, dpi=130, format=fmt)
+        except OutputError as exc:
+            failed(f"figure {name} not written: {exc}", exc)
+            continue
+        except Exception as exc:  # matplotlib refusing to draw something: that figure is lost, not the rest
+            failed(f"figure {name} not drawn: {type(exc).__name__}: {exc}",
+                   OutputError(f"{path}: cannot draw the figure: {type(exc).__name__}: {exc}"))
+            continue
         paths.append(path)
     return paths

@@ -37,7 +37,9 @@ from typing import Optional
 import networkx as nx
 
 from tubeplan.automaton import TimedBuchiAutomaton
+from tubeplan.errors import InputError
 from tubeplan.formats import WTS
+from tubeplan.limits import MAX_PRODUCT_NODES
 
 __all__ = ["time_unit", "Lasso", "Product", "shortest_form"]
 
@@ -69,13 +71,17 @@ class Lasso:
 
 @dataclass
 class Product:
-    """The on-the-fly product of ``wts`` and ``tba`` (durations and constants in ticks of ``unit``)."""
+    """The on-the-fly product of ``wts`` and ``tba`` (durations and constants in ticks of ``unit``).
+
+    At most ``max_nodes`` nodes are created (None: no limit); one more is an :class:`InputError`.
+    """
 
     wts: WTS
     tba: TimedBuchiAutomaton
     unit: Fraction
     graph: nx.DiGraph = field(default_factory=nx.DiGraph)
     rounds: int = 0
+    max_nodes: Optional[int] = MAX_PRODUCT_NODES
 
     def __post_init__(self):
         self.states = [s.id for s in self.wts.states]
@@ -113,6 +119,8 @@ class Product:
     def _node(self, key) -> int:
         nid = self._ids.get(key)
         if nid is None:
+            if self.max_nodes is not None and len(self._keys) >= self.max_nodes:
+                raise InputError(f"product grew beyond {self.max_nodes} nodes; raise --max-product-nodes")
             nid = self._ids[key] = len(self._keys)
             self._keys.append(key)
             self.dist.append(math.inf)

@@ -1,7 +1,9 @@
 """Synthesis: a least-duration accepting lasso run of a WTS for an MITL formula (``tubeplan synth``).
 
 The formula is translated to a timed Büchi automaton (:mod:`tubeplan.automaton`), whose product
-with the WTS is searched on the fly (:mod:`tubeplan.product`) in the coarsest exact time unit.
+with the WTS is searched on the fly (:mod:`tubeplan.product`) in the coarsest exact time unit; the
+product's least lasso then bounds an exact search for a shorter WTS lasso (:mod:`tubeplan.lassos`),
+so that the plan is the least ``prefix duration + period`` among the WTS's lassos.
 The result is a :class:`tubeplan.formats.Run`; when there is none, its ``reason`` names the
 smallest top-level conjunct that no run of the WTS satisfies on its own, if there is one.
 """
@@ -15,9 +17,12 @@ from pathlib import Path
 from typing import Optional, Union
 
 from tubeplan import mitl
-from tubeplan.automaton import TimedBuchiAutomaton, explore, export_text, formula_constants
-from tubeplan.errors import InputError
-from tubeplan.formats import WTS, Run, RunStep, decimal_number, dumps, load_wts, run_to_dict, write_text_atomic
+from tubeplan.automaton import ClockRangeError, TimedBuchiAutomaton, explore, export_text, formula_constants
+from tubeplan.errors import FormatError, InputError
+from tubeplan.formats import (WTS, Run, RunStep, decimal_number, dumps, load_wts, run_to_dict, where,
+                              write_text_atomic)
+from tubeplan.limits import MAX_CLOCK_TICKS, MAX_FORMULA_SIZE, MAX_PRODUCT_NODES
+from tubeplan.lassos import least_lasso
 from tubeplan.product import Lasso, Product, time_unit
 
 __all__ = ["SynthResult", "synthesize", "synth_file"]
@@ -40,10 +45,16 @@ def _size(f: mitl.Formula) -> int:
     return 1 + sum(map(_size, mitl.children(f)))
 
 
-def _search(wts: WTS, formula: mitl.Formula) -> tuple:
+@dataclass(frozen=True)
+class _Limits:
+    product_nodes: Optional[int] = MAX_PRODUCT_NODES
+    clock_ticks: Optional[int] = MAX_CLOCK_TICKS
+
+
+def _search(wts: WTS, formula: mitl.Formula, limits: _Limits = _Limits()) -> tuple:
     unit = time_unit(list(formula_constants(formula)) + [t.duration for t in wts.transitions])
-    tba = TimedBuchiAutomaton(formula, unit)
-    product = Product(wts, tba, unit)
+    tba = TimedBuchiAutomaton(formula, unit, max_ticks=limits.clock_ticks)
+    product = Product(wts, tba, unit, max_nodes=limits.product_nodes)
     lasso = product.search()
     return tba, product, unit, lasso
 
@@ -79,45 +90,98 @@ def _explain(f: mitl.Formula) -> str:
     return "no run of the WTS satisfies it"
 
 
-def _reason(wts: WTS, formula: mitl.Formula) -> str:
+def _reason(wts: WTS, formula: mitl.Formula, limits: _Limits) -> str:
     if not wts.initial:
         return "the WTS has no initial state"
-    if _search(wts, mitl.Const(True))[3] is None:
+    if _search(wts, mitl.Const(True), limits)[3] is None:
         return "the WTS has no infinite run: every path ends in a state without outgoing transitions"
     parts = mitl.conjuncts(formula)
     if len(parts) == 1:
         return f"{mitl.format_formula(formula)}: {_explain(formula)}"
     for part in sorted(parts, key=_size):
-        if _search(wts, part)[3] is None:
+        if _search(wts, part, limits)[3] is None:
             return f"{mitl.format_formula(part)}: {_explain(part)}"
     return "no run of the WTS satisfies all conjuncts together, though each one alone is satisfiable"
 
 
-def synthesize(wts: WTS, formula: mitl.Formula, *, explain: bool = True, text: Optional[str] = None) -> SynthResult:
+def _unwritable(x) -> Optional[str]:
+    """Why the exact number ``x`` cannot go into a run file, or None."""
+    try:
+        decimal_number(x)
+    except FormatError as exc:
+        return str(exc)
+    return None
+
+
+def _refuse_unwritable(wts: WTS, run: Run, duration) -> None:
+    """Refuse a time of ``run`` the run file cannot hold exactly, located at the WTS transition that leads to it."""
+    index = {(t.source, t.target): i for i, t in enumerate(wts.transitions)}
+    steps = list(run.prefix) + list(run.cycle)
+    closing = (run.cycle[-1].state, run.cycle[0].state)
+    values = [("time", s.time, (a.state, s.state)) for a, s in zip(steps, steps[1:])]
+    values += [("period", run.period, closing), ("duration", duration, closing)]
+    for what, value, pair in values:
+        problem = _unwritable(value)
+        if problem:
+            raise FormatError(f"{where(wts, f'transitions[{index[pair]}].duration')}: {problem}; it is the run's "
+                              f"{what} after this transition")
+
+
+def _time_unit_number(wts: WTS, unit: Fraction):
+    """The time unit as a JSON number; one that has none is blamed on the first duration that has none."""
+    problem = _unwritable(unit)
+    if problem:
+        bad = next((i for i, t in enumerate(wts.transitions) if _unwritable(t.duration)), None)
+        at = where(wts, "" if bad is None else f"transitions[{bad}].duration")
+        raise FormatError(f"{at}: {problem}; it is the time unit of the run" if at else
+                          f"{problem}; it is the time unit of the run")
+    return decimal_number(unit)
+
+
+def synthesize(wts: WTS, formula: mitl.Formula, *, explain: bool = True, text: Optional[str] = None,
+               max_product_nodes: Optional[int] = MAX_PRODUCT_NODES,
+               max_clock_ticks: Optional[int] = MAX_CLOCK_TICKS) -> SynthResult:
     """Find an accepting lasso of least prefix duration + period, in its shortest form.
 
     ``explain`` looks for the conjunct to blame when there is no run (a search per conjunct);
     ``text`` is the formula as the user wrote it, kept in the run file (default: as printed).
+    A product of more than ``max_product_nodes`` nodes, or a time bound of more than
+    ``max_clock_ticks`` ticks of the time unit (:class:`~tubeplan.automaton.ClockRangeError`), is an
+    :class:`~tubeplan.errors.InputError`; so is a run whose times have no exact JSON number.
     """
     started = time.perf_counter()
-    tba, product, unit, lasso = _search(wts, formula)
+    limits = _Limits(max_product_nodes, max_clock_ticks)
+    tba, product, unit, lasso = _search(wts, formula, limits)
     elapsed = time.perf_counter() - started
     log.info("synth: automaton %d locations, product %d nodes and %d edges in %d rounds, %.3f s",
              len(tba.locations), product.nodes, product.edges, product.rounds, elapsed)
     extra = {
         "wts": {"sha256": wts.sha256} if wts.sha256 else {},
+        **({"mission": {"name": wts.mission.get("name"), "decision": wts.mission["decision"]}}
+           if isinstance(wts.mission, dict) and isinstance(wts.mission.get("decision"), str) else {}),
         "automaton": {
             "locations": len(tba.locations),
             "clocks": max((c for loc in tba.locations for c, _ in loc.slots), default=-1) + 1,
             "acceptance_sets": len(tba.acceptance),
-            "time_unit": decimal_number(unit),
+            "time_unit": _time_unit_number(wts, unit),
         },
         "product": {"nodes": product.nodes, "edges": product.edges, "rounds": product.rounds},
         "statistics": {"synth_seconds": round(elapsed, 6)},
     }
     text = text if text is not None else mitl.format_formula(formula)
+    if lasso is not None:
+        found = least_lasso(product, formula, lasso.cost)
+        extra["statistics"]["wts_lassos"] = {"complete": found.complete, "paths": found.paths,
+                                            "candidates": found.candidates, "evaluated": found.evaluated}
+        if not found.complete:
+            extra["least"] = (f"least among the product's lassos; the search for a shorter WTS lasso stopped "
+                              f"after {found.paths + found.candidates} paths and candidates")
+        if found.lasso is not None:
+            log.info("synth: a WTS lasso of %s s beats the product's %s s", found.lasso.cost * unit,
+                     lasso.cost * unit)
+            lasso = found.lasso
     if lasso is None:
-        reason = _reason(wts, formula) if explain else "no accepting run"
+        reason = _reason(wts, formula, limits) if explain else "no accepting run"
         extra["statistics"]["total_seconds"] = round(time.perf_counter() - started, 6)
         return SynthResult(Run(False, formula=text, reason=reason, extra=extra), tba, product, unit, None)
     labels = {s.id: s.labels for s in wts.states}
@@ -130,6 +194,7 @@ def synthesize(wts: WTS, formula: mitl.Formula, *, explain: bool = True, text: O
         formula=text,
         extra=extra,
     )
+    _refuse_unwritable(wts, run, lasso.cost * unit)
     extra["duration"] = decimal_number(lasso.cost * unit)
     extra["statistics"]["total_seconds"] = round(time.perf_counter() - started, 6)
     return SynthResult(run, tba, product, unit, lasso)
@@ -144,7 +209,9 @@ def _formula_source(wts: WTS, text: Optional[str], source: str) -> str:
 
 
 def synth_file(wts_path: Union[str, Path], formula: Optional[str] = None, output: str = "-",
-               export_tba: Optional[Union[str, Path]] = None) -> Run:
+               export_tba: Optional[Union[str, Path]] = None, *, max_formula_size: int = MAX_FORMULA_SIZE,
+               max_product_nodes: Optional[int] = MAX_PRODUCT_NODES,
+               max_clock_ticks: Optional[int] = MAX_CLOCK_TICKS) -> Run:
     """``tubeplan synth``: read the WTS, synthesise, write the run file (and the automaton)."""
     kind = None
     if export_tba is not None:
@@ -153,7 +220,13 @@ def synth_file(wts_path: Union[str, Path], formula: Optional[str] = None, output
             raise InputError(f"{export_tba}: automaton export needs a .tck, .dot or .json file name")
     wts = load_wts(wts_path)
     text = _formula_source(wts, formula, str(wts_path))
-    result = synthesize(wts, mitl.parse(text), text=text)
+    parsed = mitl.parse(text, max_size=max_formula_size)
+    try:
+        result = synthesize(wts, parsed, text=text, max_product_nodes=max_product_nodes,
+                            max_clock_ticks=max_clock_ticks)
+    except ClockRangeError as exc:  # say where the bound was written
+        origin = "--formula" if formula is not None else where(wts, "mission.specification")
+        raise ClockRangeError(f"{origin}: {exc}") from None
     if export_tba is not None:
         durations = [t.duration for t in wts.transitions]
         min_delay = int(min(durations) / result.unit) if durations else 1

@@ -387,16 +387,19 @@ def estimate_bounds(mission: Mission, random_samples: int = RANDOM_SAMPLES,
         return np.asarray(m).reshape(n, count, n).transpose(1, 0, 2)
 
     a_chi, a_v, a_u = stack(jchi), stack(jv), stack(ju)
-    norm_chi = np.linalg.norm(a_chi, ord=2, axis=(1, 2))
-    norm_v = np.linalg.norm(a_v, ord=2, axis=(1, 2))
-    lam = np.linalg.eigvalsh((a_u + a_u.transpose(0, 2, 1)) / 2.0)[:, 0]
+
     def at(j):
         return tuple(tuple(float(x) for x in points[a:a + n, j]) for a in (0, n, 2 * n))
 
-    finite = np.isfinite(norm_chi) & np.isfinite(norm_v) & np.isfinite(lam) & np.isfinite(np.asarray(values)).all(0)
+    # decided on the entries, before any norm: the SVD and eigvalsh of a matrix with a NaN fail
+    finite = (np.isfinite(a_chi).all((1, 2)) & np.isfinite(a_v).all((1, 2)) & np.isfinite(a_u).all((1, 2))
+              & np.isfinite(np.asarray(values)).all(0))
     if not finite.all():
-        # f or its Jacobian not finite somewhere means no finite bound holds on the whole domain
+        # f or its Jacobian not finite somewhere (inf or NaN) means no finite bound holds on the whole domain
         return JacobianBounds(math.inf, math.inf, -math.inf, count, nonfinite_at=at(int(np.argmin(finite))))
+    norm_chi = np.linalg.norm(a_chi, ord=2, axis=(1, 2))
+    norm_v = np.linalg.norm(a_v, ord=2, axis=(1, 2))
+    lam = np.linalg.eigvalsh((a_u + a_u.transpose(0, 2, 1)) / 2.0)[:, 0]
     j = int(np.argmin(lam))
     return JacobianBounds(float(norm_chi.max()), float(norm_v.max()), float(lam.min()), count, at(j))
 

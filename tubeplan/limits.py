@@ -1,0 +1,50 @@
+"""The limits on input size that keep every command quick to refuse what it cannot handle.
+
+A malformed or hostile input (a YAML "billion laughs", a formula nested a thousand levels deep,
+a time bound of 10^12 s on a 0.1 s grid) would otherwise hang a command, exhaust memory or end in
+a Python ``RecursionError``. Each limit is checked before the work it protects and refused with a
+located message (exit status 2). The defaults leave every example mission far inside; where a
+user could need more, a command-line option raises the limit (named in the message).
+
+=========================  =========  ====================================================
+limit                      default    what it bounds (option)
+=========================  =========  ====================================================
+``MAX_NESTING``            100        nesting depth of YAML and JSON documents, formulas and
+                                      expressions (the readers recurse once per level)
+``MAX_YAML_ALIAS_NODES``   10,000     nodes a mission file reaches through YAML aliases
+``MAX_FORMULA_SIZE``       500        operators and propositions of a formula
+                                      (``--max-formula-size`` of synth and evaluate)
+``MAX_CLOCK_TICKS``        10^6       a time bound of the formula in ticks of synth's time
+                                      unit (``--max-clock-ticks`` of synth)
+``MAX_PRODUCT_NODES``      10^6       nodes of the product synth builds
+                                      (``--max-product-nodes`` of synth)
+``MAX_HORIZON_STEPS``      1,000      sampling steps of the FHOCP horizon, ``T / h``
+``MAX_REPLAY_SECONDS``     10^5       mission time execute replays
+``MAX_REPLAY_STEPS``       10^6       sampling steps execute replays
+=========================  =========  ====================================================
+
+The product limit is set by memory: synth keeps about 1.5 kB per product node, so a million
+nodes take about 1.5 GB and half a minute to build; the largest product of the benchmarks
+(``benchmarks/synth_scale.py``) has about 41,000 nodes.
+"""
+from __future__ import annotations
+
+__all__ = [
+    "MAX_NESTING",
+    "MAX_YAML_ALIAS_NODES",
+    "MAX_FORMULA_SIZE",
+    "MAX_CLOCK_TICKS",
+    "MAX_PRODUCT_NODES",
+    "MAX_HORIZON_STEPS",
+    "MAX_REPLAY_SECONDS",
+    "MAX_REPLAY_STEPS",
+]
+
+MAX_NESTING = 100
+MAX_YAML_ALIAS_NODES = 10_000
+MAX_FORMULA_SIZE = 500
+MAX_CLOCK_TICKS = 1_000_000
+MAX_PRODUCT_NODES = 1_000_000
+MAX_HORIZON_STEPS = 1_000
+MAX_REPLAY_SECONDS = 100_000
+MAX_REPLAY_STEPS = 1_000_000
