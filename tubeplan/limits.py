@@ -16,16 +16,17 @@ limit                      default    what it bounds (option)
                                       (``--max-formula-size`` of synth and evaluate)
 ``MAX_CLOCK_TICKS``        10^6       a time bound of the formula in ticks of synth's time
                                       unit (``--max-clock-ticks`` of synth)
-``MAX_PRODUCT_NODES``      10^6       nodes of the product synth builds
+``MAX_PRODUCT_NODES``      250,000    nodes of the product synth builds
                                       (``--max-product-nodes`` of synth)
 ``MAX_HORIZON_STEPS``      1,000      sampling steps of the FHOCP horizon, ``T / h``
 ``MAX_REPLAY_SECONDS``     10^5       mission time execute replays
 ``MAX_REPLAY_STEPS``       10^6       sampling steps execute replays
 =========================  =========  ====================================================
 
-The product limit is set by memory: synth keeps about 1.5 kB per product node, so a million
-nodes take about 1.5 GB and half a minute to build; the largest product of the benchmarks
-(``benchmarks/synth_scale.py``) has about 41,000 nodes.
+The product limit is set by memory and time: synth keeps about 1.5 kB per product node, and a
+product of 926,000 nodes (``F[0,100] b`` on a 2,000-state WTS without ``b``) took 109 s to build
+and search; 250,000 nodes are about 400 MB and half a minute. The largest product of the
+benchmarks (``benchmarks/synth_scale.py``) has about 41,000 nodes.
 """
 from __future__ import annotations
 
@@ -44,7 +45,7 @@ MAX_NESTING = 100
 MAX_YAML_ALIAS_NODES = 10_000
 MAX_FORMULA_SIZE = 500
 MAX_CLOCK_TICKS = 1_000_000
-MAX_PRODUCT_NODES = 1_000_000
+MAX_PRODUCT_NODES = 250_000
 MAX_HORIZON_STEPS = 1_000
 MAX_REPLAY_SECONDS = 100_000
 MAX_REPLAY_STEPS = 1_000_000

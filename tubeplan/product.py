@@ -10,7 +10,7 @@ A product node is ``(WTS state, automaton location, clock values)`` after readin
 the run; an edge follows one WTS transition: all clocks advance by its duration, the automaton
 reads the label of the target state and takes one of its edges enabled by the clock values.
 
-The search (SPEC section 5) wants a lasso of least ``prefix duration + period``. Every node of such
+The search (docs/formats.md) wants a lasso of least ``prefix duration + period``. Every node of such
 a lasso of cost ``c`` lies at distance at most ``c`` from an initial node, so the product is built
 on the fly by Dijkstra on durations up to a horizon ``H``; in the part built so far, every
 strongly connected component that meets every acceptance set (generalised Büchi) is searched for
@@ -220,9 +220,12 @@ class Product:
                 mask |= self.acceptance_mask(n)
             if mask != self.full:
                 continue
-            minw = min(w for u, v, w in sub.subgraph(comp).edges(data="weight"))
-            for v in sorted(comp, key=lambda n: (self.dist[n], n)):
-                if self.dist[v] + minw > best_cost:
+            # a closed walk through v leaves v by one edge and comes back by one (the same one for a
+            # self-loop): lb(v) bounds its length from below, so the entries are tried in order of
+            # dist(v) + lb(v) and the search stops once that exceeds the best lasso found
+            bound_of = self._walk_bounds(comp)
+            for v in sorted(comp, key=lambda n: (self.dist[n] + bound_of[n], self.dist[n], n)):
+                if self.dist[v] + bound_of[v] > best_cost:
                     break
                 # ties are kept: of equally long product lassos, the one whose timed run is
                 # shortest once written in its shortest form is returned
@@ -235,6 +238,15 @@ class Product:
                         best_cost = cost
                         best = (cost, lasso)
         return best
+
+    def _walk_bounds(self, comp: set) -> dict:
+        """Per node of ``comp``, a lower bound on the length of a closed walk through it inside ``comp``."""
+        pred = self.graph.pred
+        out = {}
+        for v in comp:
+            into = min((pred[v][u]["weight"] for u in pred[v] if u in comp and u != v), default=math.inf)
+            out[v] = min(w + (0 if x == v else into) for x, w in self.adj[v] if x in comp)
+        return out
 
     def _earliest_entry(self, v: int, walk: list, cost: int) -> Lasso:
         """The lasso that enters the timed cycle of ``walk`` as early as the product allows.
@@ -349,7 +361,7 @@ class Product:
 
 
 def shortest_form(lasso: Lasso) -> Lasso:
-    """The same timed run with the smallest cycle and prefix (SPEC section 5).
+    """The same timed run with the smallest cycle and prefix (docs/formats.md).
 
     A cycle made of repetitions of a shorter one (same states, same delays) shrinks to it; then the
     prefix's last entries are rolled into the cycle while they equal the cycle's last entries one
