@@ -2,7 +2,7 @@
 evaluator, random WTSs and formulas, lasso enumeration, and the known WTSs of the synth, automaton
 and TChecker tests.
 
-The evaluator is a second, deliberately naive oracle written from SPEC section 6 (it walks the
+The evaluator is a second, deliberately naive oracle written from docs/mitl.md (it walks the
 unrolled run); :func:`check_holds` also asks the reference evaluator and insists they agree.
 """
 from __future__ import annotations
@@ -35,7 +35,7 @@ def run_check(*args):
     return result
 
 
-# -- a naive lasso evaluator (SPEC section 6, pointwise, non-strict) ---------------------------
+# -- a naive lasso evaluator (docs/mitl.md, pointwise, non-strict) ---------------------------
 
 
 def lasso_holds(f: mitl.Formula, run: Run) -> bool:

@@ -152,7 +152,7 @@ def test_rejected_pairs_carry_reasons(tmp_path):
     m = load_mission(FIXTURES / "paper_given_tube.yaml")
     doc = abstract_mission(m, compute_tube(m), workers=1, options=FAST, pairs=[("R1", "R3"), ("R14", "R12")])
     reasons = {(r["source"], r["target"]): r["reason"] for r in doc["rejected"]}
-    # SPEC section 7: from the paper's start the first FHOCP is infeasible with the paper's tube
+    # docs/method.md: from the paper's start the first FHOCP is infeasible with the paper's tube
     assert reasons[("R1", "R3")].startswith("FHOCP infeasible at t = 0 s"), reasons
     # every pair asked for is either a transition or a rejection with a reason
     decided = {(t["source"], t["target"]) for t in doc["transitions"]} | set(reasons)

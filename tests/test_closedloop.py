@@ -123,7 +123,7 @@ def test_paper_start_is_rejected_with_a_reason():
     res = simulate_transition(ctx, start, "R1", "R3")
     assert not res.accepted
     assert res.duration is None
-    # SPEC section 7: with the paper's tube (radii 0.1/0.2, k = 3.5) the very first FHOCP is infeasible
+    # docs/method.md: with the paper's tube (radii 0.1/0.2, k = 3.5) the very first FHOCP is infeasible
     assert res.reason.startswith("FHOCP infeasible at t = 0 s"), res.reason
 
 

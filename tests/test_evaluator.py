@@ -42,7 +42,7 @@ def make_run(prefix, cycle, period) -> Run:
 
 
 # ---------------------------------------------------------------------------------------------
-# the brute-force oracle: the semantics of SPEC section 6 on a finite unrolling
+# the brute-force oracle: the semantics of docs/mitl.md on a finite unrolling
 
 
 def reach(f: Formula, run: Run) -> Fraction:
@@ -78,7 +78,7 @@ def horizon(f: Formula, run: Run, longest_step: Fraction) -> Fraction:
 
 
 class Oracle:
-    """Plain recursion over an explicit list of positions: the definitions of SPEC section 6,
+    """Plain recursion over an explicit list of positions: the definitions of docs/mitl.md,
     with every temporal operator looking only as far as its ``reach``."""
 
     def __init__(self, run: Run, until_time: Fraction):
@@ -248,7 +248,7 @@ def test_until_stops_at_the_first_failure_even_across_the_cycle_end():
 
 
 # ---------------------------------------------------------------------------------------------
-# the paper's reported run (SPEC section 7)
+# the paper's reported run (docs/method.md)
 
 PAPER_PREFIX = [
     ("R1", "0", []),

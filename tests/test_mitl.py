@@ -1,4 +1,4 @@
-"""MITL parser and printer (SPEC section 6): spellings, precedence, intervals, errors, round trips."""
+"""MITL parser and printer (docs/mitl.md): spellings, precedence, intervals, errors, round trips."""
 from __future__ import annotations
 
 from fractions import Fraction

@@ -1,4 +1,4 @@
-"""The installed package carries its grammars and its command line."""
+"""The installed package carries its grammars, schemas, example missions and its command line."""
 from __future__ import annotations
 
 import subprocess
@@ -22,9 +22,26 @@ def test_installed_package_ships_the_grammars(name):
     assert packaged.read_text(encoding="utf-8") == (REPO / "grammar" / name).read_text(encoding="utf-8")
 
 
+@pytest.mark.skipif(FROM_SOURCE, reason="tubeplan is imported from the source tree (editable install)")
+@pytest.mark.parametrize("name", ["mission", "wts", "run", "report"])
+def test_installed_package_ships_the_schemas(name):
+    packaged = resources.files("tubeplan").joinpath("schemas", f"{name}.schema.json")
+    assert packaged.is_file()
+    assert packaged.read_text(encoding="utf-8") == (REPO / "tubeplan" / "schemas" / f"{name}.schema.json").read_text(
+        encoding="utf-8")
+
+
+@pytest.mark.skipif(FROM_SOURCE, reason="tubeplan is imported from the source tree (editable install)")
+@pytest.mark.parametrize("name", sorted(p.name for p in (REPO / "missions").glob("*.yaml")))
+def test_installed_package_ships_the_example_missions(name):
+    packaged = resources.files("tubeplan").joinpath("examples", name)
+    assert packaged.is_file()
+    assert packaged.read_text(encoding="utf-8") == (REPO / "missions" / name).read_text(encoding="utf-8")
+
+
 def test_python_m_tubeplan_and_version():
     out = subprocess.run([sys.executable, "-m", "tubeplan", "--version"], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == f"tubeplan, version {tubeplan.__version__}"
     helped = subprocess.run([sys.executable, "-m", "tubeplan", "--help"], capture_output=True, text=True, check=True)
-    for command in ("check", "abstract", "synth", "execute", "evaluate", "run"):
+    for command in ("check", "abstract", "synth", "execute", "evaluate", "run", "schema", "init"):
         assert f"  {command}" in helped.stdout

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import json
 import shutil
+
+import numpy as np
 from pathlib import Path
 
 import pytest
@@ -43,6 +45,7 @@ def test_run_writes_every_file_and_satisfies(patrol_out):
     for name in ("workspace", "errors", "velocities", "inputs", "tube", "timeline"):
         png = patrol_out / "plots" / f"{name}.png"
         assert png.read_bytes()[:8] == PNG_MAGIC
+    assert not (patrol_out / "plots" / "position.png").exists()  # only for a one-coordinate robot
 
 
 @pytest.mark.slow
@@ -126,7 +129,8 @@ def test_run_on_a_line_writes_the_figures_that_need_no_plane(tmp_path):
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert report["satisfied"] is True
     written = sorted(Path(p).name for p in report["plots"])
-    assert written == ["errors.png", "inputs.png", "timeline.png", "velocities.png"]
+    # a line has no plane figures, and a position-over-time figure instead
+    assert written == ["errors.png", "inputs.png", "position.png", "timeline.png", "velocities.png"]
     assert sorted(p.name for p in (tmp_path / "out" / "plots").iterdir()) == written
 
 
@@ -188,3 +192,32 @@ def test_a_given_tube_holds_for_the_simulated_disturbance_only(tmp_path):
     g = json.loads((tmp_path / "out" / "report.json").read_text())["guarantee"]
     assert g["scope"] == "the simulated disturbance only"
     assert any("not certified" in r for r in g["reasons"])
+
+
+def test_time_series_figures_span_the_whole_replay(patrol_out):
+    """The errors, velocities and inputs figures cover every replayed step, not the first transition."""
+    from matplotlib.figure import Figure  # noqa: F401  (the figures are built without pyplot)
+
+    from tubeplan.execute import execute_run
+    from tubeplan.formats import load_run
+    from tubeplan.mission import load_mission
+    from tubeplan.plots import errors_figure, inputs_figure, tube_zoom_figure, velocities_figure
+
+    mission = load_mission(MISSIONS / "patrol.yaml")
+    ex = execute_run(mission, load_run(patrol_out / "run.json"))
+    end = float(ex.replay.segments[-1].end)
+    for make in (errors_figure, velocities_figure, inputs_figure):
+        fig = make(ex)
+        for ax in fig.axes:
+            xs = np.concatenate([line.get_xdata() for line in ax.get_lines() if len(line.get_xdata()) > 2])
+            assert xs.min() == pytest.approx(0.0) and xs.max() >= end - 0.11
+        # every step boundary is marked (consecutive stays in one region count once)
+        starts = {round(s.start, 6) for s in ex.replay.segments}
+        marked = {round(float(line.get_xdata()[0]), 6) for line in fig.axes[0].get_lines()
+                  if len(line.get_xdata()) == 2 and line.get_xdata()[0] == line.get_xdata()[1]}
+        assert marked and marked <= starts
+    # the tube zoom shows the largest deviation of the whole replay
+    t, real, nominal, _ = ex.replay.trajectory()
+    dev = np.linalg.norm(real[:, :2] - nominal[:, :2], axis=1)
+    fig = tube_zoom_figure(ex)
+    assert f"t = {t[int(np.argmax(dev))]:.1f} s" in fig.axes[0].get_title()

@@ -62,8 +62,8 @@ def test_lemma1_by_hand_for_the_papers_constants(paper):
 
 
 def test_auto_gains_match_the_spec_figures(paper):
-    """SPEC section 7: the least tightening is about 17.3 (rho about 2.10, k about 14.7, radii about
-    0.39 and 0.79). The minimum is flat in (k, rho): the SPEC's rounded gains give 17.33, the exact
+    """docs/method.md: the least tightening is about 17.3 (rho about 2.10, k about 14.7, radii about
+    0.39 and 0.79). The minimum is flat in (k, rho): the rounded gains give 17.33, the exact
     minimiser k = 14.53, rho = 2.077 gives 17.27; so the gains are compared by the tightening they give.
     """
     tube = compute_tube(with_tube(paper, mode="lemma"))

@@ -1,4 +1,4 @@
-"""``tubeplan abstract``: the WTS of a mission from closed-loop simulations of every pair (SPEC section 4).
+"""``tubeplan abstract``: the WTS of a mission from closed-loop simulations of every pair (docs/formats.md).
 
 Every ordered pair of regions is simulated with :func:`tubeplan.closedloop.simulate_transition`
 (plus a stay self-loop per holdable region when ``abstraction.dwell`` is set; minus the pairs that

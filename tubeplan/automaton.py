@@ -1,4 +1,4 @@
-"""MITL to timed Büchi automaton (pointwise, non-strict semantics of SPEC section 6).
+"""MITL to timed Büchi automaton (pointwise, non-strict semantics of docs/mitl.md).
 
 Construction
 ------------

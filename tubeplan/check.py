@@ -1,4 +1,4 @@
-"""``tubeplan check``: is a well-formed mission feasible for the paper's method? (SPEC sections 2, 3, 7)
+"""``tubeplan check``: is a well-formed mission feasible for the paper's method? (docs/mission.md, docs/method.md)
 
 :func:`check_mission` computes the tube (Lemma 1) and the tightened sets and reports, as findings of
 severity ``error`` (the method cannot work), ``warning`` (legal but suspicious) or ``info``:
@@ -107,7 +107,7 @@ class CheckReport:
 
     @property
     def exit_status(self) -> int:
-        """0 without errors (warnings allowed), 1 with errors (SPEC section 2)."""
+        """0 without errors (warnings allowed), 1 with errors (README.md)."""
         return 0 if self.feasible else 1
 
     def to_dict(self) -> dict:

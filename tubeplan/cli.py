@@ -1,7 +1,7 @@
-"""The command line: a thin click layer over the library (SPEC section 2).
+"""The command line: a thin click layer over the library (README.md).
 
 Each command parses its options, calls one library function and maps :class:`TubeplanError`
-to one message on stderr and the exit status of SPEC section 2. ``--debug`` shows tracebacks.
+to one message on stderr and the exit status listed in README.md. ``--debug`` shows tracebacks.
 Commands import their library modules lazily so that ``tubeplan --help`` stays fast.
 """
 from __future__ import annotations
@@ -48,6 +48,15 @@ class Settings:
 def _stderr(line: str) -> None:
     """One line on stderr; a stderr that cannot take it is an :class:`OutputError` (exit status 2)."""
     write_stream(sys.stderr, line + "\n", STDERR)
+
+
+def _exit_interrupted():
+    """Ctrl-C: say so (if stderr takes it) and exit 130, as shells report a SIGINT."""
+    try:
+        _stderr("interrupted")
+    except OutputError:
+        pass
+    sys.exit(130)
 
 
 def _exit_with_error(message: str, status: int):
@@ -146,11 +155,7 @@ def command(group, name=None, **kwargs):
             except KeyboardInterrupt:
                 if settings.debug:
                     raise
-                try:
-                    _stderr("interrupted")
-                except OutputError:
-                    pass
-                sys.exit(130)
+                _exit_interrupted()
 
         return group.command(name, **kwargs)(common_options(wrapper))
 
@@ -200,11 +205,7 @@ def main():
         # module (which turns it into "ImportError: initialization failed")
         if isinstance(exc, ImportError) and not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
             raise
-        try:
-            _stderr("interrupted")
-        except OutputError:
-            pass
-        sys.exit(130)
+        _exit_interrupted()
     finally:
         # the command is over: a late Ctrl-C ends the process by the signal (status 130 in a
         # shell), not by a KeyboardInterrupt in the interpreter's shutdown
@@ -231,7 +232,7 @@ def cluster_options(fn):
 
 
 # ---------------------------------------------------------------------------------------------
-# Commands, one per pipeline stage (SPEC section 2). Each body calls one library function.
+# Commands, one per pipeline stage (README.md). Each body calls one library function.
 
 
 @command(cli, "check")
@@ -412,3 +413,41 @@ def evaluate_command(settings, run, formula, max_formula_size):
     verdict = evaluate_run(load_run(run), formula, max_formula_size=max_formula_size)
     write_stdout(printable(verdict) + "\n")
     sys.exit(0 if verdict.satisfied else 1)
+
+
+# ---------------------------------------------------------------------------------------------
+# Helpers for writing mission files: the schemas and new missions.
+
+
+@command(cli, "schema")
+@click.argument("name", metavar="NAME")
+def schema_command(settings, name):
+    """Print the JSON Schema (draft 2020-12) of NAME: mission, wts, run or report.
+
+    The mission schema lets editors check a mission file that names it on its first line,
+    "# yaml-language-server: $schema=mission.schema.json". Exit status 0: printed; 2: unknown NAME.
+    """
+    from tubeplan.schema import schema_text
+
+    write_stdout(schema_text(name))
+
+
+@command(cli, "init")
+@click.argument("file", required=False, default="-", type=click.Path(dir_okay=False, allow_dash=True))
+@click.option("--example", "example", default=None, metavar="NAME",
+              help="Copy the example mission NAME instead of the template (see --list).")
+@click.option("--list", "list_examples", is_flag=True, help="List the example missions and exit.")
+@click.option("--force", is_flag=True, help="Overwrite FILE if it exists.")
+def init_command(settings, file, example, list_examples, force):
+    """Write a commented mission template, or an example mission, to FILE (default: - = stdout).
+
+    Exit status 0: written; 2: FILE exists (without --force), cannot be written, or the example is unknown.
+    """
+    from tubeplan.init import TEMPLATE, example_description, example_names, example_text, write_mission
+
+    if list_examples:
+        names = example_names()
+        width = max(len(n) for n in names)
+        write_stdout("".join(f"{n:<{width}}  {printable(example_description(example_text(n)))}\n" for n in names))
+        return
+    write_mission(file, TEMPLATE if example is None else example_text(example), force=force)

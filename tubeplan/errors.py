@@ -1,7 +1,7 @@
 """The one exception root of tubeplan and its subclasses.
 
 The CLI catches :class:`TubeplanError` only, prints ``error: <message>`` and exits with the
-error's ``exit_status`` (SPEC section 2): 2 for malformed input, 1 for infeasible problems.
+error's ``exit_status`` (README.md): 2 for malformed input, 1 for infeasible problems.
 """
 from __future__ import annotations
 
@@ -125,7 +125,7 @@ class SpecSyntaxError(InputError):
 
 
 class FormatError(InputError):
-    """A WTS, run or report JSON file that does not follow its format (SPEC sections 4, 5)."""
+    """A WTS, run or report JSON file that does not follow its format (docs/formats.md)."""
 
 
 class InfeasibleError(TubeplanError):

@@ -1,6 +1,6 @@
 """The reference evaluator: truth of an MITL formula on a lasso timed run, exactly.
 
-It is written straight from the pointwise, non-strict semantics of SPEC section 6 and shares no
+It is written straight from the pointwise, non-strict semantics of docs/mitl.md and shares no
 code with the automaton translation, so that the two can check each other.
 
 Why a finite computation is exact on the infinite run

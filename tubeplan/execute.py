@@ -1,6 +1,6 @@
 """Replay a planned run through the controller on the uncertain system, and judge what happened.
 
-The run of ``synth`` (SPEC section 5) is replayed transition by transition with the same
+The run of ``synth`` (docs/formats.md) is replayed transition by transition with the same
 closed loop as ``abstract`` (:func:`tubeplan.closedloop.simulate_transition`), each transition
 starting from the real state where the previous one ended, under the mission's disturbance (or
 a random admissible one in Monte Carlo trials). Without ``nominal_reset`` the nominal system also

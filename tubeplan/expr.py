@@ -1,4 +1,4 @@
-"""Arithmetic expressions of mission files, parsed by lark and compiled to CasADi (SPEC section 3).
+"""Arithmetic expressions of mission files, parsed by lark and compiled to CasADi (docs/mission.md).
 
 The grammar ``grammar/expr.lark`` gives ``+ - * / ^ **``, unary minus, parentheses, numbers, the
 functions of :data:`FUNCTIONS`, the constant ``pi`` and names. ``^`` and ``**`` are right-associative

@@ -9,7 +9,7 @@ and input box on every stage, and each region marked as an obstacle of the probl
 the regions other than source and target, see :func:`tubeplan.closedloop.pair_obstacles`) as
 ``|chi - c_j|^2 >= (radius_j + margin)^2``. The terminal set (18d) ``|xi_N|_P <= epsilon`` is hard,
 or soft (default) through a penalised slack, since far from the target the hard set is infeasible for
-a short horizon (SPEC section 7).
+a short horizon (docs/method.md).
 
 ``u_ref`` is the input that holds the robot at rest at ``chi_d`` (``f(chi_d, 0, u_ref) = 0``). The
 paper penalises ``|u|_R``; with dynamics that need a non-zero input to stand still this moves the

@@ -1,4 +1,4 @@
-"""The WTS and run files (SPEC sections 4 and 5): exact reading, validation and atomic writing.
+"""The WTS and run files (docs/formats.md): exact reading, validation and atomic writing.
 
 Durations and times are read as the exact decimals they are written as (``5.2`` is 52/10) and
 held as :class:`fractions.Fraction`; they are written back as the same shortest decimals.

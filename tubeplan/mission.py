@@ -1,4 +1,4 @@
-"""The mission file (SPEC section 3): read once into frozen dataclasses, every error located.
+"""The mission file (docs/mission.md): read once into frozen dataclasses, every error located.
 
 :func:`load_mission` reads the YAML text once (``yaml.compose``), keeps the line and column of every
 node under its key path (``regions[3].radius``; list indices start at 0) and validates everything

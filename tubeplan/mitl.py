@@ -1,4 +1,4 @@
-"""MITL formulas: the frozen AST (SPEC section 6).
+"""MITL formulas: the frozen AST (docs/mitl.md).
 
 The parser (lark grammar ``grammar/mitl.lark``) and the printer live in this module too; the
 reference evaluator (:mod:`tubeplan.evaluator`) and the automaton translation
@@ -6,7 +6,7 @@ reference evaluator (:mod:`tubeplan.evaluator`) and the automaton translation
 
 Time bounds are exact :class:`fractions.Fraction`; an unbounded interval has ``hi = None``.
 
-Syntax decisions where SPEC section 6 leaves room (the grammar file says the same):
+Syntax decisions where docs/mitl.md leaves room (the grammar file says the same):
 
 - ``&``, ``|`` and ``<->`` associate to the left, ``->`` and ``U`` to the right.
 - The one-letter operators ``X F G U`` are uppercase and propositions lowercase, so no space is
@@ -434,7 +434,7 @@ def _check_shape(text: str, tree, max_size: int, max_depth: int) -> None:
 
 
 def parse(text: str, *, max_size: int = MAX_FORMULA_SIZE, max_depth: int = MAX_NESTING) -> Formula:
-    """Parse MITL ``text`` (SPEC section 6) into the frozen AST.
+    """Parse MITL ``text`` (docs/mitl.md) into the frozen AST.
 
     Raises :class:`~tubeplan.errors.SpecSyntaxError` (with the column and a caret) on any
     syntax error, including an interval whose lower bound exceeds its upper bound, and on a

@@ -26,10 +26,12 @@ __all__ = [
     "velocities_figure",
     "inputs_figure",
     "tube_zoom_figure",
+    "position_figure",
     "timeline_figure",
     "save_figures",
     "FIGURES",
     "PLANE_FIGURES",
+    "LINE_FIGURES",
 ]
 
 REAL = "tab:orange"
@@ -48,17 +50,6 @@ def _text(text) -> str:
     escaped, every ``$`` is drawn as itself.
     """
     return str(text).replace("$", "\\$")
-
-
-def _pair(seg) -> str:
-    return _text(f"{seg.source} → {seg.target}")
-
-
-def _first_transition(ex: Execution):
-    for seg in ex.replay.segments:
-        if seg.source != seg.target:
-            return seg
-    return ex.replay.segments[0] if ex.replay.segments else None
 
 
 def _draw_regions(ax, ex: Execution, label_times: bool = True):
@@ -127,21 +118,56 @@ def _segment_axes(fig, title, ylabels):
     return axes
 
 
-def errors_figure(ex: Execution) -> Figure:
-    """Fig. 4: position errors to the target, real and nominal, for the first transition."""
-    fig = Figure(figsize=(7, 4.5), layout="constrained")
-    seg = _first_transition(ex)
+def _series(ex: Execution) -> tuple:
+    """The whole replay: ``(t, real, nominal, inputs, nominal_inputs, target centres)``, one row per sample.
+
+    ``inputs`` and ``nominal_inputs`` hold the input over each substep (one row fewer than ``t``);
+    the target centre of a sample is that of the step (transition or stay) it belongs to.
+    """
+    t, real, nominal, inputs = ex.replay.trajectory()
     n = ex.context.mission.n
-    axes = _segment_axes(fig, "position errors" + (f", {_pair(seg)}" if seg else ""),
-                         [f"$e_{i + 1}$ [m]" for i in range(n)])
-    if seg:
-        r = seg.result
-        c = np.array(ex.context.mission.region(seg.target).center)
-        for i, ax in enumerate(axes):
-            ax.plot(r.t, r.real[:, i] - c[i], color=REAL, label=f"real $e_{i + 1}$")
-            ax.plot(r.t, r.nominal[:, i] - c[i], "--", color=NOMINAL, label=f"nominal $\\bar e_{i + 1}$")
-            ax.legend(fontsize=8, loc="upper right")
-    return fig
+    segs = ex.replay.segments
+    nominal_inputs = (np.concatenate([s.result.nominal_inputs for s in segs]) if segs else np.zeros((0, n)))
+    centres = np.zeros((len(t), n))
+    k = 0
+    for i, seg in enumerate(segs):
+        count = len(seg.result.t) - (0 if i == 0 else 1)
+        centres[k:k + count] = ex.context.mission.region(seg.target).center
+        k += count
+    return t, real, nominal, inputs, nominal_inputs, centres
+
+
+def _step_name(seg) -> str:
+    return _text(f"stay {seg.source}" if seg.source == seg.target else f"{seg.source}→{seg.target}")
+
+
+def _step_groups(ex: Execution) -> list:
+    """``(start, stop, name)`` of the replayed steps, consecutive stays in one region merged."""
+    groups = []
+    for seg in ex.replay.segments:
+        stop = seg.end if seg.end is not None else (float(seg.result.t[-1]) if len(seg.result.t) else seg.start)
+        stay = seg.source == seg.target
+        if groups and stay and groups[-1][3] == seg.source:
+            start, _, name, region, count = groups[-1]
+            groups[-1] = (start, stop, name, region, count + 1)
+        else:
+            groups.append((seg.start, stop, _step_name(seg), seg.source if stay else None, 1))
+    return [(a, b, name + (f" ×{k}" if k > 1 else "")) for a, b, name, _, k in groups]
+
+
+def _mark_steps(axes, ex: Execution) -> None:
+    """A thin line where each replayed step begins, its name above the first axes where it fits."""
+    groups = _step_groups(ex)
+    if not groups:
+        return
+    span = max(groups[-1][1] - groups[0][0], 1e-9)
+    top = axes[0]
+    for start, stop, name in groups:
+        for ax in axes:
+            ax.axvline(start, color="0.6", lw=0.6, ls="-", zorder=0)
+        if (stop - start) / span >= 0.07:
+            top.text((start + stop) / 2, 1.01, name, transform=top.get_xaxis_transform(), ha="center",
+                     va="bottom", fontsize=6.5, color="0.25", clip_on=False)
 
 
 def _bounds_lines(ax, data, lo, hi, colour=AVOID, style=":"):
@@ -151,88 +177,154 @@ def _bounds_lines(ax, data, lo, hi, colour=AVOID, style=":"):
     if dmax - dmin >= 0.25 * (hi - lo) or dmin <= lo or dmax >= hi:
         for b in (lo, hi):
             ax.axhline(b, color=colour, lw=1, ls=style)
-        return
+        return False
     pad = max(0.15 * (dmax - dmin), 0.02 * (hi - lo))
     ax.set_ylim(dmin - pad, dmax + pad)
-    ax.text(0.01, 0.04, f"bounds [{lo:g}, {hi:g}] off scale", transform=ax.transAxes, fontsize=7, color=colour)
+    return True
+
+
+def _two_bounds(ax, data, box, tight, i, what) -> None:
+    """The real bounds (dotted) and the tightened ones (dash-dotted) of coordinate ``i``, or a note."""
+    lo, hi = box.lower[i], box.upper[i]
+    tlo, thi = tight.lower[i], tight.upper[i]
+    zoomed = _bounds_lines(ax, data, lo, hi)
+    if zoomed and float(np.min(data)) > tlo and float(np.max(data)) < thi:
+        ax.text(0.01, 0.04, f"{what} bounds [{lo:g}, {hi:g}], tightened [{tlo:.4g}, {thi:.4g}]: off scale",
+                transform=ax.transAxes, fontsize=7, color=AVOID)
+        return
+    for b in (tlo, thi):
+        ax.axhline(b, color="0.4", lw=1, ls="-.")
+    if zoomed:
+        ax.text(0.01, 0.04, f"{what} bounds [{lo:g}, {hi:g}] off scale", transform=ax.transAxes, fontsize=7,
+                color=AVOID)
+
+
+def _tight(ex: Execution):
+    from tubeplan.tube import tightened_sets
+
+    return tightened_sets(ex.context.mission, ex.context.tube)
+
+
+def errors_figure(ex: Execution) -> Figure:
+    """Fig. 4: position errors to the current target, real and nominal, over the whole replay."""
+    fig = Figure(figsize=(9, 4.8), layout="constrained")
+    n = ex.context.mission.n
+    axes = _segment_axes(fig, "position errors to the current target", [f"$e_{i + 1}$ [m]" for i in range(n)])
+    t, real, nominal, _, _, centres = _series(ex)
+    if len(t):
+        for i, ax in enumerate(axes):
+            ax.plot(t, real[:, i] - centres[:, i], color=REAL, lw=1.2, label=f"real $e_{i + 1}$")
+            ax.plot(t, nominal[:, i] - centres[:, i], "--", color=NOMINAL, lw=1, label=f"nominal $\\bar e_{i + 1}$")
+            ax.legend(fontsize=8, loc="upper right")
+        _mark_steps(axes, ex)
+    return fig
 
 
 def velocities_figure(ex: Execution) -> Figure:
-    """Fig. 5: velocities, real and nominal, with their bounds, for the first transition."""
+    """Fig. 5: velocities, real and nominal, with their bounds and tightened bounds, over the whole replay."""
     m = ex.context.mission
-    fig = Figure(figsize=(7, 4.5), layout="constrained")
-    seg = _first_transition(ex)
-    axes = _segment_axes(fig, "velocities" + (f", {_pair(seg)}" if seg else ""),
+    fig = Figure(figsize=(9, 4.8), layout="constrained")
+    axes = _segment_axes(fig, "velocities (dotted: bounds; dash-dotted: tightened bounds of the nominal velocity)",
                          [f"$v_{i + 1}$ [m/s]" for i in range(m.n)])
-    if seg:
-        r = seg.result
+    t, real, nominal, _, _, _ = _series(ex)
+    if len(t):
+        tight = _tight(ex)
         for i, ax in enumerate(axes):
-            ax.plot(r.t, r.real[:, m.n + i], color=REAL, label="real")
-            ax.plot(r.t, r.nominal[:, m.n + i], "--", color=NOMINAL, label="nominal")
-            _bounds_lines(ax, np.concatenate([r.real[:, m.n + i], r.nominal[:, m.n + i]]),
-                          m.velocity.lower[i], m.velocity.upper[i])
+            ax.plot(t, real[:, m.n + i], color=REAL, lw=1.2, label="real")
+            ax.plot(t, nominal[:, m.n + i], "--", color=NOMINAL, lw=1, label="nominal")
+            _two_bounds(ax, np.concatenate([real[:, m.n + i], nominal[:, m.n + i]]), m.velocity, tight.velocity, i,
+                        "velocity")
             ax.legend(fontsize=8, loc="upper right")
+        _mark_steps(axes, ex)
     return fig
 
 
 def inputs_figure(ex: Execution) -> Figure:
-    """Fig. 6: inputs applied to the real robot with their bounds, for the first transition."""
+    """Fig. 6: inputs applied to the real robot and nominal inputs, with both bounds, over the whole replay."""
     m = ex.context.mission
-    fig = Figure(figsize=(7, 4.5), layout="constrained")
-    seg = _first_transition(ex)
-    axes = _segment_axes(fig, "inputs" + (f", {_pair(seg)}" if seg else ""),
+    fig = Figure(figsize=(9, 4.8), layout="constrained")
+    axes = _segment_axes(fig, "inputs (dotted: bounds; dash-dotted: tightened bounds of the nominal input)",
                          [f"$u_{i + 1}$" for i in range(m.n)])
-    if seg:
-        r = seg.result
-        tt = r.t[:-1]
+    t, _, _, inputs, nominal_inputs, _ = _series(ex)
+    if len(inputs):
+        tight = _tight(ex)
+        tt = t[:-1]
         for i, ax in enumerate(axes):
-            ax.step(tt, r.inputs[:, i], where="post", color=REAL, label="$u = \\bar u + \\kappa$")
-            if len(r.nominal_inputs):
-                ax.step(tt, r.nominal_inputs[:, i], where="post", color=NOMINAL, ls="--", label="$\\bar u$")
-            for b in (m.input.lower[i], m.input.upper[i]):
-                ax.axhline(b, color=AVOID, lw=1, ls=":")
-            tight = ex.context.tube.tightening[i]
-            for b in (m.input.lower[i] + tight, m.input.upper[i] - tight):
-                ax.axhline(b, color="0.4", lw=1, ls="-.")
+            ax.step(tt, inputs[:, i], where="post", color=REAL, lw=1.1, label="$u = \\bar u + \\kappa$")
+            if len(nominal_inputs) == len(tt):
+                ax.step(tt, nominal_inputs[:, i], where="post", color=NOMINAL, ls="--", lw=1, label="$\\bar u$")
+            data = np.concatenate([inputs[:, i], nominal_inputs[:, i]]) if len(nominal_inputs) else inputs[:, i]
+            _two_bounds(ax, data, m.input, tight.input, i, "input")
             ax.legend(fontsize=8, loc="upper right")
-        axes[0].set_title("dotted: input bounds; dash-dotted: tightened bounds of the nominal input", fontsize=8)
+        _mark_steps(axes, ex)
     return fig
 
 
 def tube_zoom_figure(ex: Execution) -> Figure:
-    """Fig. 7: a zoom on the tube where the real robot strays furthest, and the deviation over time."""
-    fig = Figure(figsize=(10, 4.5), layout="constrained")
-    ax, ax2 = fig.subplots(1, 2, width_ratios=[1, 1.3])
-    seg = _first_transition(ex)
+    """Fig. 7: a zoom on the tube where the real robot strays furthest over the whole replay, and the
+    deviation over time."""
+    fig = Figure(figsize=(11, 4.6), layout="constrained")
+    ax, ax2 = fig.subplots(1, 2, width_ratios=[1, 1.5])
     e = ex.context.tube.e_radius
-    if seg:
-        r = seg.result
+    t, real, nominal, _, _, _ = _series(ex)
+    if len(t):
         n = ex.context.mission.n
-        dev = np.linalg.norm(r.real[:, :n] - r.nominal[:, :n], axis=1)
+        dev = np.linalg.norm(real[:, :n] - nominal[:, :n], axis=1)
         worst = int(np.argmax(dev))
-        centre = r.nominal[worst, :2]
-        half = 3 * e
-        near = np.all(np.abs(r.nominal[:, :2] - centre) <= half + e, axis=1)
-        ax.add_collection(_tube_patches(ex, r.nominal[near, :2], every=1))
-        ax.plot(r.nominal[:, 0], r.nominal[:, 1], "--", color=NOMINAL, lw=1, label="nominal $\\bar\\chi$", zorder=2)
-        ax.plot(r.real[:, 0], r.real[:, 1], color=REAL, lw=1.4, label="real $\\chi$", zorder=3)
-        ax.plot(*r.real[worst, :2], "o", color=REAL, ms=4, zorder=4)
+        seg = next((s for s in ex.replay.segments if s.start <= t[worst] + 1e-9
+                    and (s.end is None or t[worst] <= s.end + 1e-9)), None)
+        centre = nominal[worst, :2]
+        half = 3 * e if e > 0 else max(3 * float(dev.max()), 1e-3)
+        near = np.all(np.abs(nominal[:, :2] - centre) <= half + e, axis=1)
+        ax.add_collection(_tube_patches(ex, nominal[near, :2], every=1))
+        ax.plot(nominal[:, 0], nominal[:, 1], "--", color=NOMINAL, lw=1, label="nominal $\\bar\\chi$", zorder=2)
+        ax.plot(real[:, 0], real[:, 1], color=REAL, lw=1.4, label="real $\\chi$", zorder=3)
+        ax.plot(*real[worst, :2], "o", color=REAL, ms=4, zorder=4)
         ax.set_xlim(centre[0] - half, centre[0] + half)
         ax.set_ylim(centre[1] - half, centre[1] + half)
         ax.set_aspect("equal")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.legend(fontsize=8, handles=[Circle((0, 0), 1, fc=TUBE, label="tube"), *ax.get_lines()[:2]])
-        ax.set_title(f"{_pair(seg)}: zoom where the deviation is largest (t = {r.t[worst]:.1f} s)",
-                     fontsize=9)
-        ax2.plot(r.t, dev, color=REAL, label="$\\|\\chi - \\bar\\chi\\|$")
-        ax2.axhline(e, color=AVOID, ls=":", label=f"tube radius {e:.3f}")
+        where = f"{_step_name(seg)}, " if seg is not None else ""
+        ax.set_title(f"largest deviation of the mission: {where}t = {t[worst]:.1f} s", fontsize=9)
+        ax2.plot(t, dev, color=REAL, lw=1.1, label="$\\|\\chi - \\bar\\chi\\|$")
+        ax2.axhline(e, color=AVOID, ls=":", label=f"tube radius {e:.3g}")
+        ax2.plot(t[worst], dev[worst], "o", color=REAL, ms=4)
         ax2.set_xlabel("t [s]")
         ax2.set_ylabel("deviation [m]")
-        ax2.set_ylim(0, max(e, dev.max()) * 1.15)
+        ax2.set_ylim(0, max(e, float(dev.max())) * 1.15)
         ax2.grid(alpha=0.3)
-        ax2.legend(fontsize=8)
-        ax2.set_title("real vs nominal position", fontsize=9)
+        ax2.legend(fontsize=8, loc="lower right")
+        ax2.set_title("real vs nominal position over the whole replay", fontsize=9, pad=14)
+        _mark_steps([ax2], ex)
+    return fig
+
+
+def position_figure(ex: Execution) -> Figure:
+    """For a one-coordinate robot: chi(t), real and nominal, against the regions' intervals."""
+    m = ex.context.mission
+    fig = Figure(figsize=(9, 4.2), layout="constrained")
+    ax = fig.add_subplot()
+    avoid = avoided_propositions(ex.formula)
+    t, real, nominal, _, _, _ = _series(ex)
+    for g in m.regions:
+        colour = AVOID if g.labels & avoid else SAFE
+        ax.axhspan(g.center[0] - g.radius, g.center[0] + g.radius, color=colour, alpha=0.2, lw=0)
+        ax.text(0.005, g.center[0], _text(g.id), transform=ax.get_yaxis_transform(), va="center", fontsize=7,
+                color="0.2")
+    if len(t):
+        e = ex.context.tube.e_radius
+        ax.fill_between(t, nominal[:, 0] - e, nominal[:, 0] + e, color=TUBE, lw=0, label="tube")
+        ax.plot(t, nominal[:, 0], "--", color=NOMINAL, lw=1, label="nominal $\\bar\\chi$")
+        ax.plot(t, real[:, 0], color=REAL, lw=1.3, label="real $\\chi$")
+        _mark_steps([ax], ex)
+    ax.set_ylim(m.workspace.lower[0], m.workspace.upper[0])
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(_text(f"{m.dynamics.position[0]} [m]"))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title(_text(f"{m.name}: position over time (regions shaded)"), fontsize=9, pad=14)
     return fig
 
 
@@ -291,9 +383,12 @@ FIGURES = {
     "inputs": inputs_figure,
     "tube": tube_zoom_figure,
     "timeline": timeline_figure,
+    "position": position_figure,
 }
 #: The figures drawn in the plane of the first two position coordinates.
 PLANE_FIGURES = ("workspace", "tube")
+#: The figures drawn only for a one-coordinate position.
+LINE_FIGURES = ("position",)
 
 
 def save_figures(ex: Execution, folder, fmt: str = "png", on_error=None) -> list:
@@ -321,7 +416,7 @@ def save_figures(ex: Execution, folder, fmt: str = "png", on_error=None) -> list
         return []
     paths = []
     for name, make in FIGURES.items():
-        if name in PLANE_FIGURES and ex.context.mission.n < 2:
+        if (name in PLANE_FIGURES and ex.context.mission.n < 2) or (name in LINE_FIGURES and ex.context.mission.n != 1):
             continue
         path = folder / f"{name}.{fmt}"
         try:
