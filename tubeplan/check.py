@@ -286,7 +286,9 @@ def _check_tube(add: _Adder, m: Mission, tube: Tube, sampled: JacobianBounds) ->
         entries = [f"{entry_name(m.dynamics, i, j)} in [{enc.lo[i][j]:.4g}, {enc.hi[i][j]:.4g}]"
                    for i in range(m.n) for j in range(3 * m.n) if enc.lo[i][j] != enc.hi[i][j]]
         add.info("jacobian-enclosure", f"interval enclosure of the Jacobians of f over workspace x velocity box x "
-                 f"input box ({enc.boxes} sub-boxes): {len(entries)} varying entries, {2 ** len(entries)} vertices"
+                 f"input box ({enc.boxes} sub-boxes): "
+                 + (f"{len(entries)} varying entries, {2 ** len(entries)} vertices" if entries else
+                    "every entry constant (one vertex)")
                  + ("; " + ", ".join(entries) if entries else ""), "dynamics.f")
     for note in tube.notes:
         if "estimated" in note:

@@ -528,7 +528,9 @@ def lmi_tube(mission: Mission) -> Tube:
     premises = (
         Premise("every Jacobian of f over workspace x velocity box x input box lies in the interval box",
                 True, f"interval arithmetic with outward rounding on {enc.boxes} sub-boxes"),
-        Premise(f"the LMI conditions hold at all {cert.vertices} vertices of that box" if cert.method == "vertices"
+        Premise((f"the LMI conditions hold at all {cert.vertices} vertices of that box" if cert.vertices > 1 else
+                 "the LMI conditions hold at the one Jacobian of that box (it is constant)")
+                if cert.method == "vertices"
                 else "the norm-bounded LMI condition (S-procedure) holds for the whole box",
                 True, f"checked in floating point with margins: largest eigenvalue {cert.residual:.3g} < 0"),
     )
