@@ -187,3 +187,16 @@ def test_split_polarities_names_each_occurrence_by_its_sign():
     assert "a_hi" in text and "b_lo" in text  # the premise of -> is negative
     for p in "cd":  # <-> uses both
         assert f"{p}_lo" in text and f"{p}_hi" in text
+
+
+def test_until_deadlines_have_their_slack_in_the_margins(mission):
+    replay = _replay(mission, 3.0, straight)
+    tube = compute_tube(mission)
+    j = judge_replay(replay, mission, tube, parse("!obs U[2,4] goal"))
+    (window,) = j.margins["windows"]
+    assert window["operator"] == "U" and window["conjunct"] == "!obs U[2,4] goal"
+    assert window["met_at"] == pytest.approx(3.0)
+    assert (window["slack_after_start"], window["slack_before_end"]) == pytest.approx((1.0, 1.0))
+    # the left side failing first: the until is never met
+    j = judge_replay(replay, mission, tube, parse("obs U[2,4] goal"))
+    assert j.margins["windows"][0]["met_at"] is None

@@ -379,15 +379,18 @@ def trajectory_run(replay: Replay, mission: Mission, formula: Formula) -> Option
 
 
 def window_slacks(formula: Formula, run: Run) -> list:
-    """For each top-level ``F_I p`` conjunct: when it was first met in its window, and how early/late.
+    """For each top-level ``F_I p`` or ``q U_I p`` conjunct: when it was first met in its window, and
+    how early or late.
 
     ``slack_after_start`` is how long after the window opened it was met, ``slack_before_end``
-    how long before it closed (None for an unbounded window); ``met_at`` is None when never met.
+    how long before it closed (None for an unbounded window); ``met_at`` is None when never met
+    (for an until, also when its left side fails before its right side holds in the window).
     """
     out = []
     for c in conjuncts(formula):
-        if not isinstance(c, Eventually):
+        if not isinstance(c, (Eventually, Until)):
             continue
+        goal = c.arg if isinstance(c, Eventually) else c.right
         iv = c.interval
         horizon = (iv.hi if iv.hi is not None else iv.lo) + run.period * 2 + (run.prefix[-1].time if run.prefix else 0)
         met = None
@@ -396,12 +399,14 @@ def window_slacks(formula: Formula, run: Run) -> list:
             _, tau, _ = run.position(i)
             if tau > horizon:
                 break
-            if iv.contains(tau) and _holds_at(c.arg, run, i):
+            if iv.contains(tau) and _holds_at(goal, run, i):
                 met = tau
                 break
+            if isinstance(c, Until) and not _holds_at(c.left, run, i):
+                break  # the left side failed first: the until is not met
             i += 1
         out.append({
-            "conjunct": format_formula(c),
+            "conjunct": format_formula(c), "operator": "F" if isinstance(c, Eventually) else "U",
             "window": [float(iv.lo), None if iv.hi is None else float(iv.hi)],
             "met_at": None if met is None else float(met),
             "slack_after_start": None if met is None else float(met - iv.lo),
