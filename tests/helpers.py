@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from tubeplan import mitl
 from tubeplan.cli import cli
 from tubeplan.evaluator import holds as reference_holds
-from tubeplan.formats import WTS, Run, RunStep, State, Transition
+from tubeplan.formats import WTS, Run, RunStep, State, Transition, dumps, wts_to_dict
 
 Fr = Fraction
 
@@ -227,3 +227,12 @@ def paper_formula():
     return mitl.And(mitl.Always(I(), mitl.Not(mitl.Prop("obs"))),
                     mitl.And(mitl.Eventually(I(Fr(6), Fr(12), True, True), mitl.Prop("goal1")),
                              mitl.Eventually(I(Fr(20), Fr(30), True, True), mitl.Prop("goal2"))))
+
+
+def paper_wts_file(folder: Path, specification: str) -> Path:
+    """The paper's WTS written as ``folder/wts.json``, with ``specification`` as its mission's."""
+    data = wts_to_dict(paper_wts())
+    data["mission"] = {"name": "paper", "specification": specification}
+    path = Path(folder) / "wts.json"
+    path.write_text(dumps(data))
+    return path

@@ -22,7 +22,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tubeplan import interval as iv
-from tubeplan.expr import BinOp, Call, Name, Neg, Num, parse_expr
+from tubeplan.expr import Call, Name, Neg, Num, parse_expr
 from tubeplan.interval import Interval, enclose, entry_name, jacobian_enclosure
 from tubeplan.mission import Dynamics
 

@@ -22,7 +22,7 @@ from tubeplan.mission import load_mission, load_mission_text
 from tubeplan import mitl
 from tubeplan.mitl import parse
 
-from helpers import GOOD, paper_wts
+from helpers import GOOD, paper_wts, paper_wts_file
 
 ROOT = Path(__file__).resolve().parent.parent
 PATROL = ROOT / "missions" / "patrol.yaml"
@@ -84,11 +84,7 @@ def good_with(old: str, new: str) -> str:
 
 @pytest.fixture
 def paper_file(tmp_path):
-    data = wts_to_dict(paper_wts())
-    data["mission"] = {"name": "paper", "specification": PAPER_SPEC}
-    path = tmp_path / "wts.json"
-    path.write_text(dumps(data))
-    return path
+    return paper_wts_file(tmp_path, PAPER_SPEC)
 
 
 def patrol_run(tmp_path, formula="G !obs & G F a & G F b", satisfiable=True, first="home") -> Path:

@@ -4,7 +4,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import casadi as ca
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings

@@ -196,8 +196,6 @@ def test_a_given_tube_holds_for_the_simulated_disturbance_only(tmp_path):
 
 def test_time_series_figures_span_the_whole_replay(patrol_out):
     """The errors, velocities and inputs figures cover every replayed step, not the first transition."""
-    from matplotlib.figure import Figure  # noqa: F401  (the figures are built without pyplot)
-
     from tubeplan.execute import execute_run
     from tubeplan.formats import load_run
     from tubeplan.mission import load_mission

@@ -13,11 +13,11 @@ from hypothesis import HealthCheck, event, given, settings
 
 from tubeplan import mitl
 from tubeplan.cli import cli
-from tubeplan.formats import WTS, Run, dumps, load_run, wts_to_dict
+from tubeplan.formats import WTS, Run, load_run
 from tubeplan.product import Lasso, shortest_form
 from tubeplan.synth import synthesize
 
-from helpers import all_lassos, check_holds, formula_strategy, paper_formula, paper_wts, pinwheel, wts_of, wts_strategy
+from helpers import all_lassos, check_holds, formula_strategy, paper_formula, paper_wts, paper_wts_file, pinwheel, wts_of, wts_strategy
 
 Fr = Fraction
 
@@ -141,11 +141,7 @@ def synth_cli(*args):
 
 @pytest.fixture
 def paper_file(tmp_path):
-    data = wts_to_dict(paper_wts())
-    data["mission"] = {"name": "paper", "specification": PAPER_SPEC}
-    path = tmp_path / "wts.json"
-    path.write_text(dumps(data))
-    return path
+    return paper_wts_file(tmp_path, PAPER_SPEC)
 
 
 def test_cli_run_found(paper_file, tmp_path):

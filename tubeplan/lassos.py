@@ -113,7 +113,6 @@ def least_lasso(product: Product, formula, bound: int, budget: int = DEFAULT_BUD
                 continue
             settled.add(key)
         paths += 1
-        begins = [start] if start is not None else []
         for target, d in product.succ[s]:
             if t + d >= bound:
                 continue

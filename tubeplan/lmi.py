@@ -60,7 +60,7 @@ import itertools
 import math
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
@@ -307,7 +307,6 @@ class _Problem:
 
     def _norm_bounded_residual(self, K, M, mu, rate) -> float:
         """The S-procedure condition rebuilt from the final ``W = M^-1`` and a rescaled multiplier."""
-        n = self.n
         W = np.linalg.inv(M)
         Y = K @ W
         S = np.maximum(np.asarray(self.S.value, float), 0.0) * mu
