@@ -225,3 +225,12 @@ def test_tightened_sets_of_a_feasible_mission():
     sets = tightened_sets(m, tube)
     assert not any(sets.empty.values())
     assert sets.input.upper == pytest.approx((3 - tube.input_tightening,) * 2)
+
+
+def test_the_tube_written_into_a_wts_is_the_same_from_one_process_to_the_next(paper):
+    """Nothing that varies between runs (such as how long the LMIs took) enters the tube's record."""
+    from tubeplan import tube as tube_module
+
+    first = compute_tube(paper).to_dict()
+    tube_module._synthesize.cache_clear()  # as a fresh process would: solve the LMIs again
+    assert compute_tube(paper).to_dict() == first

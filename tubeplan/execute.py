@@ -45,7 +45,7 @@ from tubeplan.limits import MAX_REPLAY_SECONDS, MAX_REPLAY_STEPS
 from tubeplan.mission import Mission
 from tubeplan.mitl import (
     Always, And, Const, Eventually, Formula, Iff, Implies, Next, Not, Or, Prop, Until, conjuncts, format_formula,
-    parse,
+    parse, propositions,
 )
 from tubeplan.provenance import check_provenance
 from tubeplan.tube import tightened_sets
@@ -487,12 +487,6 @@ def _tube_verdict(deviations: tuple, tube) -> dict:
     return {"satisfied": False, "explanation": "left the tube: " + "; ".join(which)}
 
 
-def _proposition_names(f: Formula) -> set:
-    from tubeplan.mitl import propositions
-
-    return set(propositions(f))
-
-
 #: The nominal input may exceed its tightened bound by this much (the FHOCP solver's tolerance).
 INPUT_TOLERANCE = 1e-6
 
@@ -546,7 +540,7 @@ def robust_verdict(replay: Replay, mission: Mission, tube, formula: Formula) -> 
     dist = np.linalg.norm(nominal[:, None, :n] - centers[None, :, :], axis=2) - radii[None, :]
     avoid = avoided_propositions(formula)
     props = sorted({p for g in mission.regions for p in g.labels})
-    taken = set(props) | set(_proposition_names(formula))
+    taken = set(props) | set(propositions(formula))
     tag = "_"
     while any(f"{p}{tag}lo" in taken or f"{p}{tag}hi" in taken for p in taken):
         tag += "_"

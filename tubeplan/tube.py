@@ -536,7 +536,7 @@ def lmi_tube(mission: Mission) -> Tube:
     )
     gain = f", |K| <= {mission.tube.max_gain:g}" if mission.tube.max_gain is not None else ""
     note = (f"LMI tube: lambda = {cert.rate:.4g}, c = d~/lambda = {cert.level:.4g}, |K|_2 = {cert.gain_norm:.4g}"
-            f"{gain}; {cert.method} form, {cert.vertices} vertices; {result.solves} SDPs in {result.seconds:.2f} s")
+            f"{gain}; {cert.method} form, {cert.vertices} vertices; {result.solves} SDPs")
     return Tube("lmi", cert.K, cert.e_radius, cert.v_radius, cert.tightening, d, certificate="lmi",
                 premises=premises, metric=cert.M, rate=cert.rate, level=cert.level, method=cert.method,
                 residual=cert.residual, enclosure=enc, notes=(note,))
