@@ -2,7 +2,9 @@
 
 Run ``python benchmarks/synth_scale.py``; it prints one table row per case. Time is measured in a
 plain run, peak memory (Python allocations, tracemalloc) in a second run of the same case.
-Goal: every case under 2 s and 500 MB.
+Goal: every case under 2 s and 500 MB. The column ``least`` says whether the plan is proven the least
+WTS lasso (``proven``) or is the product's least lasso because the search for a shorter WTS lasso
+reached its budget (``bound``).
 """
 from __future__ import annotations
 
@@ -86,6 +88,9 @@ def cases():
     windows = [(5, 25), (15, 40), (25, 60), (35, 80), (45, 100)]
     yield "(d) 5 timed goals, 20 states", w20, conj([F(I(Fr(a), Fr(b), True, True), P(f"g{k}"))
                                                       for k, (a, b) in enumerate(windows)])
+    w2000 = grid_wts(2000, {"R1500": ["b"], "R300": ["c"]}, seed=1)
+    yield "(e) G F b & G F c, 2000 states", w2000, And(G(I(), F(I(), P("b"))), G(I(), F(I(), P("c"))))
+    yield "(e) G !b, 2000 states", w2000, G(I(), Not(P("b")))
 
 
 def measure_full(wts, f):
@@ -111,8 +116,16 @@ def measure(wts, f):
     return result, elapsed, peak
 
 
+def least(run) -> str:
+    """``proven`` when the plan is the least WTS lasso, ``bound`` when the WTS-lasso search hit its budget."""
+    if not run.satisfiable:
+        return "-"
+    return "bound" if "least" in run.extra else "proven"
+
+
 def main():
-    head = f"{'case':38} {'sat':>5} {'dur[s]':>7} {'unit':>5} {'locs':>5} {'nodes':>8} {'edges':>8} {'time[s]':>8} {'peak[MB]':>8}"
+    head = (f"{'case':38} {'sat':>5} {'dur[s]':>7} {'unit':>5} {'locs':>5} {'nodes':>8} {'edges':>8} "
+            f"{'time[s]':>8} {'peak[MB]':>8} {'least':>6}")
     print(head)
     print("-" * len(head))
     for name, wts, f in cases():
@@ -121,7 +134,7 @@ def main():
         dur = run.extra.get("duration", "-")
         print(f"{name:38} {str(run.satisfiable):>5} {str(dur):>7} {str(result.unit):>5} "
               f"{len(result.automaton.locations):>5} {result.product.nodes:>8} {result.product.edges:>8} "
-              f"{elapsed:>8.3f} {peak / 2**20:>8.1f}")
+              f"{elapsed:>8.3f} {peak / 2**20:>8.1f} {least(run):>6}")
         sys.stdout.flush()
     print()
     print("whole reachable product (what an exhaustive construction would build):")

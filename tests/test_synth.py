@@ -5,16 +5,21 @@ enumeration) live in ``tests/helpers.py``, shared with the automaton and TChecke
 """
 from __future__ import annotations
 
+import math
 from fractions import Fraction
+from pathlib import Path
 
+import networkx as nx
 import pytest
 from click.testing import CliRunner
 from hypothesis import HealthCheck, event, given, settings
+from hypothesis import strategies as st
 
 from tubeplan import mitl
 from tubeplan.cli import cli
-from tubeplan.formats import WTS, Run, load_run
-from tubeplan.product import Lasso, shortest_form
+from tubeplan.automaton import TimedBuchiAutomaton, formula_constants
+from tubeplan.formats import WTS, Run, State, Transition, load_run
+from tubeplan.product import Lasso, Product, shortest_form, time_unit
 from tubeplan.synth import synthesize
 
 from helpers import all_lassos, check_holds, formula_strategy, paper_formula, paper_wts, paper_wts_file, pinwheel, wts_of, wts_strategy
@@ -252,3 +257,94 @@ def test_reason_when_the_wts_has_no_infinite_run():
     assert run.reason == "the WTS has no infinite run: every path ends in a state without outgoing transitions"
     wts = wts_of([("a", [])], [("a", "a", "1")], [])
     assert synthesize(wts, mitl.Const(True)).run.reason == "the WTS has no initial state"
+
+
+# -- the product's least lasso, against a search over (node, sets visited) in networkx ------------
+
+
+def least_product_lasso(product) -> float:
+    """min over v of dist(v) + the shortest closed walk through v inside its SCC visiting every set."""
+    import math
+
+    import networkx as nx
+
+    g = product.graph
+    best = math.inf
+    for comp in nx.strongly_connected_components(g):
+        layered = nx.DiGraph()
+        for u in comp:
+            for w in g.successors(u):
+                if w in comp:
+                    for m in range(product.full + 1):
+                        layered.add_edge((u, m), (w, m | product.acceptance_mask(w)), weight=g[u][w]["weight"])
+        for v in comp:
+            # a closed walk ends with an edge into v: one step from any (u, m) with v a successor
+            lengths = nx.single_source_dijkstra_path_length(layered, (v, product.acceptance_mask(v))) \
+                if layered.has_node((v, product.acceptance_mask(v))) else {}
+            for (u, m), d in lengths.items():
+                if u in comp and g.has_edge(u, v) and m | product.acceptance_mask(v) == product.full:
+                    best = min(best, product.dist[v] + d + g[u][v]["weight"])
+    return best
+
+
+@st.composite
+def larger_wts(draw):
+    n = draw(st.integers(4, 9))
+    ids = [f"s{i}" for i in range(n)]
+    states = tuple(State(i, frozenset(draw(st.lists(st.sampled_from(["a", "b", "c"]), max_size=1)))) for i in ids)
+    pairs = [(ids[i], ids[(i + 1) % n]) for i in range(n)]
+    pairs += draw(st.lists(st.tuples(st.sampled_from(ids), st.sampled_from(ids)), max_size=2 * n))
+    pairs = list(dict.fromkeys(pairs))
+    transitions = tuple(Transition(a, b, draw(st.sampled_from([Fr(1), Fr(2), Fr(3), Fr(5, 2)]))) for a, b in pairs)
+    return WTS(states, (ids[0],), transitions)
+
+
+RECURRING = ["G F a", "G F a & G F b", "G F a & G F b & G F c", "G (a -> F[0,4] b)", "F G !c & G F a",
+             "G F (a & F[1,3] b)", "(!a U b) & G F c", "G F[0,6] a"]
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(larger_wts(), st.sampled_from(RECURRING))
+def test_the_products_least_lasso_agrees_with_a_layered_graph_search(wts, text):
+    formula = mitl.parse(text)
+    unit = time_unit(list(formula_constants(formula)) + [t.duration for t in wts.transitions])
+    product = Product(wts, TimedBuchiAutomaton(formula, unit), unit)
+    product.explore(math.inf)
+    found = product.best_lasso()
+    expected = least_product_lasso(product)
+    if found is None:
+        assert expected == math.inf
+        return
+    event("hubs" if any(product._hubs(c) for c in nx.strongly_connected_components(product.graph)
+                        if len(c) > 1) else "per node")
+    assert found[0] == expected
+    lasso = found[1]
+    # the lasso is a real run of the WTS of the cost found (in its shortest form, at most that)
+    assert lasso.cost <= found[0]
+
+
+def test_the_cycle_searches_grow_with_the_accepting_nodes_not_with_the_component(monkeypatch):
+    import sys
+    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+    try:
+        from synth_scale import grid_wts
+    finally:
+        sys.path.pop(0)
+    wts = grid_wts(2000, {"R1500": ["b"], "R300": ["c"]}, 1)
+    calls = {"cycle": 0, "sweep": 0}
+    for name in calls:
+        original = getattr(Product, f"_{name}")
+
+        def counted(self, *args, _original=original, _name=name, **kwargs):
+            calls[_name] += 1
+            return _original(self, *args, **kwargs)
+
+        monkeypatch.setattr(Product, f"_{name}", counted)
+    result = synthesize(wts, mitl.parse("G F b & G F c"), explain=False)
+    assert result.run.satisfiable
+    nodes = result.product.nodes
+    # both recurring states are on the plan's cycle
+    assert {"R1500", "R300"} <= {s.state for s in result.run.cycle}
+    # per component, at most three searches per node of its smallest acceptance set (a few here),
+    # where one search per node would be thousands
+    assert calls["cycle"] + calls["sweep"] < nodes / 20, (calls, nodes)

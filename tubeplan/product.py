@@ -206,10 +206,31 @@ class Product:
     # -- lasso search --------------------------------------------------------------------
 
     def best_lasso(self, bound: float = math.inf) -> Optional[tuple]:
-        """The least-cost lasso in the settled part, as ``(product cost, Lasso)``, or ``None``."""
+        """The least-cost lasso in the settled part, as ``(product cost, Lasso)``, or ``None``.
+
+        In each strongly connected component that meets every acceptance set, the least lasso is
+        ``min over v of dist(v) + cycle(v)``, where ``cycle(v)`` is the shortest closed walk through
+        ``v`` inside the component that visits every set. Every such walk passes through each
+        acceptance set, so it is found from the *hubs*, the component's nodes of its smallest set:
+        for a hub ``a``, one search forward from ``a`` and one backward to ``a`` (both over
+        ``(node, sets visited)``) give, for every ``v`` at once, the shortest walk ``v -> a -> v``
+        with the sets it visits. That is two searches per hub instead of one per node; when the
+        hubs are not fewer than half the component (or there is no acceptance set), one search per
+        node is cheaper, in order of a lower bound that stops them early.
+        """
         sub = self.graph
         best = None
         best_cost = bound
+
+        def offer(cost: int, v: int, walk: list) -> None:
+            nonlocal best, best_cost
+            # ties are kept: of equally long product lassos, the one whose timed run is shortest
+            # once written in its shortest form is returned
+            lasso = shortest_form(self._earliest_entry(v, walk, cost))
+            if best is None or (cost, lasso.cost) < (best[0], best[1].cost):
+                best_cost = cost
+                best = (cost, lasso)
+
         for comp in nx.strongly_connected_components(sub):
             if len(comp) == 1:
                 (only,) = comp
@@ -221,23 +242,112 @@ class Product:
             if mask != self.full:
                 continue
             # a closed walk through v leaves v by one edge and comes back by one (the same one for a
-            # self-loop): lb(v) bounds its length from below, so the entries are tried in order of
+            # self-loop): lb(v) bounds its length from below, so nodes are tried in order of
             # dist(v) + lb(v) and the search stops once that exceeds the best lasso found
+            hubs = self._hubs(comp)
+            if hubs is not None:
+                # a lasso entering at v with a cycle through a costs at least dist(a) plus the way
+                # from a back to v: at least a's cheapest edge inside comp
+                leave = {a: min(w for x, w in self.adj[a] if x in comp) for a in hubs}
+                for a in sorted(hubs, key=lambda a: (self.dist[a] + leave[a], self.dist[a], a)):
+                    if self.dist[a] + leave[a] > best_cost:
+                        break
+                    for cost, v, walk in self._through(a, comp, best_cost):
+                        if cost <= best_cost:
+                            offer(cost, v, walk)
+                continue
             bound_of = self._walk_bounds(comp)
             for v in sorted(comp, key=lambda n: (self.dist[n] + bound_of[n], self.dist[n], n)):
                 if self.dist[v] + bound_of[v] > best_cost:
                     break
-                # ties are kept: of equally long product lassos, the one whose timed run is
-                # shortest once written in its shortest form is returned
                 found = self._cycle(v, comp, best_cost - self.dist[v] + 1)
                 if found is not None:
                     length, walk = found
-                    cost = self.dist[v] + length
-                    lasso = shortest_form(self._earliest_entry(v, walk, cost))
-                    if best is None or (cost, lasso.cost) < (best[0], best[1].cost):
-                        best_cost = cost
-                        best = (cost, lasso)
+                    offer(self.dist[v] + length, v, walk)
         return best
+
+    def _hubs(self, comp: set) -> Optional[list]:
+        """The nodes of ``comp``'s smallest acceptance set, or None when they are not few enough to help."""
+        if not self.tba.acceptance:
+            return None
+        members = [[n for n in comp if self.acceptance_mask(n) >> k & 1] for k in range(len(self.tba.acceptance))]
+        hubs = min(members, key=len)
+        return hubs if 2 * len(hubs) < len(comp) else None
+
+    def _sweep(self, a: int, comp: set, bound: float, forward: bool) -> tuple:
+        """Shortest walks from ``a`` (forward) or to ``a`` (backward) inside ``comp``, by sets visited.
+
+        Returns ``(dist, step)`` over states ``(node, mask)``: ``mask`` holds the acceptance sets of
+        every node on the walk, both ends included; ``step`` maps a state to its neighbour one edge
+        nearer to ``a``. Walks of length ``bound`` or more are not followed.
+        """
+        start = (a, self.acceptance_mask(a))
+        dist, step = {start: 0}, {}
+        heap = [(0, start)]
+        pred = self.graph.pred
+        while heap:
+            d, state = heapq.heappop(heap)
+            if d > dist[state]:
+                continue
+            u, mask = state
+            nexts = self.adj[u] if forward else ((x, pred[u][x]["weight"]) for x in pred[u])
+            for w, weight in nexts:
+                if w not in comp:
+                    continue
+                nd = d + weight
+                nxt = (w, mask | self.acceptance_mask(w))
+                if nd < bound and nd < dist.get(nxt, math.inf):
+                    dist[nxt] = nd
+                    step[nxt] = state
+                    heapq.heappush(heap, (nd, nxt))
+        return dist, step
+
+    def _through(self, a: int, comp: set, best_cost: float) -> list:
+        """For each node ``v`` of ``comp``, the least lasso entering at ``v`` whose cycle passes through ``a``.
+
+        Returns ``(cost, v, walk)`` for each ``v`` whose lasso costs at most ``best_cost``, with the
+        walk as :meth:`_cycle` gives it. The cycle through ``a`` itself comes from :meth:`_cycle`.
+        """
+        out = []
+        own = self._cycle(a, comp, best_cost - self.dist[a] + 1)
+        if own is not None:
+            out.append((self.dist[a] + own[0], a, own[1]))
+        reach = best_cost + 1 - min(self.dist[n] for n in comp)
+        fwd, fstep = self._sweep(a, comp, reach, forward=True)
+        bwd, bstep = self._sweep(a, comp, reach, forward=False)
+        there: dict = {}  # v -> [(length a -> v, sets visited)]
+        for (v, m), d in fwd.items():
+            if v != a:
+                there.setdefault(v, []).append((d, m))
+        joins = []
+        for (v, m), d in bwd.items():
+            for df, mf in there.get(v, ()):
+                cost = self.dist[v] + d + df
+                if m | mf == self.full and cost <= best_cost:
+                    joins.append((cost, self.dist[v], v, m, mf))
+        if joins:
+            least = min(joins)[0]
+            for cost, _, v, m, mf in sorted(j for j in joins if j[0] == least):
+                out.append((cost, v, self._join((v, m), (v, mf), bstep, fstep)))
+        return out
+
+    def _join(self, back: tuple, there: tuple, bstep: dict, fstep: dict) -> list:
+        """The closed walk ``v -> a -> v`` of two sweeps, as ``[(node, ticks from v)]`` without the return to ``v``."""
+        walk, state = [], back
+        while state in bstep:  # from v towards a, following the backward sweep
+            walk.append(state[0])
+            state = bstep[state]
+        walk.append(state[0])  # a
+        tail, state = [], fstep[there]
+        while state in fstep:  # the forward sweep, from v's predecessor back to a's successor
+            tail.append(state[0])
+            state = fstep[state]
+        walk.extend(reversed(tail))
+        out, t = [(walk[0], 0)], 0
+        for x, y in zip(walk, walk[1:]):
+            t += self.graph[x][y]["weight"]
+            out.append((y, t))
+        return out
 
     def _walk_bounds(self, comp: set) -> dict:
         """Per node of ``comp``, a lower bound on the length of a closed walk through it inside ``comp``."""
