@@ -16,7 +16,7 @@ import tracemalloc
 from fractions import Fraction as Fr
 
 from tubeplan import mitl
-from tubeplan.formats import WTS, State, Transition
+from tubeplan.wts import WTS, State, Transition
 from tubeplan.synth import synthesize
 
 

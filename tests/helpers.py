@@ -18,7 +18,9 @@ from hypothesis import strategies as st
 from tubeplan import mitl
 from tubeplan.cli import cli
 from tubeplan.evaluator import holds as reference_holds
-from tubeplan.formats import WTS, Run, RunStep, State, Transition, dumps, wts_to_dict
+from tubeplan.formats import dumps, wts_to_dict
+from tubeplan.run import Run, RunStep
+from tubeplan.wts import WTS, State, Transition
 
 Fr = Fraction
 
@@ -40,7 +42,7 @@ def run_check(*args):
 
 def lasso_holds(f: mitl.Formula, run: Run) -> bool:
     """Whether ``run`` satisfies ``f``, by recursion over the unrolled run (one cycle turn decides an unbounded until)."""
-    P, n, period = len(run.prefix), len(run.cycle), run.period
+    P, n = len(run.prefix), len(run.cycle)
 
     def canon(i):
         return i if i < P + n else P + (i - P) % n

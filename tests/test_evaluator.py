@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 from tubeplan.cli import cli
 from tubeplan.errors import InputError
 from tubeplan.evaluator import Verdict, evaluate, evaluate_run, holds, truth_at
-from tubeplan.formats import Run, RunStep, dumps, run_from_dict, run_to_dict
+from tubeplan.formats import dumps, run_from_dict, run_to_dict
+from tubeplan.run import Run, RunStep
 from tubeplan.mitl import (
     Always,
     And,

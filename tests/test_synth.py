@@ -18,7 +18,9 @@ from hypothesis import strategies as st
 from tubeplan import mitl
 from tubeplan.cli import cli
 from tubeplan.automaton import TimedBuchiAutomaton, formula_constants
-from tubeplan.formats import WTS, Run, State, Transition, load_run
+from tubeplan.formats import load_run
+from tubeplan.run import Run
+from tubeplan.wts import WTS, State, Transition
 from tubeplan.product import Lasso, Product, shortest_form, time_unit
 from tubeplan.synth import synthesize
 

@@ -39,7 +39,8 @@ from math import floor
 from typing import Optional, Union
 
 from tubeplan.errors import InputError, SpecSyntaxError
-from tubeplan.formats import Run, where
+from tubeplan.formats import where
+from tubeplan.run import Run
 from tubeplan.limits import MAX_FORMULA_SIZE
 from tubeplan.mitl import (
     UNBOUNDED,

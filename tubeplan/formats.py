@@ -8,31 +8,26 @@ from __future__ import annotations
 import errno
 import hashlib
 import json
-import math
 import os
 import re
 import stat
 import sys
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
 from typing import Any, Optional
 
 from tubeplan.errors import FormatError, OutputError
+from tubeplan.decimals import decimal_number
 from tubeplan.limits import MAX_NESTING
-from tubeplan.mitl import format_number
+from tubeplan.run import Run, RunStep
 from tubeplan.streams import STDOUT, write_stdout
 from tubeplan.tempfiles import temporary_path
+from tubeplan.wts import WTS, State, Transition
 
 __all__ = [
     "WTS_FORMAT",
     "RUN_FORMAT",
-    "State",
-    "Transition",
-    "WTS",
-    "RunStep",
-    "Run",
     "read_json",
     "where",
     "load_wts",
@@ -41,8 +36,6 @@ __all__ = [
     "run_from_dict",
     "wts_to_dict",
     "run_to_dict",
-    "decimal_number",
-    "finite_or_none",
     "dumps",
     "write_text_atomic",
     "open_output",
@@ -52,87 +45,6 @@ __all__ = [
 
 WTS_FORMAT = "tubeplan-wts/1"
 RUN_FORMAT = "tubeplan-run/1"
-
-
-@dataclass(frozen=True)
-class State:
-    id: str
-    labels: frozenset
-    center: Optional[tuple] = None
-    radius: Optional[float] = None
-
-
-@dataclass(frozen=True)
-class Transition:
-    source: str
-    target: str
-    duration: Fraction
-    stats: dict = field(default_factory=dict, compare=False, hash=False)
-
-
-@dataclass(frozen=True)
-class WTS:
-    """A weighted transition system: states with labels, initial states, timed transitions."""
-
-    states: tuple
-    initial: tuple
-    transitions: tuple
-    rejected: tuple = ()
-    mission: Optional[dict] = field(default=None, compare=False, hash=False)
-    tube: Optional[dict] = field(default=None, compare=False, hash=False)
-    generator: Optional[dict] = field(default=None, compare=False, hash=False)
-    sha256: Optional[str] = field(default=None, compare=False, hash=False)
-    #: the file name and JSON text the WTS was read from, to locate later findings (see :func:`where`)
-    source: Optional[str] = field(default=None, compare=False, hash=False, repr=False)
-    text: Optional[str] = field(default=None, compare=False, hash=False, repr=False)
-
-    def state(self, sid: str) -> State:
-        for s in self.states:
-            if s.id == sid:
-                return s
-        raise KeyError(sid)
-
-    def labels(self, sid: str) -> frozenset:
-        return self.state(sid).labels
-
-    def successors(self, sid: str) -> list:
-        return [t for t in self.transitions if t.source == sid]
-
-    @property
-    def specification(self) -> Optional[str]:
-        return (self.mission or {}).get("specification")
-
-
-@dataclass(frozen=True)
-class RunStep:
-    state: str
-    time: Fraction
-    labels: frozenset
-
-
-@dataclass(frozen=True)
-class Run:
-    """A lasso timed run: ``prefix`` then ``cycle`` repeated, repetition m shifted by m * period."""
-
-    satisfiable: bool
-    prefix: tuple = ()
-    cycle: tuple = ()
-    period: Optional[Fraction] = None
-    formula: Optional[str] = None
-    reason: Optional[str] = None
-    extra: dict = field(default_factory=dict, compare=False, hash=False)
-    #: the file name and JSON text the run was read from, to locate later findings (see :func:`where`)
-    source: Optional[str] = field(default=None, compare=False, hash=False, repr=False)
-    text: Optional[str] = field(default=None, compare=False, hash=False, repr=False)
-
-    def position(self, i: int) -> tuple:
-        """The ``i``-th position of the infinite run as ``(state, time, labels)``."""
-        if i < len(self.prefix):
-            s = self.prefix[i]
-            return s.state, s.time, s.labels
-        m, j = divmod(i - len(self.prefix), len(self.cycle))
-        s = self.cycle[j]
-        return s.state, s.time + m * self.period, s.labels
 
 
 # ---------------------------------------------------------------------------------------------
@@ -521,37 +433,6 @@ def load_run(path) -> Run:
 
 # ---------------------------------------------------------------------------------------------
 # writing
-
-
-def decimal_number(x) -> float | int:
-    """An exact decimal (Fraction) as the JSON number that prints as that decimal.
-
-    Python prints a float as the shortest decimal that reads back to it, so a decimal with up to
-    15 significant digits comes back unchanged; anything else is refused rather than rounded,
-    with a :class:`FormatError` (exit status 2): such a number cannot be written exactly.
-    """
-    if isinstance(x, (int,)) and not isinstance(x, bool):
-        return x
-    x = Fraction(x)
-    if x.denominator == 1:
-        return int(x)
-    try:
-        f = float(x)
-    except OverflowError:  # beyond the largest float
-        f = math.inf
-    if not math.isfinite(f) or Fraction(repr(f)) != x:
-        try:
-            text = format_number(x)
-        except ValueError:
-            text = str(x)
-        raise FormatError(f"{text} cannot be written as a JSON number without rounding "
-                          f"(more than 15 significant digits)")
-    return f
-
-
-def finite_or_none(x) -> Optional[float]:
-    """A float for a JSON file: ``None`` (null) for a missing, infinite or NaN value, which JSON cannot hold."""
-    return None if x is None or not math.isfinite(x) else float(x)
 
 
 def _encode(value):

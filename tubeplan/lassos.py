@@ -30,8 +30,8 @@ from fractions import Fraction
 from typing import Optional
 
 from tubeplan.evaluator import evaluate
-from tubeplan.formats import Run, RunStep
 from tubeplan.product import Lasso, Product, shortest_form
+from tubeplan.run import Run, RunStep
 
 __all__ = ["LassoSearch", "least_lasso", "DEFAULT_BUDGET"]
 

@@ -34,6 +34,7 @@ from typing import Optional
 from lark import Lark, Transformer, Tree, v_args
 from lark.exceptions import LarkError, UnexpectedCharacters, UnexpectedInput, UnexpectedToken, VisitError
 
+from tubeplan.decimals import format_number
 from tubeplan.errors import SpecSyntaxError
 from tubeplan.limits import MAX_FORMULA_SIZE, MAX_NESTING
 
@@ -468,29 +469,6 @@ def parse(text: str, *, max_size: int = MAX_FORMULA_SIZE, max_depth: int = MAX_N
 
 # Binding strength of each node in the printed syntax; higher binds tighter.
 _IFF, _IMPLIES, _OR, _AND, _UNTIL, _UNARY, _ATOM = range(1, 8)
-
-
-def format_number(x: Fraction) -> str:
-    """The shortest exact decimal of ``x`` (``Fraction(3, 2)`` -> ``"1.5"``).
-
-    Only numbers with a finite decimal expansion (denominator of the form ``2^a 5^b``) have
-    one; the grammar reads only decimals, so any other bound raises :class:`ValueError`.
-    """
-    x = Fraction(x)
-    if x.denominator == 1:
-        return str(x.numerator)
-    d, twos, fives = x.denominator, 0, 0
-    while d % 2 == 0:
-        d, twos = d // 2, twos + 1
-    while d % 5 == 0:
-        d, fives = d // 5, fives + 1
-    if d != 1:
-        raise ValueError(f"{x} has no exact decimal form, so it cannot be written in MITL text")
-    digits = max(twos, fives)
-    scaled = abs(x.numerator) * 10**digits // x.denominator
-    whole, frac = divmod(scaled, 10**digits)
-    sign = "-" if x < 0 else ""
-    return f"{sign}{whole}.{str(frac).rjust(digits, '0').rstrip('0')}"
 
 
 def format_interval(interval: Interval) -> str:

@@ -38,8 +38,8 @@ import networkx as nx
 
 from tubeplan.automaton import TimedBuchiAutomaton
 from tubeplan.errors import InputError
-from tubeplan.formats import WTS
 from tubeplan.limits import MAX_PRODUCT_NODES
+from tubeplan.wts import WTS
 
 __all__ = ["time_unit", "Lasso", "Product", "shortest_form"]
 

@@ -47,7 +47,7 @@ from typing import Optional
 import casadi
 import numpy as np
 
-from tubeplan.formats import finite_or_none
+from tubeplan.decimals import finite_or_none
 from tubeplan.interval import Enclosure, entry_name, jacobian_enclosure
 from tubeplan.lmi import LmiResult, synthesize
 from tubeplan.mission import Box, Mission

@@ -1,0 +1,44 @@
+"""A timed run in lasso form: a prefix, then a cycle repeated forever, each position with its time.
+
+``synth`` produces one, ``evaluate`` and ``execute`` judge one; its file format is read and written
+by :mod:`tubeplan.formats`. Times are exact :class:`fractions.Fraction` values.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from fractions import Fraction
+from typing import Optional
+
+__all__ = ["RunStep", "Run"]
+
+
+@dataclass(frozen=True)
+class RunStep:
+    state: str
+    time: Fraction
+    labels: frozenset
+
+
+@dataclass(frozen=True)
+class Run:
+    """A lasso timed run: ``prefix`` then ``cycle`` repeated, repetition m shifted by m * period."""
+
+    satisfiable: bool
+    prefix: tuple = ()
+    cycle: tuple = ()
+    period: Optional[Fraction] = None
+    formula: Optional[str] = None
+    reason: Optional[str] = None
+    extra: dict = field(default_factory=dict, compare=False, hash=False)
+    #: the file name and JSON text the run was read from, to locate later findings (see :func:`where`)
+    source: Optional[str] = field(default=None, compare=False, hash=False, repr=False)
+    text: Optional[str] = field(default=None, compare=False, hash=False, repr=False)
+
+    def position(self, i: int) -> tuple:
+        """The ``i``-th position of the infinite run as ``(state, time, labels)``."""
+        if i < len(self.prefix):
+            s = self.prefix[i]
+            return s.state, s.time, s.labels
+        m, j = divmod(i - len(self.prefix), len(self.cycle))
+        s = self.cycle[j]
+        return s.state, s.time + m * self.period, s.labels

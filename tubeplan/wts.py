@@ -1,0 +1,61 @@
+"""The weighted transition system: states with labels, initial states and timed transitions.
+
+This is what ``abstract`` produces and ``synth`` searches; its file format is read and written by
+:mod:`tubeplan.formats`. Durations are exact :class:`fractions.Fraction` values.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from fractions import Fraction
+from typing import Optional
+
+__all__ = ["State", "Transition", "WTS"]
+
+
+@dataclass(frozen=True)
+class State:
+    id: str
+    labels: frozenset
+    center: Optional[tuple] = None
+    radius: Optional[float] = None
+
+
+@dataclass(frozen=True)
+class Transition:
+    source: str
+    target: str
+    duration: Fraction
+    stats: dict = field(default_factory=dict, compare=False, hash=False)
+
+
+@dataclass(frozen=True)
+class WTS:
+    """A weighted transition system: states with labels, initial states, timed transitions."""
+
+    states: tuple
+    initial: tuple
+    transitions: tuple
+    rejected: tuple = ()
+    mission: Optional[dict] = field(default=None, compare=False, hash=False)
+    tube: Optional[dict] = field(default=None, compare=False, hash=False)
+    generator: Optional[dict] = field(default=None, compare=False, hash=False)
+    sha256: Optional[str] = field(default=None, compare=False, hash=False)
+    #: the file name and JSON text the WTS was read from, to locate later findings (see :func:`where`)
+    source: Optional[str] = field(default=None, compare=False, hash=False, repr=False)
+    text: Optional[str] = field(default=None, compare=False, hash=False, repr=False)
+
+    def state(self, sid: str) -> State:
+        for s in self.states:
+            if s.id == sid:
+                return s
+        raise KeyError(sid)
+
+    def labels(self, sid: str) -> frozenset:
+        return self.state(sid).labels
+
+    def successors(self, sid: str) -> list:
+        return [t for t in self.transitions if t.source == sid]
+
+    @property
+    def specification(self) -> Optional[str]:
+        return (self.mission or {}).get("specification")
