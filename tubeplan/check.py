@@ -35,7 +35,7 @@ import numpy as np
 from tubeplan import mitl
 from tubeplan.errors import MissionError, printable
 from tubeplan.fhocp import deferred_sigint
-from tubeplan.formats import finite_or_none
+from tubeplan.decimals import finite_or_none
 from tubeplan.mission import Box, Mission
 from tubeplan.interval import entry_name
 from tubeplan.tube import (JacobianBounds, TightenedSets, Tube, TubeAdvice, compute_tube, estimate_bounds, tightened_sets,
