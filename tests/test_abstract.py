@@ -1,6 +1,7 @@
 """``tubeplan abstract``: pairs, cache, local and Dask parallelism, deterministic WTS, exit statuses."""
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -12,6 +13,7 @@ from tubeplan.cli import cli
 from tubeplan.closedloop import pair_obstacles
 from tubeplan.formats import load_wts
 from tubeplan.mission import load_mission, load_mission_text
+from tubeplan.settings import LoopSettings
 from tubeplan.tube import compute_tube
 
 FIXTURES = Path(__file__).parent / "fixtures"
@@ -107,6 +109,72 @@ def test_cache_key_ignores_labels_and_far_regions_but_not_dynamics():
     assert relabel.region("A").labels != m1.region("A").labels
     assert key(relabel) == key(m1) == key(far)
     assert key(dyn) != key(m1)
+
+
+def _changed(value):
+    """A different value of the same kind (for every kind of field the settings have)."""
+    if isinstance(value, bool):
+        return not value
+    if isinstance(value, (int, float)):
+        return value + 1
+    if value is None:
+        return "ipopt"
+    if isinstance(value, tuple):
+        return value + value[:1]  # one more flag, or an option given twice
+    raise TypeError(f"no change known for {value!r}: teach the test about this kind of setting")
+
+
+def _leaves(settings, path=()):
+    """``(path, value)`` of every field of ``settings``, nested settings opened."""
+    for f in dataclasses.fields(settings):
+        value = getattr(settings, f.name)
+        if dataclasses.is_dataclass(value):
+            yield from _leaves(value, path + (f.name,))
+        else:
+            yield path + (f.name,), value
+
+
+def _with(settings, path, value):
+    if len(path) == 1:
+        return dataclasses.replace(settings, **{path[0]: value})
+    return dataclasses.replace(settings, **{path[0]: _with(getattr(settings, path[0]), path[1:], value)})
+
+
+def test_every_loop_setting_changes_the_pair_key():
+    m = load_mission(FIXTURES / "five.yaml")
+    tube = compute_tube(m)
+    task = plan_pairs(m, tube, {})[0][0]
+    base = pair_key(m, tube, task, AbstractOptions())
+    leaves = list(_leaves(LoopSettings()))
+    assert len(leaves) >= 12  # corridor ... and the solver's own fields
+    unchanged = [".".join(path) for path, value in leaves
+                 if pair_key(m, tube, task, AbstractOptions(loop=_with(LoopSettings(), path, _changed(value)))) == base]
+    assert not unchanged, f"settings that do not change the pair key: {unchanged}"
+    # the shorthands of AbstractOptions are settings too
+    assert pair_key(m, tube, task, AbstractOptions(compile=False)) != base
+    assert pair_key(m, tube, task, AbstractOptions(solver="ipopt")) != base
+    # a backend left to the mission is the mission's: the same pair as naming it
+    assert pair_key(m, tube, task, AbstractOptions(solver=m.nmpc.solver)) == base
+
+
+def test_worker_contexts_are_per_thread_and_follow_the_mission():
+    import threading
+
+    from tubeplan.abstract import WorkerContexts
+
+    m = load_mission(FIXTURES / "corridor.yaml")
+    tube = compute_tube(m)
+    settings = AbstractOptions(compile=False).settings().resolved(m.nmpc.solver)
+    contexts = WorkerContexts()
+    first = contexts.get(m, tube, settings)
+    assert contexts.get(m, tube, settings) is first  # built once per thread
+    other = []
+    thread = threading.Thread(target=lambda: other.append(contexts.get(m, tube, settings)))
+    thread.start()
+    thread.join()
+    assert other[0] is not first and other[0].solver is not first.solver  # a backend has memory
+    changed = dataclasses.replace(settings, corridor=0.25)
+    assert contexts.get(m, tube, changed).settings.corridor == 0.25
 
 
 def run_cli(*args):

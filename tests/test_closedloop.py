@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from tubeplan.closedloop import build_context, simulate_dwell, simulate_transition
-from tubeplan.fhocp import rk4_step
+from tubeplan.dynamics import rk4_step
 from tubeplan.mission import load_mission
 
 FIXTURES = Path(__file__).parent / "fixtures"

@@ -89,7 +89,8 @@ def test_satisfied(mission):
     j = _judge(mission, _replay(mission, 3.0, straight))
     assert j.satisfied, j.verdicts
     assert all(v["satisfied"] for v in j.verdicts.values())
-    (window,) = j.margins["windows"]
+    always, window = j.margins["windows"]  # G !obs, then F[2,4] goal
+    assert (always["operator"], always["satisfied"], always["violated_at"]) == ("G", True, None)
     assert window["met_at"] == pytest.approx(3.0)
     assert window["slack_after_start"] == pytest.approx(1.0)
     assert window["slack_before_end"] == pytest.approx(1.0)
@@ -104,7 +105,7 @@ def test_goal_reached_too_late(mission):
         assert not j.verdicts[key]["satisfied"]
         assert j.verdicts[key]["failing"] == "F[2,4] goal"
     assert j.verdicts["tube"]["satisfied"]
-    assert j.margins["windows"][0]["met_at"] is None
+    assert j.margins["windows"][1]["met_at"] is None
 
 
 def test_touching_an_avoided_region(mission):
@@ -200,3 +201,78 @@ def test_until_deadlines_have_their_slack_in_the_margins(mission):
     # the left side failing first: the until is never met
     j = judge_replay(replay, mission, tube, parse("obs U[2,4] goal"))
     assert j.margins["windows"][0]["met_at"] is None
+
+
+# ---------------------------------------------------------------------------------------------
+# every timed operator in margins.windows, with its slack (hand-computed on a hand-built run)
+
+
+def _hand_run():
+    from fractions import Fraction
+
+    from tubeplan.formats import Run, RunStep
+
+    def at(state, time, *labels):
+        return RunStep(state, Fraction(time), frozenset(labels))
+
+    # S@0, A@2 {c}, D@5 {drop}, B@9, H@12 {home}, then H {home} every 2 s from 14 on
+    return Run(True, prefix=(at("S", 0), at("A", 2, "c"), at("D", 5, "drop"), at("B", 9), at("H", 12, "home")),
+               cycle=(at("H", 14, "home"),), period=Fraction(2))
+
+
+def _windows(formula):
+    from tubeplan.execute import window_slacks
+
+    return {w["text"]: w for w in window_slacks(parse(formula), _hand_run())}
+
+
+def test_every_timed_operator_has_its_slack_in_the_margins():
+    w = _windows("F[0,50] (drop & F[3,15] home) & G[0,20] !obs & (!c U[1,8] drop) & G (drop -> F[0,10] home)"
+                 " & X[1,3] c")
+    assert list(w) == ["F[0,50] (drop & F[3,15] home)", "F[3,15] home", "G[0,20] !obs", "!c U[1,8] drop",
+                       "G (drop -> F[0,10] home)", "F[0,10] home", "X[1,3] c"]
+    # opened at 0, met on reaching D at 5 (home at 12 lies in [5+3, 5+15]): 5 after [0,50] opened, 45 before it closes
+    outer = w["F[0,50] (drop & F[3,15] home)"]
+    assert (outer["nested"], outer["opened_at"], outer["met_at"]) == (False, 0, 5)
+    assert (outer["slack_after_start"], outer["slack_before_end"], outer["slack"]) == (5, 45, 5)
+    # nested: opened where its parent was met (5), window [8, 20], met at 12
+    inner = w["F[3,15] home"]
+    assert (inner["nested"], inner["operator"], inner["opened_at"], inner["window_at"]) == (True, "F", 5, [8, 20])
+    assert (inner["met_at"], inner["slack_after_start"], inner["slack_before_end"], inner["slack"]) == (12, 4, 8, 4)
+    assert inner["deadline"] == 20 and inner["activations"] == 1 and inner["satisfied"] is True
+    # no obstacle anywhere: holds, and no failing position to bound the slack
+    g = w["G[0,20] !obs"]
+    assert (g["operator"], g["satisfied"], g["violated_at"], g["slack"]) == ("G", True, None, None)
+    # c holds at 2, before drop at 5: the until fails where its left side fails
+    u = w["!c U[1,8] drop"]
+    assert (u["operator"], u["satisfied"], u["met_at"], u["violated_at"]) == ("U", False, None, 2)
+    # under G (drop -> .): opened only where drop holds (5), window [5, 15], home at 12
+    resp = w["F[0,10] home"]
+    assert (resp["opened_at"], resp["met_at"], resp["slack_after_start"], resp["slack_before_end"]) == (5, 12, 7, 3)
+    assert resp["slack"] == 3 and resp["activations"] == 1
+    # the next position comes 2 s later, inside [1, 3], and carries c
+    x = w["X[1,3] c"]
+    assert (x["operator"], x["met_at"], x["slack_after_start"], x["slack_before_end"]) == ("X", 2, 1, 1)
+
+
+def test_a_nested_window_reports_its_tightest_activation():
+    w = _windows("G (!home -> F[0,8] home)")
+    resp = w["F[0,8] home"]
+    # opened at S@0 ([0,8]: missed), A@2 ([2,10]: missed), D@5 ([5,13]: 12, 1 s before the end), B@9 ([9,17]: 12)
+    assert (resp["activations"], resp["failed_activations"]) == (4, 2)
+    assert (resp["opened_at"], resp["satisfied"], resp["met_at"], resp["deadline"]) == (0, False, None, 8)
+    top = w["G (!home -> F[0,8] home)"]
+    assert (top["satisfied"], top["violated_at"]) == (False, 0)
+    w = _windows("G (drop | c -> F[0,8] home)")
+    resp = w["F[0,8] home"]
+    # opened at A@2 ([2,10]: missed) and D@5: the missed one is the tightest
+    assert (resp["activations"], resp["failed_activations"], resp["opened_at"]) == (2, 1, 2)
+
+
+def test_the_slack_of_an_always_is_how_far_its_window_could_widen():
+    # c holds at 2 only: G[3,4] !c (no position inside [3,4]) could open 1 s earlier before taking in 2
+    g = _windows("G[3,4] !c")["G[3,4] !c"]
+    assert (g["satisfied"], g["slack"]) == (True, 1)
+    # G[0,4] !home: home first at 12, 8 s after the window closes
+    g = _windows("G[0,4] !home")["G[0,4] !home"]
+    assert (g["satisfied"], g["slack"]) == (True, 8)

@@ -1,4 +1,4 @@
-"""The FHOCP (18): known answers (LQR near an equilibrium), terminal-set modes, holding inputs."""
+"""The FHOCP (18): known answers (LQR near an equilibrium), terminal-set modes, backends and their composition."""
 from __future__ import annotations
 
 import casadi as ca
@@ -7,7 +7,9 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from tubeplan.fhocp import FhocpSolver, OcpData, discrete_lqr, terminal_weight
+from tubeplan.fhocp import (Fallback, FatropBackend, FhocpBackend, FhocpNlp, FhocpResult, IpoptBackend, OcpData,
+                            build_backend, discrete_lqr, terminal_weight)
+from tubeplan.settings import SolverOptions
 
 H = 0.1
 
@@ -41,11 +43,15 @@ def lqr_oracle(Q, R, h, n=2):
 
 
 def data(f, n=2, N=20, Q=None, R=None, centers=np.zeros((0, 2)), radii=np.zeros(0), epsilon=1.0,
-         terminal="soft", solver="ipopt", box=50.0, ubox=50.0):
+         terminal="soft", box=50.0, ubox=50.0):
     return OcpData(n=n, f=f, h=H, N=N, Q=np.eye(2 * n) if Q is None else Q, R=np.eye(n) if R is None else R,
                    position_bounds=([-box] * n, [box] * n), velocity_bounds=([-box] * n, [box] * n),
                    input_bounds=([-ubox] * n, [ubox] * n), centers=centers, radii=radii, margin=0.1,
-                   epsilon=epsilon, terminal=terminal, solver=solver, compile=False)
+                   epsilon=epsilon, terminal=terminal)
+
+
+def backend(d, solver="ipopt"):
+    return build_backend(d, SolverOptions(backend=solver, compile=False))
 
 
 def test_auto_terminal_weight_is_the_riccati_solution():
@@ -61,8 +67,8 @@ def test_first_input_near_equilibrium_is_the_lqr_input(solver):
     P, K = lqr_oracle(Q, R, H)
     target = np.array([1.0, -2.0])
     xi0 = np.array([0.04, -0.03, 0.02, 0.01])
-    s = FhocpSolver(data(double_integrator(), Q=Q, R=R, solver=solver))
-    res, _ = s.solve(np.r_[target, 0, 0] + xi0, target, [0, 0], P, [])
+    s = backend(data(double_integrator(), Q=Q, R=R), solver)
+    res = s.solve(np.r_[target, 0, 0] + xi0, target, [0, 0], P, [])
     assert res.success, res.status
     assert res.slack == pytest.approx(0.0, abs=1e-9)
     np.testing.assert_allclose(res.u[0], -K @ xi0, rtol=1e-4, atol=1e-7)
@@ -72,11 +78,11 @@ def test_hard_terminal_set_is_infeasible_far_away_and_soft_reports_the_slack():
     f = double_integrator()
     far = np.array([-4.0, 4.0, 0, 0])
     P = np.eye(4)
-    hard = FhocpSolver(data(f, N=12, epsilon=0.2, terminal="hard", ubox=1.0))
-    res, _ = hard.solve(far, [3.0, -3.0], [0, 0], P, [])
+    hard = backend(data(f, N=12, epsilon=0.2, terminal="hard", ubox=1.0))
+    res = hard.solve(far, [3.0, -3.0], [0, 0], P, [])
     assert not res.success
-    soft = FhocpSolver(data(f, N=12, epsilon=0.2, terminal="soft", ubox=1.0))
-    res, _ = soft.solve(far, [3.0, -3.0], [0, 0], P, [])
+    soft = backend(data(f, N=12, epsilon=0.2, terminal="soft", ubox=1.0))
+    res = soft.solve(far, [3.0, -3.0], [0, 0], P, [])
     assert res.success, res.status
     xi = res.x[-1] - np.r_[3.0, -3.0, 0, 0]
     assert res.slack > 0.1
@@ -87,10 +93,10 @@ def test_hard_terminal_set_is_infeasible_far_away_and_soft_reports_the_slack():
 def test_plan_respects_active_obstacles_only():
     f = double_integrator()
     centers = np.array([[0.0, 0.0]])
-    s = FhocpSolver(data(f, N=30, centers=centers, radii=np.array([0.5]), ubox=3.0))
+    s = backend(data(f, N=30, centers=centers, radii=np.array([0.5]), ubox=3.0))
     start, target = np.array([-1.5, 0.05, 0, 0]), np.array([1.5, 0.0])
-    blocked, _ = s.solve(start, target, [0, 0], np.eye(4) * 10, [True])
-    free, _ = s.solve(start, target, [0, 0], np.eye(4) * 10, [False])
+    blocked = s.solve(start, target, [0, 0], np.eye(4) * 10, [True])
+    free = s.solve(start, target, [0, 0], np.eye(4) * 10, [False])
     assert blocked.success and free.success
     d_blocked = np.linalg.norm(blocked.x[1:, :2] - centers[0], axis=1)
     d_free = np.linalg.norm(free.x[1:, :2] - centers[0], axis=1)
@@ -118,3 +124,89 @@ def test_discrete_lqr_solves_the_riccati_equation(seed):
     residual = Q + A.T @ P @ A - A.T @ P @ B @ K - P
     assert np.max(np.abs(residual)) <= 1e-7 * max(1.0, np.max(np.abs(P)))
     assert np.max(np.abs(np.linalg.eigvals(A - B @ K))) < 1.0  # the gain stabilises
+
+
+# ---------------------------------------------------------------------------------------------
+# backends
+
+
+def test_backend_names_build_the_compositions_they_stand_for():
+    d = data(double_integrator(), N=10)
+    ipopt = backend(d, "ipopt")
+    assert isinstance(ipopt, IpoptBackend) and ipopt.name == "ipopt" and not ipopt.compiled
+    for name in ("auto", "fatrop"):
+        b = backend(d, name)
+        assert isinstance(b, Fallback), name
+        assert isinstance(b.primary, FatropBackend) and isinstance(b.secondary, IpoptBackend)
+        assert b.primary.nlp is b.secondary.nlp
+        assert isinstance(b, FhocpBackend)  # the protocol the closed loop relies on
+    with pytest.raises(ValueError, match="fastest"):
+        build_backend(d, SolverOptions(backend="fastest"))
+
+
+def test_solve_returns_a_result_with_the_duals_and_shift_carries_them():
+    d = data(double_integrator(), N=10, centers=np.array([[0.0, 0.0]]), radii=np.array([0.5]))
+    s = backend(d, "ipopt")
+    x0 = np.array([-1.5, 0.05, 0.0, 0.0])
+    res = s.solve(x0, [1.5, 0.0], [0, 0], np.eye(4), [True])
+    assert isinstance(res, FhocpResult) and res.success, res.status
+    nlp = s.nlp
+    assert res.lam_g.shape == nlp.lbg.shape and res.lam_x.shape == nlp.lbw.shape
+    assert np.any(res.lam_g != 0)  # the initial condition binds
+    warm = s.shift(res, res.x[1])
+    assert warm.lam_g is res.lam_g and warm.lam_x is res.lam_x
+    x, u, _ = nlp.unpack(warm.w)
+    np.testing.assert_array_equal(x[:-1], res.x[1:])
+    np.testing.assert_array_equal(u[:-1], res.u[1:])
+    np.testing.assert_array_equal(u[-1], res.u[-1])  # the last input repeated
+    again = s.solve(res.x[1], [1.5, 0.0], [0, 0], np.eye(4), [True], warm)
+    assert again.success and again.iterations <= res.iterations
+
+
+class _Scripted:
+    """A backend with ``solve_nlp`` that fails, then counts how it was called."""
+
+    name = "scripted"
+    compiled = False
+
+    def __init__(self, nlp, success):
+        self.nlp, self.success, self.starts = nlp, success, []
+
+    def solve_nlp(self, p, start):
+        self.starts.append(start)
+        x, u, s = self.nlp.unpack(start.w)
+        return FhocpResult(self.success, "scripted", x, u, 0.0, s, 7, 2.0, self.name, lam_g=np.ones(1))
+
+
+def test_fallback_solves_again_from_the_same_start_without_duals():
+    d = data(double_integrator(), N=8)
+    nlp = FhocpNlp(d)
+    first, second = _Scripted(nlp, False), IpoptBackend(nlp, SolverOptions())
+    both = Fallback(first, second)
+    x0 = np.array([0.3, -0.2, 0.0, 0.0])
+    warm = nlp.cold_start(x0, [0, 0])
+    warm = type(warm)(warm.w, np.zeros(len(nlp.lbg)), np.zeros(len(nlp.lbw)))
+    res = both.solve(x0, [0.0, 0.0], [0, 0], np.eye(4), [], warm)
+    assert res.success and res.fallback and res.solver == "ipopt"
+    assert first.starts[0] is warm
+    assert res.iterations >= 7 and res.solve_ms >= 2.0  # both solvers counted
+    good = Fallback(_Scripted(nlp, True), second)
+    res = good.solve(x0, [0.0, 0.0], [0, 0], np.eye(4), [])
+    assert res.success and not res.fallback and res.solver == "scripted"
+    with pytest.raises(ValueError, match="same NLP"):
+        Fallback(first, IpoptBackend(FhocpNlp(d), SolverOptions()))
+
+
+def test_transcription_is_stage_wise():
+    d = data(double_integrator(), N=4, centers=np.zeros((2, 2)), radii=np.ones(2))
+    nlp = FhocpNlp(d)
+    nx = 4
+    # w = (x0, u0, x1, u1, ..., x4, s): the soft slack rides on the last input and ends the vector
+    assert nlp.layout.x == [0, 6, 12, 18, 25] and nlp.layout.u == [4, 10, 16, 22]
+    assert nlp.layout.slack == 29 and nlp.layout.nw == 30
+    # rows: x0 fixed, then per stage the RK4 gap (the last one also closes the slack) and the stage's
+    # obstacles, the terminal stage's obstacles, the terminal set
+    sizes = [nx] + [nx, nx + 2, nx + 2, nx + 1 + 2] + [2 + 1]
+    assert len(nlp.lbg) == sum(sizes)
+    assert np.all(nlp.lbg[:nx * 2] == 0) and np.all(nlp.ubg[:nx * 2] == 0)
+    assert nlp.ubg[-1] == pytest.approx(d.epsilon ** 2) and nlp.lbg[-1] == -np.inf

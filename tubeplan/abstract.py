@@ -16,7 +16,8 @@ run with :class:`ClusterError`). More pairs to simulate than ``max_pairs`` are r
 simulation. With a cache folder, each finished pair is
 written at once to its own JSON file named by the sha256 of everything that decides its result (the
 dynamics, bounds, tube, NMPC settings, workspace, robot, the source and target regions, the geometry of
-the pair's obstacle regions, the number of regions, the solver and tubeplan versions), so an edit
+the pair's obstacle regions, the number of regions, every loop and solver setting
+(:class:`~tubeplan.settings.LoopSettings`), the solver and tubeplan versions), so an edit
 recomputes only the pairs it affects and an interrupted run keeps what it finished. A cached result
 is re-checked against the current regions outside its obstacle corridor (the stored real trajectory
 must still keep clear of them).
@@ -47,15 +48,16 @@ import casadi as ca
 import numpy as np
 
 from tubeplan import __version__
-from tubeplan.closedloop import (CORRIDOR, OBSTACLE_SLOTS, SUBSTEPS, MissionContext, build_context, pair_obstacles,
-                                 region_clearance, simulate_dwell, simulate_transition)
-from tubeplan.check import HOLD_TOLERANCE
+from tubeplan.closedloop import MissionContext, build_context, pair_obstacles, simulate_dwell, simulate_transition
+from tubeplan.dynamics import HOLD_TOLERANCE, region_clearance
 from tubeplan.errors import InfeasibleError, InputError, TubeplanError
-from tubeplan.fhocp import IPOPT_OPTIONS
+from tubeplan.fhocp import INACTIVE
 from tubeplan.formats import WTS_FORMAT, dumps, ensure_writable, write_text_atomic
 from tubeplan.mission import Mission
 from tubeplan.tempfiles import remove_stale, write_atomic
 from tubeplan.provenance import decision_hash
+from tubeplan.settings import LoopSettings
+from tubeplan.tolerances import GEOMETRY_TOL, TIME_TOL, steps_covering, steps_within
 from tubeplan.tube import Tube
 
 __all__ = [
@@ -72,6 +74,7 @@ __all__ = [
     "check_errors_summary",
     "CACHE_VERSION",
     "ClusterError",
+    "WorkerContexts",
     "MAX_PAIRS",
     "CONNECT_TIMEOUT",
     "STALL_TIMEOUT",
@@ -79,7 +82,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 
 #: Most pairs one run simulates (``--max-pairs``): 200 regions make 39,800 pairs, hours of work.
 MAX_PAIRS = 10_000
@@ -95,10 +98,21 @@ class ClusterError(TubeplanError, RuntimeError):
 
 @dataclass(frozen=True)
 class AbstractOptions:
-    """How the closed loops are computed (these enter every pair's cache key)."""
+    """How the closed loops are computed: the loop's settings, whole in every pair's cache key.
 
-    solver: Optional[str] = None  # None: the mission's nmpc.solver
-    compile: bool = True
+    ``solver`` and ``compile`` are shorthands for ``loop.solver.backend`` and
+    ``loop.solver.compile`` (None: as in ``loop``; a backend of None is the mission's
+    ``nmpc.solver``).
+    """
+
+    solver: Optional[str] = None
+    compile: Optional[bool] = None
+    loop: LoopSettings = LoopSettings()
+
+    def settings(self) -> LoopSettings:
+        """The :class:`LoopSettings` of the closed loops, the shorthands folded in."""
+        changes = {k: v for k, v in (("backend", self.solver), ("compile", self.compile)) if v is not None}
+        return self.loop.with_solver(**changes) if changes else self.loop
 
 
 @dataclass(frozen=True)
@@ -167,7 +181,7 @@ def _starts(mission: Mission, source: str) -> tuple:
     if source != mission.initial_region:
         return (("rest", rest),)
     initial = tuple(float(x) for x in mission.robot.initial_position + mission.robot.initial_velocity)
-    if np.allclose(initial, rest, rtol=0, atol=1e-12):
+    if np.allclose(initial, rest, rtol=0, atol=GEOMETRY_TOL):
         return (("rest", rest),)
     return (("initial", initial), ("rest", rest))
 
@@ -201,14 +215,30 @@ def plan_pairs(mission: Mission, tube: Tube, holdable: dict, options: AbstractOp
             refused.append(PairOutcome(s, t, False, f"{s} cannot be held at rest with the tightened input set "
                                        "(no stay loop)", None, {}, ""))
             continue
-        obstacles = pair_obstacles(mission, tube, s, t)
+        obstacles = pair_obstacles(mission, tube, s, t, options.settings().corridor)
         task = PairTask(s, t, _starts(mission, s), obstacles, dwell if s == t else None)
         tasks.append(dataclasses.replace(task, key=pair_key(mission, tube, task, options)))
     return tuple(tasks), tuple(refused)
 
 
 def pair_key(mission: Mission, tube: Tube, task: PairTask, options: AbstractOptions) -> str:
-    """sha256 of everything that decides the result of ``task`` (not of the whole mission file)."""
+    """sha256 of everything that decides the result of ``task`` (not of the whole mission file).
+
+    The mission's part that matters to the pair, the tube, every field of the loop's
+    :class:`~tubeplan.settings.LoopSettings` (solver options and compiler flags included), the
+    tolerances of the loop's tests, and the versions.
+
+    Parameters
+    ----------
+    mission, tube : Mission, Tube
+    task : PairTask
+    options : AbstractOptions
+
+    Returns
+    -------
+    str
+        64 hexadecimal digits.
+    """
     def region(rid):
         r = mission.region(rid)
         return {"center": list(r.center), "radius": r.radius}
@@ -221,13 +251,14 @@ def pair_key(mission: Mission, tube: Tube, task: PairTask, options: AbstractOpti
         "velocity": dataclasses.asdict(mission.velocity), "input": dataclasses.asdict(mission.input),
         "tube": {"mode": tube.mode, "gain": tube.gain, "e_radius": tube.e_radius, "v_radius": tube.v_radius,
                  "tightening": tube.tightening, "metric": tube.metric, "level": tube.level},
-        "nmpc": dataclasses.asdict(mission.nmpc), "options": dataclasses.asdict(options),
-        "corridor": CORRIDOR, "slots": OBSTACLE_SLOTS, "substeps": SUBSTEPS, "regions": len(mission.regions),
+        "nmpc": dataclasses.asdict(mission.nmpc),
+        "settings": options.settings().resolved(mission.nmpc.solver).to_dict(),
+        "tolerances": {"geometry": GEOMETRY_TOL, "time": TIME_TOL, "inactive_slot": INACTIVE},
+        "regions": len(mission.regions),
         "source": region(task.source), "target": region(task.target),
         # obstacle geometry in mission order (the order of the constraints in the FHOCP)
         "obstacles": [region(r.id) for r in mission.regions if r.id in ids],
         "starts": [list(s) for _, s in task.starts], "dwell": task.dwell,
-        "ipopt": IPOPT_OPTIONS,
     }
     text = json.dumps(content, sort_keys=True, default=list)
     return hashlib.sha256(text.encode()).hexdigest()
@@ -309,7 +340,7 @@ def _recheck(mission: Mission, task: PairTask, outcome: PairOutcome, h: float, s
         gaps = region_clearance(np.asarray(traj, float), centers, radii, mission.robot.radius)
         for j, r in enumerate(outside):
             clear = gaps[:, j]
-            hit = np.nonzero(clear < -1e-9)[0]
+            hit = np.nonzero(clear < -GEOMETRY_TOL)[0]
             if hit.size:
                 k = int(math.ceil(hit[0] / substeps))
                 why = (f"touched region {r.id} (outside the FHOCP's obstacle corridor) at t = {round(k * h, 10):g} s "
@@ -321,9 +352,40 @@ def _recheck(mission: Mission, task: PairTask, outcome: PairOutcome, h: float, s
 # ---------------------------------------------------------------------------------------------
 # workers
 
-_WORKER: dict = {}  # per local worker process: the mission context (built once)
-_THREAD = threading.local()  # per thread of a Dask worker: its own context (a FHOCP solver has memory)
-_BUILD_LOCK = threading.Lock()  # threads of one Dask worker build their contexts one at a time
+class WorkerContexts:
+    """The mission contexts of one worker process: one per thread, rebuilt when the mission changes.
+
+    A FHOCP backend has memory, so each thread (of a Dask worker) keeps its own; threads build
+    theirs one at a time. A local worker process builds its context once, in its initializer.
+    """
+
+    def __init__(self):
+        self._local = threading.local()
+        self._lock = threading.Lock()
+        self.prepared: Optional[tuple] = None  # (mission, tube, settings) of a local worker
+
+    def get(self, mission: Mission, tube: Tube, settings: LoopSettings) -> MissionContext:
+        """This thread's context for ``mission``, built on first need.
+
+        Parameters
+        ----------
+        mission, tube : Mission, Tube
+        settings : LoopSettings
+
+        Returns
+        -------
+        MissionContext
+        """
+        key = (mission.sha256, tube, settings)  # the tube is an argument, not read from the mission file
+        if getattr(self._local, "key", None) != key:
+            with self._lock:
+                self._local.ctx = build_context(mission, tube, settings=settings)
+            self._local.key = key
+        return self._local.ctx
+
+
+#: The contexts of this process when it is a worker (the pool calls module functions, which find them here).
+_CONTEXTS = WorkerContexts()
 
 #: Seconds between two looks of a local worker at its parent, where no parent-death signal exists.
 PARENT_POLL = 0.5
@@ -354,24 +416,20 @@ def _die_with(parent: int) -> None:
     threading.Thread(target=watch, name="tubeplan-parent-watch", daemon=True).start()
 
 
-def _worker_init(parent: int, mission: Mission, tube: Tube, options: AbstractOptions) -> None:
+def _worker_init(parent: int, mission: Mission, tube: Tube, settings: LoopSettings) -> None:
     _die_with(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops the pool
-    _WORKER["ctx"] = build_context(mission, tube, solver=options.solver, compile=options.compile)
+    _CONTEXTS.prepared = (mission, tube, settings)
+    _CONTEXTS.get(mission, tube, settings)
 
 
 def _worker_run(task: PairTask) -> PairOutcome:
-    return run_pair(_WORKER["ctx"], task)
+    return run_pair(_CONTEXTS.get(*_CONTEXTS.prepared), task)
 
 
-def _dask_run(mission: Mission, tube: Tube, options: AbstractOptions, task: PairTask) -> PairOutcome:
+def _dask_run(mission: Mission, tube: Tube, settings: LoopSettings, task: PairTask) -> PairOutcome:
     """One pair on a Dask worker; each of the worker's threads keeps its own mission context."""
-    key = (mission.sha256, tube, options)  # the tube is an argument, not read from the mission file
-    if getattr(_THREAD, "key", None) != key:
-        with _BUILD_LOCK:
-            _THREAD.ctx = build_context(mission, tube, solver=options.solver, compile=options.compile)
-        _THREAD.key = key
-    return run_pair(_THREAD.ctx, task)
+    return run_pair(_CONTEXTS.get(mission, tube, settings), task)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -508,15 +566,16 @@ def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = N
             raise InputError(f"{least} pairs to simulate, more than --max-pairs {max_pairs}; choose pairs with "
                              "--pairs or raise --max-pairs")
     t_start = time.perf_counter()
-    ctx = build_context(mission, tube, solver=options.solver, compile=options.compile)
+    settings = options.settings()
+    ctx = build_context(mission, tube, settings=settings)
     holdable = {rid: res < HOLD_TOLERANCE for rid, (_, res) in ctx.hold.items()}
     tasks, refused = plan_pairs(mission, tube, holdable, options, pairs)
     cache = _Cache(cache_dir)
     outcomes: dict = {}
     todo = []
-    max_steps = int(math.floor(mission.nmpc.max_transition_time / ctx.h + 1e-9))
+    max_steps = steps_within(mission.nmpc.max_transition_time, ctx.h)
     if mission.abstraction.dwell is not None:
-        max_steps = max(max_steps, int(math.ceil(mission.abstraction.dwell / ctx.h - 1e-9)))
+        max_steps = max(max_steps, steps_covering(mission.abstraction.dwell, ctx.h))
     for task in tasks:
         hit = cache.get(task, ctx.h, max_steps, mission.n)
         if hit is not None:
@@ -555,13 +614,13 @@ def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = N
         if not todo:
             pass
         elif scheduler is not None:
-            _run_dask(scheduler, mission, tube, options, todo, done, connect_timeout=connect_timeout,
+            _run_dask(scheduler, mission, tube, ctx.settings, todo, done, connect_timeout=connect_timeout,
                       stall_timeout=stall_timeout, estimate=estimate, cached=cache.folder is not None)
         elif n_workers <= 1 or len(todo) == 1:
             for task in todo:
                 done(run_pair(ctx, task))
         else:
-            _run_local(n_workers, mission, tube, options, todo, done)
+            _run_local(n_workers, mission, tube, ctx.settings, todo, done)
     finally:
         if bar is not None:
             bar.close()
@@ -573,10 +632,10 @@ def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = N
     })
 
 
-def _run_local(n_workers, mission, tube, options, todo, done) -> None:
+def _run_local(n_workers, mission, tube, settings, todo, done) -> None:
     method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
     pool = cf.ProcessPoolExecutor(max_workers=min(n_workers, len(todo)), mp_context=multiprocessing.get_context(method),
-                                  initializer=_worker_init, initargs=(os.getpid(), mission, tube, options))
+                                  initializer=_worker_init, initargs=(os.getpid(), mission, tube, settings))
     futures = [pool.submit(_worker_run, task) for task in todo]
     handled = set()
     try:
@@ -703,7 +762,7 @@ def _first_line(exc: BaseException) -> str:
     return text.splitlines()[0] if text else type(exc).__name__
 
 
-def _run_dask(address, mission, tube, options, todo, done, *, connect_timeout: float, stall_timeout: float,
+def _run_dask(address, mission, tube, settings, todo, done, *, connect_timeout: float, stall_timeout: float,
               estimate: _Estimate, cached: bool) -> None:
     try:
         from distributed import Client
@@ -719,7 +778,7 @@ def _run_dask(address, mission, tube, options, todo, done, *, connect_timeout: f
     try:
         estimate.slots = _threads(client, connect_timeout) or estimate.slots
         finished: queue.Queue = queue.Queue()
-        futures = [client.submit(_dask_run, mission, tube, options, task, pure=False) for task in todo]
+        futures = [client.submit(_dask_run, mission, tube, settings, task, pure=False) for task in todo]
         for fut in futures:
             fut.add_done_callback(finished.put)
         for count in range(len(futures)):
@@ -801,10 +860,12 @@ def _wts(mission: Mission, tube: Tube, ctx: MissionContext, tasks, refused, outc
         "tube": tube.to_dict(),
         "nmpc": {
             "sampling_time": nm.sampling_time, "horizon": nm.horizon, "terminal": nm.terminal,
-            "terminal_epsilon": nm.terminal_epsilon, "terminal_penalty": ctx.ocp.terminal_penalty if nm.terminal == "soft" else None,
+            "terminal_epsilon": nm.terminal_epsilon,
+            "terminal_penalty": ctx.settings.terminal_penalty if nm.terminal == "soft" else None,
             "P": P_doc, "nominal_reset": nm.nominal_reset, "max_transition_time": nm.max_transition_time,
             "stage_cost": "h (|xi|_Q^2 + |u - u_hold(target)|_R^2), RK4 multiple shooting",
-            "solver": ctx.ocp.solver, "substeps": ctx.substeps, "obstacle_corridor": CORRIDOR,
+            "solver": ctx.settings.solver.backend, "substeps": ctx.substeps,
+            "obstacle_corridor": ctx.settings.corridor,
             "obstacle_slots": ctx.ocp.n_slots,
         },
         "abstraction": {

@@ -23,18 +23,16 @@ and size are reported as info only.
 """
 from __future__ import annotations
 
-import functools
 import itertools
 import math
 from dataclasses import dataclass, field
 from typing import Optional
 
-import casadi
 import numpy as np
 
 from tubeplan import mitl
 from tubeplan.errors import MissionError, printable
-from tubeplan.fhocp import deferred_sigint
+from tubeplan.dynamics import HOLD_TOLERANCE, holding_input
 from tubeplan.decimals import finite_or_none
 from tubeplan.mission import Box, Mission
 from tubeplan.interval import entry_name
@@ -42,9 +40,6 @@ from tubeplan.tube import (JacobianBounds, TightenedSets, Tube, TubeAdvice, comp
                            tube_advice)
 
 __all__ = ["Finding", "Hold", "CheckReport", "check_mission", "check_file", "holding_input", "HOLD_TOLERANCE"]
-
-#: A point is holdable when the least ||f(c, 0, u)||_2 over the input set is below this.
-HOLD_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True)
@@ -159,50 +154,7 @@ def _vec(x, digits: int = 4) -> str:
 
 
 # ------------------------------------------------------------------------------------------------
-# Holdability
-
-
-@functools.lru_cache(maxsize=16)
-def _hold_solver(dynamics):
-    n = dynamics.n
-    u = casadi.SX.sym("u", n)
-    chi = casadi.SX.sym("chi", n)
-    acc = dynamics.f_function()(chi, casadi.DM.zeros(n), u)
-    options = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False, "ipopt.tol": 1e-14,
-               "ipopt.max_iter": 200}
-    solver = casadi.nlpsol("hold", "ipopt", {"x": u, "p": chi, "f": casadi.sumsqr(acc)}, options)
-    return solver, casadi.Function("hold_acc", [chi, u], [acc])
-
-
-def holding_input(mission: Mission, point, box: Box) -> tuple[float, tuple, tuple]:
-    """The least ``||f(point, 0, u)||_2`` over ``u`` in ``box``, its ``u`` and ``f(point, 0, u)``.
-
-    A nonconvex least-squares problem: IPOPT starts from the box centre and from points halfway to
-    each corner of the box, and the best local solution is kept.
-    """
-    solver, acc = _hold_solver(mission.dynamics)
-    lower, upper = np.array(box.lower), np.array(box.upper)
-    centre = (lower + upper) / 2
-    a = np.array(acc(list(point), centre)).ravel()
-    if not np.isfinite(a).all():  # f is undefined here (e.g. log of a negative number): nothing to solve
-        return math.inf, tuple(float(x) for x in centre), tuple(float(x) for x in a)
-    starts = [centre] + [centre + 0.5 * (np.array(c) - centre) for c in itertools.product(*zip(lower, upper))]
-    best = None
-    for start in starts[: 1 + 2 ** min(mission.n, 3)]:
-        with deferred_sigint():  # a Ctrl-C inside IPOPT surfaces after it
-            sol = solver(x0=start, p=list(point), lbx=lower, ubx=upper)
-        u = np.clip(np.array(sol["x"]).ravel(), lower, upper)
-        a = np.array(acc(list(point), u)).ravel()
-        residual = float(np.linalg.norm(a))
-        if best is None or residual < best[0]:
-            best = (residual, tuple(float(x) for x in u), tuple(float(x) for x in a))
-        if residual < HOLD_TOLERANCE * 1e-3:
-            break
-    return best
-
-
-# ------------------------------------------------------------------------------------------------
-# The checks
+# The checks (holdability uses tubeplan.dynamics.holding_input, shared with the closed loop)
 
 
 def check_mission(mission: Mission) -> CheckReport:

@@ -238,17 +238,35 @@ def cluster_options(fn):
 @command(cli, "check")
 @click.argument("mission", type=click.Path(dir_okay=False, allow_dash=True))
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON instead of text.")
-def check_command(settings, mission, as_json):
+@click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None, metavar="FILE",
+              help="Also draw a preview of the mission (.png, .svg or .pdf): regions grown by the tube, the "
+                   "tightened workspace, where the robot can be held at rest, and what fails.")
+def check_command(settings, mission, as_json, plot):
     """Validate MISSION and report whether the tube-NMPC method can work on it.
 
     The report goes to stdout (text, or JSON with --json). Exit status 0: no errors (warnings
-    allowed); 1: errors that make the mission infeasible; 2: malformed mission file.
+    allowed); 1: errors that make the mission infeasible; 2: malformed mission file. A preview
+    that cannot be written is a warning on stderr; the exit status stays the check's.
     """
     from tubeplan.check import check_file
     from tubeplan.formats import dumps
 
+    if plot is not None:
+        from tubeplan.formats import ensure_writable
+        from tubeplan.preview import check_preview_path
+
+        check_preview_path(plot)
+        ensure_writable(plot)
     report = check_file(mission)
     write_stdout(dumps(report.to_dict()) if as_json else report.render())
+    if plot is not None:
+        from tubeplan.preview import write_preview
+
+        try:
+            write_preview(report, plot)
+            settings.info(printable(f"preview written to {plot}"))
+        except OutputError as exc:
+            settings.warn(f"preview not written: {exc}")
     sys.exit(report.exit_status)
 
 
@@ -341,8 +359,12 @@ def _progress_bar(settings: Settings, desc: str):
 @click.option("--formula", default=None, help="MITL formula; overrides the run's own.")
 @click.option("--allow-mismatch", is_flag=True,
               help="Execute a run planned on another mission (or before an edit); the report says so.")
+@click.option("--html", "html", type=click.Path(dir_okay=False), default=None, metavar="FILE",
+              help="Also write the report as one self-contained HTML page, every figure embedded.")
+@click.option("--wts", "wts", type=click.Path(dir_okay=False), default=None, metavar="FILE",
+              help="With --html: the WTS the run was planned on; its transitions and rejected pairs go in the page.")
 def execute_command(settings, mission, run, output, plots, plot_format, cycles, trials, seed, formula,
-                    allow_mismatch):
+                    allow_mismatch, html, wts):
     """Replay RUN through the controller on the uncertain system of MISSION and check the formula.
 
     Exit status 0: satisfied (on the realised timed run and on the sampled trajectory); 1: violated;
@@ -354,7 +376,7 @@ def execute_command(settings, mission, run, output, plots, plot_format, cycles, 
     try:
         ex = execute_file(mission, run, output, plots=plots, plot_format=plot_format, cycles=cycles,
                           trials=trials, seed=seed, formula=formula, progress=update,
-                          allow_mismatch=allow_mismatch, warn=settings.warn)
+                          allow_mismatch=allow_mismatch, warn=settings.warn, html=html, wts=wts)
     finally:
         close()
     settings.info(ex.summary())
@@ -364,7 +386,7 @@ def execute_command(settings, mission, run, output, plots, plot_format, cycles, 
 @command(cli, "run")
 @click.argument("mission", type=click.Path(dir_okay=False))
 @click.option("--out", "out", type=click.Path(file_okay=False), required=True,
-              help="Folder for wts.json, run.json, report.json, plots/ and the pair cache.")
+              help="Folder for wts.json, run.json, report.json, report.html, plots/ and the pair cache.")
 @click.option("--workers", type=int, default=None, help="Local worker processes for abstract.")
 @click.option("--scheduler", default=None, metavar="ADDRESS", help="Dask scheduler for abstract.")
 @click.option("--plot-format", default="png", show_default=True, help="png, svg or pdf.")

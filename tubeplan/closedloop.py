@@ -8,40 +8,59 @@ nominal system and the real system gets ``u = u_bar + kappa`` with the tube's an
 ``K = -k [I I]``, the paper's ``-k (e - e_bar) - k (v - v_bar)``), clipped to the input box; both are
 integrated together (RK4, ``substeps`` steps per ``h``) with the disturbance acting on the real one.
 
-Algorithm 1 stops at the first sampling time with ``|chi_bar - chi_d| <= eps / sqrt(lambda_min(P))``
-and ``|v_bar| <= eps / sqrt(lambda_min(P))``; the transition time is the number of elapsed steps
-times ``h``, an exact decimal on the sampling grid.
+A move ends (:class:`Arrival`) at the first sampling time with ``|chi_bar - chi_d| <= eps /
+sqrt(lambda_min(P))`` and ``|v_bar| <= eps / sqrt(lambda_min(P))`` (Algorithm 1); the transition
+time is the number of elapsed steps times ``h``, an exact decimal on the sampling grid. A dwell
+(:class:`Hold`) ends after a given number of steps, the ball inside the region throughout.
 
 The FHOCP of a pair treats as obstacles the regions near the segment between source and target
 (:func:`pair_obstacles`). A transition is accepted only when it can be certified along the real
-trajectory (checked at every substep): the real state stayed inside the tube around the nominal
-one (:meth:`~tubeplan.tube.Tube.ratio` at most 1), the robot's ball touched no other region (obstacle of the FHOCP or not) and stayed inside the
-workspace, the velocity stayed in its box, and at the end
-the ball lies wholly inside the target region. Otherwise it is rejected with the reason.
+trajectory (checked at every substep, :meth:`Loop.certify`): the real state stayed inside the tube
+around the nominal one (:meth:`~tubeplan.tube.Tube.ratio` at most 1), the robot's ball touched no
+other region (obstacle of the FHOCP or not) and stayed inside the workspace, the velocity stayed in
+its box, and at the end the ball lies wholly inside the target region. Otherwise it is rejected
+with the reason.
 
-A failed FHOCP solve is replaced by the tail of the last successful plan (counted); after
-``MAX_CONSECUTIVE_FAILURES`` failures in a row, or when the plan's tail runs out, or past
-``max_transition_time``, the pair is rejected.
+A failed FHOCP solve is replaced by the tail of the last successful plan (:class:`PlanTail`,
+counted); after ``max_consecutive_failures`` failures in a row, or when the plan's tail runs out,
+or past ``max_transition_time``, the pair is rejected.
+
+The loop is a step function: :meth:`Loop.step` maps one frozen :class:`LoopState` to the next;
+every policy comes from the :class:`~tubeplan.settings.LoopSettings` of the
+:class:`MissionContext`.
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
-from typing import Optional, Union
+from typing import NamedTuple, Optional, Union
 
 import casadi as ca
 import numpy as np
 
+from tubeplan.casadi_calls import BufferedFunction
+from tubeplan.dynamics import ball_inside, holding_input, region_clearance, rk4, workspace_clearance
 from tubeplan.errors import InfeasibleError, InputError
-from tubeplan.check import holding_input
-from tubeplan.fhocp import SOLVERS, BufferedFunction, FhocpSolver, OcpData, terminal_weight
-from tubeplan.mission import Mission
+from tubeplan.fhocp import FhocpBackend, FhocpResult, OcpData, WarmStart, build_backend, terminal_weight
+from tubeplan.mission import Mission, Region
+from tubeplan.settings import BACKENDS, LoopSettings
+from tubeplan.tolerances import GEOMETRY_TOL, steps_covering, steps_within
 from tubeplan.tube import Tube, compute_tube, tightened_sets
 
 __all__ = [
     "MissionContext",
     "TransitionResult",
+    "LoopState",
+    "Interval",
+    "SolveLog",
+    "Margins",
+    "Arrival",
+    "Hold",
+    "PlanTail",
+    "PlanChoice",
+    "Loop",
     "build_context",
     "simulate_transition",
     "simulate_dwell",
@@ -49,27 +68,9 @@ __all__ = [
     "interval_expressions",
     "region_clearance",
     "workspace_clearance",
-    "CORRIDOR",
-    "OBSTACLE_SLOTS",
-    "MAX_CONSECUTIVE_FAILURES",
-    "SUBSTEPS",
 ]
 
 log = logging.getLogger(__name__)
-
-MAX_CONSECUTIVE_FAILURES = 5
-SUBSTEPS = 10  # RK4 steps per sampling interval for the real and nominal systems
-_TOL = 1e-9
-#: Slack of the tube test ``ratio <= 1``: room for the rounding of the RK4 states, nothing more.
-_FILL_TOL = 1e-6
-#: A region is an obstacle of the FHOCP of a pair when its grown ball comes within
-#: ``CORRIDOR * |c_target - c_source|`` of the segment between the two centres (see pair_obstacles).
-CORRIDOR = 0.5
-#: Obstacle constraints per stage of the FHOCP: at each sampling time the pair's obstacles nearest to
-#: the nominal position fill them (regions 2.5 apart and speeds of a few m/s leave at most a handful
-#: within reach of a 1-2 s horizon). Fewer rows make every solve cheaper; the real trajectory is
-#: still checked against every region.
-OBSTACLE_SLOTS = 6
 
 
 def _segment_distance(p, a, b) -> float:
@@ -79,34 +80,33 @@ def _segment_distance(p, a, b) -> float:
     return float(np.linalg.norm(p - (a + s * ab)))
 
 
-def region_clearance(chi: np.ndarray, centers: np.ndarray, radii: np.ndarray, robot_radius: float) -> np.ndarray:
-    """``(samples, regions)``: the gap between the robot's ball at each position ``chi`` and each region.
-
-    Negative where the ball overlaps the region. The one definition of clearance used by the closed
-    loop, the cache re-check of ``abstract`` and the margins of ``execute``.
-    """
-    dist = np.linalg.norm(chi[:, None, :] - centers[None, :, :], axis=2)
-    return dist - radii[None, :] - robot_radius
-
-
-def workspace_clearance(chi: np.ndarray, lower, upper, robot_radius: float) -> np.ndarray:
-    """Per position ``chi``, how far the robot's ball keeps inside the workspace box (negative: out)."""
-    return np.min(np.minimum(chi - lower, upper - chi), axis=1) - robot_radius
-
-
-def pair_obstacles(mission: Mission, tube: Tube, source_id: str, target_id: str) -> tuple:
+def pair_obstacles(mission: Mission, tube: Tube, source_id: str, target_id: str,
+                   corridor: float = LoopSettings.corridor) -> tuple:
     """The regions that are obstacles of the FHOCP of the pair ``source -> target``.
 
     Every region other than source and target whose ball grown by ``r + e_radius`` comes within
-    ``CORRIDOR`` times the source-target distance of the segment joining their centres. Regions
+    ``corridor`` times the source-target distance of the segment joining their centres. Regions
     farther away are left out of the optimisation, so that a pair's result depends only on the
     geometry near it (and the per-pair cache stays valid when a far region is edited); the real
     trajectory is still checked against *every* other region, and a transition that touches one is
     rejected.
+
+    Parameters
+    ----------
+    mission, tube : Mission, Tube
+    source_id, target_id : str
+        The pair.
+    corridor : float
+        :attr:`LoopSettings.corridor`.
+
+    Returns
+    -------
+    tuple of str
+        Region ids, in mission order.
     """
     a = np.asarray(mission.region(source_id).center, float)
     b = np.asarray(mission.region(target_id).center, float)
-    width = CORRIDOR * float(np.linalg.norm(b - a))
+    width = corridor * float(np.linalg.norm(b - a))
     margin = mission.robot.radius + tube.e_radius
     return tuple(r.id for r in mission.regions if r.id not in (source_id, target_id)
                  and _segment_distance(np.asarray(r.center, float), a, b) - r.radius - margin <= width)
@@ -175,18 +175,23 @@ class TransitionResult:
         }
 
 
+# ---------------------------------------------------------------------------------------------
+# the mission's context
+
+
 @dataclass
 class MissionContext:
     """What the closed loop needs for one mission, built once per process and reused for every pair.
 
-    Holds the FHOCP solver (with its memory), so it is not shared between threads.
+    Holds the FHOCP backend (with its memory), so it is not shared between threads, and the
+    :class:`LoopSettings` every loop of this context follows (its solver backend resolved).
     """
 
     mission: Mission
     tube: Tube
     ocp: OcpData
-    solver: FhocpSolver
-    substeps: int
+    solver: FhocpBackend
+    settings: LoopSettings
     hold: dict  # region id -> (holding input, residual)
     P: dict  # region id -> terminal weight
     P_label: str
@@ -197,6 +202,10 @@ class MissionContext:
     def h(self) -> float:
         return self.mission.nmpc.sampling_time
 
+    @property
+    def substeps(self) -> int:
+        return self.settings.substeps
+
     def terminal_radius(self, target: str) -> float:
         """``eps / sqrt(lambda_min(P))``: the radius of Algorithm 1's test."""
         lam = float(np.linalg.eigvalsh(self.P[target]).min())
@@ -204,7 +213,7 @@ class MissionContext:
 
     def obstacle_mask(self, source_id: str, target_id: str) -> np.ndarray:
         """Per region, whether it is an obstacle of the pair's FHOCP (:func:`pair_obstacles`)."""
-        ids = set(pair_obstacles(self.mission, self.tube, source_id, target_id))
+        ids = set(pair_obstacles(self.mission, self.tube, source_id, target_id, self.settings.corridor))
         return np.array([r.id in ids for r in self.mission.regions])
 
     def nearest_obstacles(self, mask: np.ndarray, position) -> np.ndarray:
@@ -271,11 +280,11 @@ def _interval_function(ctx: MissionContext, d: Optional[ca.Function]) -> ca.Func
 def interval_expressions(ctx: MissionContext, z, ub, t0, dist) -> tuple:
     """The closed loop over one sampling interval as CasADi expressions ``(Z, U)``.
 
-    RK4 with ``ctx.substeps`` steps on ``z = (chi, v, chi_bar, v_bar)``: the real system gets
-    ``u = clip(u_bar + K delta)`` and ``dist(t, z, u)``, the nominal system ``u_bar``. ``U`` is the
-    input at the start of each substep; inside the RK4 stages the feedback is evaluated at the
-    stage's state. The one integrator of the closed loop: the replay and the adversary's
-    optimisation both use it.
+    RK4 (:func:`tubeplan.dynamics.rk4`) with ``ctx.substeps`` steps on ``z = (chi, v, chi_bar,
+    v_bar)``: the real system gets ``u = clip(u_bar + K delta)`` and ``dist(t, z, u)``, the nominal
+    system ``u_bar``. ``U`` is the input at the start of each substep; inside the RK4 stages the
+    feedback is evaluated at the stage's state. The closed loop, the replay and the adversary's
+    optimisation all use these expressions.
     """
     m = ctx.mission
     n = m.n
@@ -292,28 +301,44 @@ def interval_expressions(ctx: MissionContext, z, ub, t0, dist) -> tuple:
         return ca.vertcat(zz[n:2 * n], f(zz[:n], zz[n:2 * n], u) + dist(t, zz, u),
                           zz[3 * n:], f(zz[2 * n:3 * n], zz[3 * n:], ub))
 
-    dt = ctx.h / ctx.substeps
-    Z, U = [z], []
-    zz = z
-    for i in range(ctx.substeps):
-        t = t0 + i * dt
-        U.append(control(zz))
-        k1 = rhs(zz, t)
-        k2 = rhs(zz + dt / 2 * k1, t + dt / 2)
-        k3 = rhs(zz + dt / 2 * k2, t + dt / 2)
-        k4 = rhs(zz + dt * k3, t + dt)
-        zz = zz + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        Z.append(zz)
+    Z = rk4(rhs, z, t0, ctx.h / ctx.substeps, ctx.substeps)
+    U = [control(zz) for zz in Z[:-1]]
     return ca.horzcat(*Z), ca.horzcat(*U)
 
 
-def build_context(mission: Mission, tube: Optional[Tube] = None, *, solver: Optional[str] = None,
-                  compile: bool = True, substeps: int = SUBSTEPS,
-                  slots: Optional[int] = OBSTACLE_SLOTS) -> MissionContext:
-    """Build the FHOCP solver, holding inputs and terminal weights of ``mission`` once.
+def build_context(mission: Mission, tube: Optional[Tube] = None, *, settings: Optional[LoopSettings] = None,
+                  solver: Optional[str] = None, compile: Optional[bool] = None) -> MissionContext:
+    """Build the FHOCP backend, holding inputs and terminal weights of ``mission`` once.
 
-    Raises :class:`InfeasibleError` when a tightened set is empty (no FHOCP can be posed).
+    Parameters
+    ----------
+    mission : Mission
+    tube : Tube, optional
+        Computed from the mission when not given.
+    settings : LoopSettings, optional
+        The loop's policy (default: ``LoopSettings()``); a backend of None becomes the mission's
+        ``nmpc.solver``.
+    solver, compile : optional
+        Shorthands that override ``settings.solver.backend`` and ``settings.solver.compile``.
+
+    Returns
+    -------
+    MissionContext
+
+    Raises
+    ------
+    InfeasibleError
+        When a tightened set is empty (no FHOCP can be posed).
+    InputError
+        For an unknown solver name.
     """
+    if solver is not None and solver not in BACKENDS:
+        raise InputError(f"the FHOCP solver must be one of {', '.join(BACKENDS)}, got {solver!r}")
+    settings = settings if settings is not None else LoopSettings()
+    overrides = {k: v for k, v in (("backend", solver), ("compile", compile)) if v is not None}
+    if overrides:
+        settings = settings.with_solver(**overrides)
+    settings = settings.resolved(mission.nmpc.solver)
     tube = tube if tube is not None else compute_tube(mission)
     sets = tightened_sets(mission, tube)
     empty = [name for name, is_empty in sets.empty.items() if is_empty]
@@ -321,9 +346,6 @@ def build_context(mission: Mission, tube: Optional[Tube] = None, *, solver: Opti
         raise InfeasibleError(f"the tightened {', '.join(empty) or 'sets'} of the FHOCP "
                               f"{'is' if len(empty) == 1 else 'are'} empty; no transition can be computed")
     nm = mission.nmpc
-    chosen = solver or nm.solver
-    if chosen not in SOLVERS:
-        raise InputError(f"the FHOCP solver must be one of {', '.join(SOLVERS)}, got {chosen!r}")
     n = mission.n
     f = mission.dynamics.f_function()
     Q, R = np.array(nm.Q, float), np.array(nm.R, float)
@@ -335,7 +357,7 @@ def build_context(mission: Mission, tube: Optional[Tube] = None, *, solver: Opti
         centers=np.array([r.center for r in mission.regions], float).reshape(-1, n),
         radii=np.array([r.radius for r in mission.regions], float),
         margin=sets.obstacle_margin, epsilon=nm.terminal_epsilon, terminal=nm.terminal,
-        solver=chosen, compile=compile, slots=slots)
+        terminal_penalty=settings.terminal_penalty, slots=settings.obstacle_slots)
     hold = {}  # region id -> (input holding the robot at rest at its centre, residual): as `check` finds it
     for r in mission.regions:
         residual, u, _ = holding_input(mission, r.center, sets.input)
@@ -353,185 +375,387 @@ def build_context(mission: Mission, tube: Optional[Tube] = None, *, solver: Opti
         label = "given"
         for r in mission.regions:
             P[r.id] = np.array(nm.P, float)
-    return MissionContext(mission, tube, ocp, FhocpSolver(ocp), substeps, hold, P, label)
+    return MissionContext(mission, tube, ocp, build_backend(ocp, settings.solver), settings, hold, P, label)
+
+
+# ---------------------------------------------------------------------------------------------
+# the loop's state
+
+
+@dataclass(frozen=True)
+class Interval:
+    """One sampling interval of the loop: real and nominal states at its ``substeps + 1`` substep times.
+
+    ``real`` and ``nominal`` start at ``t_k`` (the nominal after the reset of 18b, if any);
+    ``inputs`` is the input applied to the real system over each substep, ``u_bar`` the nominal one.
+    """
+
+    t_k: float
+    real: np.ndarray
+    nominal: np.ndarray
+    inputs: np.ndarray
+    u_bar: np.ndarray
+
+
+@dataclass(frozen=True)
+class SolveLog:
+    """How the FHOCP solves of one loop went."""
+
+    solve_ms: tuple = ()
+    iterations: tuple = ()
+    failures: int = 0
+    fallbacks: int = 0
+    tail_steps: int = 0
+    max_slack: float = 0.0
+
+    def record(self, res: FhocpResult, tail: bool) -> "SolveLog":
+        """This log with one more solve (``tail``: replaced by the tail of the last plan)."""
+        return SolveLog(self.solve_ms + (res.solve_ms,), self.iterations + (res.iterations,),
+                        self.failures + (not res.success), self.fallbacks + res.fallback, self.tail_steps + tail,
+                        max(self.max_slack, res.slack) if res.success else self.max_slack)
+
+
+@dataclass(frozen=True)
+class Margins:
+    """The running extremes of the certified quantities over the loop so far."""
+
+    max_e_deviation: float = 0.0
+    max_v_deviation: float = 0.0
+    max_tube_ratio: float = 0.0  # 1 on the tube's boundary
+    min_obstacle_clearance: float = math.inf
+    min_workspace_clearance: float = math.inf
+
+
+@dataclass(frozen=True)
+class LoopState:
+    """The loop at a sampling time ``t_k = t0 + k h``: a value, advanced by :meth:`Loop.step`.
+
+    ``z`` and ``zbar`` are the real and nominal states at ``t_k`` (the nominal before any reset);
+    ``plan`` is the last successful FHOCP solution, ``plan_age`` how many of its inputs have been
+    used since, ``consecutive`` the failed solves in a row, ``warm`` the next solve's start.
+    ``accepted`` is None while the loop runs; then ``reason`` says why it stopped.
+    """
+
+    k: int
+    z: np.ndarray
+    zbar: np.ndarray
+    plan: Optional[FhocpResult] = None
+    plan_age: int = 0
+    consecutive: int = 0
+    warm: Optional[WarmStart] = None
+    solving: SolveLog = SolveLog()
+    margins: Margins = Margins()
+    intervals: tuple = ()
+    accepted: Optional[bool] = None
+    reason: str = ""
+
+    @property
+    def running(self) -> bool:
+        return self.accepted is None
+
+    def stop(self, accepted: bool, reason: str = "") -> "LoopState":
+        return dataclasses.replace(self, accepted=accepted, reason=reason)
+
+
+# ---------------------------------------------------------------------------------------------
+# how a loop ends, and what it does when a solve fails
+
+
+@dataclass(frozen=True)
+class Arrival:
+    """A move ends at the first sampling time after the start where Algorithm 1's test holds.
+
+    ``radius`` is ``eps / sqrt(lambda_min(P))``; past ``max_steps`` sampling steps the move is
+    rejected.
+    """
+
+    radius: float
+    max_steps: int
+    max_time: float
+
+    def reached(self, k: int, zbar: np.ndarray, chi_d: np.ndarray, n: int) -> bool:
+        return (k > 0 and np.linalg.norm(zbar[:n] - chi_d) <= self.radius + GEOMETRY_TOL
+                and np.linalg.norm(zbar[n:]) <= self.radius + GEOMETRY_TOL)
+
+    def overdue(self, k: int) -> Optional[str]:
+        if k < self.max_steps:
+            return None
+        return (f"not settled in the target after max_transition_time = {self.max_time:g} s "
+                f"(Algorithm 1's test never held)")
+
+
+@dataclass(frozen=True)
+class Hold:
+    """A dwell ends after exactly ``steps`` sampling steps; the ball must stay inside the region."""
+
+    steps: int
+
+    def reached(self, k: int, zbar: np.ndarray, chi_d: np.ndarray, n: int) -> bool:
+        return k == self.steps
+
+    def overdue(self, k: int) -> Optional[str]:
+        return None
+
+
+class PlanChoice(NamedTuple):
+    """The plan to follow after a solve: ``plan.u[age]`` is the next input; ``reason`` when there is none."""
+
+    plan: Optional[FhocpResult]
+    age: int
+    consecutive: int
+    tail: bool  # the input comes from the tail of an earlier plan
+    reason: Optional[str] = None
+
+
+@dataclass(frozen=True)
+class PlanTail:
+    """The plan fallback: after a failed solve, apply the next input of the last successful plan.
+
+    The loop stops when there is no such plan, when its tail has run out, or after
+    ``max_consecutive`` failed solves in a row.
+    """
+
+    max_consecutive: int
+
+    def choose(self, state: LoopState, res: FhocpResult, when: float) -> PlanChoice:
+        """The plan after the solve ``res`` at ``when`` seconds into the loop of ``state``."""
+        if res.success:
+            return PlanChoice(res, 0, 0, False)
+        plan, age, consecutive = state.plan, state.plan_age + 1, state.consecutive + 1
+        at = f"{round(when, 10):g}"
+        if plan is None or age >= len(plan.u):
+            return PlanChoice(plan, age, consecutive, False, f"FHOCP infeasible at t = {at} s ({res.status}) with no "
+                                                             "earlier plan to fall back on")
+        if consecutive >= self.max_consecutive:
+            return PlanChoice(plan, age, consecutive, False, f"FHOCP failed {consecutive} times in a row (last at "
+                                                             f"t = {at} s: {res.status})")
+        return PlanChoice(plan, age, consecutive, True)
 
 
 # ---------------------------------------------------------------------------------------------
 # the loop
 
 
-def _start_vector(ctx: MissionContext, start_state) -> np.ndarray:
-    z = np.asarray(start_state, float).ravel()
-    if z.size != 2 * ctx.mission.n:
-        raise ValueError(f"start state must have {2 * ctx.mission.n} entries, got {z.size}")
-    return z
+class Loop:
+    """The closed loop of one move or dwell ``source -> target``: :meth:`step` advances a :class:`LoopState`.
+
+    Built by :func:`simulate_transition` and :func:`simulate_dwell`; holds what does not change
+    along the loop (target, terminal weight, obstacles, the interval function, the tests).
+
+    Parameters
+    ----------
+    ctx : MissionContext
+        The mission, its FHOCP backend and the :class:`LoopSettings` the loop follows.
+    source_id, target_id : str
+        The pair (the same region for a dwell).
+    goal : Arrival or Hold
+        When the loop ends.
+    t0 : float
+        The absolute time at the start.
+    disturbance : str, casadi.Function or None
+        As for :func:`simulate_transition`.
+    fallback : PlanTail, optional
+        What to do after a failed solve (default: ``PlanTail(ctx.settings.max_consecutive_failures)``).
+    """
+
+    def __init__(self, ctx: MissionContext, source_id: str, target_id: str, goal, t0: float = 0.0,
+                 disturbance: Union[str, ca.Function, None] = "mission", fallback: Optional[PlanTail] = None):
+        m = ctx.mission
+        self.ctx, self.source, self.target, self.goal, self.t0 = ctx, source_id, target_id, goal, t0
+        self.n = m.n
+        self.region = m.region(target_id)
+        self.chi_d = np.asarray(self.region.center, float)
+        self.u_ref = ctx.hold[target_id][0]
+        self.P = ctx.P[target_id]
+        self.active = ctx.obstacle_mask(source_id, target_id)
+        self.interval = ctx.step_function(disturbance)
+        self.fallback = fallback if fallback is not None else PlanTail(ctx.settings.max_consecutive_failures)
+        # the real robot must keep clear of every other region, obstacle of the FHOCP or not
+        self.others: tuple[Region, ...] = tuple(g for g in m.regions if g.id not in (source_id, target_id))
+        self.other_centers = np.array([g.center for g in self.others], float).reshape(-1, self.n)
+        self.other_radii = np.array([g.radius for g in self.others], float)
+        self.ws = (np.array(m.workspace.lower, float), np.array(m.workspace.upper, float))
+        self.vel = (np.array(m.velocity.lower, float), np.array(m.velocity.upper, float))
+
+    # -- the state ----------------------------------------------------------------------------
+    def start(self, start_state, nominal_start=None) -> LoopState:
+        """The state at ``t0``: the real state ``start_state``, the nominal one ``nominal_start`` (or the same)."""
+        z = self._vector(start_state)
+        reset = self.ctx.mission.nmpc.nominal_reset
+        zbar = z.copy() if nominal_start is None or reset else self._vector(nominal_start)
+        return LoopState(0, z, zbar)
+
+    def _vector(self, state) -> np.ndarray:
+        z = np.asarray(state, float).ravel()
+        if z.size != 2 * self.n:
+            raise ValueError(f"start state must have {2 * self.n} entries, got {z.size}")
+        return z
+
+    def run(self, state: LoopState) -> LoopState:
+        """Step ``state`` until the loop stops."""
+        while state.running:
+            state = self.step(state)
+        return state
+
+    def step(self, state: LoopState) -> LoopState:
+        """One sampling time: the end test, an FHOCP solve (or the plan's tail), one interval, its certificate."""
+        ctx, n = self.ctx, self.n
+        h = ctx.h
+        t_k = self.t0 + state.k * h
+        reset = ctx.mission.nmpc.nominal_reset
+        zbar = state.z.copy() if reset else state.zbar
+        if self.goal.reached(state.k, zbar, self.chi_d, n):
+            return state.stop(True)
+        overdue = self.goal.overdue(state.k)
+        if overdue:
+            return state.stop(False, overdue)
+        res = ctx.solver.solve(zbar, self.chi_d, self.u_ref, self.P, ctx.nearest_obstacles(self.active, zbar[:n]),
+                               state.warm)
+        choice = self.fallback.choose(state, res, t_k - self.t0)
+        solving = state.solving.record(res, choice.tail)
+        if choice.reason is not None:
+            return dataclasses.replace(state, solving=solving, accepted=False, reason=choice.reason)
+        u_bar = choice.plan.u[choice.age]
+        out = self.interval(z=np.concatenate([state.z, zbar]), u_bar=u_bar, t0=t_k)
+        Z = out["Z"].reshape(-1, 4 * n)  # column-major (4n x S+1) -> rows are substeps
+        interval = Interval(t_k, Z[:, :2 * n].copy(), Z[:, 2 * n:].copy(), out["U"].reshape(-1, n).copy(), u_bar)
+        margins, gaps = self.measure(interval, state.margins)
+        k = state.k + 1
+        z, zbar_next = interval.real[-1].copy(), interval.nominal[-1].copy()
+        reason = self.certify(interval, margins, gaps, k)
+        warm = None if reason is not None else ctx.solver.shift(choice.plan, z if reset else zbar_next)
+        return LoopState(k, z, zbar_next, choice.plan, choice.age, choice.consecutive, warm, solving, margins,
+                         state.intervals + (interval,), None if reason is None else False, reason or "")
+
+    # -- the certificate ------------------------------------------------------------------------
+    def measure(self, interval: Interval, margins: Margins) -> tuple:
+        """``margins`` extended by ``interval``, and the interval's clearances to the other regions."""
+        n, r = self.n, self.ctx.mission.robot.radius
+        real, nom = interval.real, interval.nominal
+        gaps = region_clearance(real[:, :n], self.other_centers, self.other_radii, r)
+        clear_obs = margins.min_obstacle_clearance
+        if self.others:
+            clear_obs = min(clear_obs, float(gaps.min()))
+        return Margins(
+            max(margins.max_e_deviation, float(np.max(np.linalg.norm(real[:, :n] - nom[:, :n], axis=1)))),
+            max(margins.max_v_deviation, float(np.max(np.linalg.norm(real[:, n:] - nom[:, n:], axis=1)))),
+            max(margins.max_tube_ratio, float(np.max(self.ctx.tube.ratio(real - nom)))),
+            clear_obs,
+            min(margins.min_workspace_clearance,
+                float(workspace_clearance(real[:, :n], self.ws[0], self.ws[1], r).min()))), gaps
+
+    def certify(self, interval: Interval, margins: Margins, gaps: np.ndarray, k: int) -> Optional[str]:
+        """Why the loop cannot be certified after ``interval`` (the ``k``-th), or None when it can.
+
+        Checked at every substep: finite states, inside the tube, clear of every other region and
+        of the workspace's boundary, inside the velocity box, and for a dwell inside the region.
+        """
+        n, tube = self.n, self.ctx.tube
+        real = interval.real
+        when = f"at t = {round(k * self.ctx.h, 10):g} s"
+        if not np.all(np.isfinite(real[-1])):
+            return f"the simulation diverged {when}"
+        if margins.max_tube_ratio > 1.0 + self.ctx.settings.fill_tolerance:
+            return (f"left the tube {when}: position deviation {margins.max_e_deviation:.4g} "
+                    f"(radius {tube.e_radius:.4g}), velocity deviation {margins.max_v_deviation:.4g} "
+                    f"(radius {tube.v_radius:.4g}), tube ratio {margins.max_tube_ratio:.4g} > 1")
+        if margins.min_obstacle_clearance < -GEOMETRY_TOL:
+            hit = self.others[int(np.argmin(gaps.min(axis=0)))]
+            regions = self.ctx.mission.regions
+            outside = "" if self.active[regions.index(hit)] else " (outside the FHOCP's obstacle corridor)"
+            return f"touched region {hit.id}{outside} {when} (clearance {margins.min_obstacle_clearance:.4g})"
+        if margins.min_workspace_clearance < -GEOMETRY_TOL:
+            return f"left the workspace {when} (clearance {margins.min_workspace_clearance:.4g})"
+        lo, hi = self.vel
+        if np.any(real[:, n:] < lo - GEOMETRY_TOL) or np.any(real[:, n:] > hi + GEOMETRY_TOL):
+            return f"left the velocity box {when}"
+        if isinstance(self.goal, Hold) and not np.all(self._inside(real[:, :n])):
+            return f"could not stay inside {self.target} ({when})"
+        return None
+
+    def _inside(self, chi: np.ndarray) -> np.ndarray:
+        return ball_inside(chi, self.chi_d[None, :], np.array([self.region.radius]), self.ctx.mission.robot.radius)[:, 0]
+
+    # -- the result -----------------------------------------------------------------------------
+    def result(self, state: LoopState, start_state) -> TransitionResult:
+        """The :class:`TransitionResult` of a stopped loop: trajectories, the final check, statistics."""
+        n, h, S = self.n, self.ctx.h, self.ctx.substeps
+        ivs = state.intervals
+        start_real = ivs[0].real[0] if ivs else state.z
+        start_nom = ivs[0].nominal[0] if ivs else state.zbar
+        ts = [self.t0] + [iv.t_k + i * h / S for iv in ivs for i in range(1, S + 1)]
+        real = np.vstack([start_real[None, :], *(iv.real[1:] for iv in ivs)])
+        nominal = np.vstack([start_nom[None, :], *(iv.nominal[1:] for iv in ivs)])
+        inputs = np.vstack([iv.inputs for iv in ivs]) if ivs else np.zeros((0, n))
+        nominal_inputs = np.repeat(np.reshape([iv.u_bar for iv in ivs], (-1, n)), S, axis=0)
+        end = real[-1, :n]
+        inside_end = bool(self._inside(end[None, :])[0])
+        accepted, reason = bool(state.accepted), state.reason
+        if accepted and not inside_end:
+            accepted = False
+            reason = (f"Algorithm 1's test held at t = {round(state.k * h, 10):g} s but the robot's ball is "
+                      f"not wholly inside {self.target} (distance {np.linalg.norm(end - self.chi_d):.4g} + r "
+                      f"{self.ctx.mission.robot.radius:g} > radius {self.region.radius:g})")
+        if accepted:
+            reason = "accepted"
+        log_, mg = state.solving, state.margins
+        return TransitionResult(
+            source=self.source, target=self.target, accepted=accepted, reason=reason,
+            duration=round(state.k * h, 10) if accepted else None, steps=state.k, t=np.array(ts), real=real,
+            nominal=nominal, inputs=inputs, nominal_inputs=nominal_inputs, solves=len(log_.solve_ms),
+            failures=log_.failures, fallbacks=log_.fallbacks, tail_steps=log_.tail_steps, solve_ms=log_.solve_ms,
+            iterations=log_.iterations, max_slack=log_.max_slack, max_e_deviation=mg.max_e_deviation,
+            max_v_deviation=mg.max_v_deviation, max_tube_ratio=mg.max_tube_ratio,
+            min_obstacle_clearance=mg.min_obstacle_clearance, min_workspace_clearance=mg.min_workspace_clearance,
+            ended_inside_target=inside_end, start=tuple(float(x) for x in np.asarray(start_state, float).ravel()))
 
 
 def simulate_transition(ctx: MissionContext, start_state, source_id: str, target_id: str,
                         t0: float = 0.0, disturbance: Union[str, ca.Function, None] = "mission",
-                        *, dwell_steps: Optional[int] = None, nominal_start=None) -> TransitionResult:
+                        *, nominal_start=None) -> TransitionResult:
     """Run the tube-based NMPC from ``start_state = (chi, v)`` in ``source_id`` to ``target_id``.
 
-    ``nominal_start`` is where the nominal system starts (default: at the real state). A replay of
-    several transitions without ``nominal_reset`` passes the previous nominal end state, so that
-    the nominal trajectory, and with it Algorithm 1's arrival times, does not depend on the
-    disturbance.
+    Parameters
+    ----------
+    ctx : MissionContext
+    start_state : array_like, shape (2n,)
+        The real state at ``t0``.
+    source_id, target_id : str
+        The pair.
+    t0 : float
+        The absolute time at the start (the disturbance may depend on it).
+    disturbance : str, casadi.Function or None
+        ``"mission"`` (the mission's d), ``"none"``, or a CasADi function ``d(t, chi, v, u)`` or
+        ``d(t, z, u)`` with ``z = (chi, v, chi_bar, v_bar)``.
+    nominal_start : array_like, optional
+        Where the nominal system starts (default: at the real state). A replay of several
+        transitions without ``nominal_reset`` passes the previous nominal end state, so that the
+        nominal trajectory, and with it Algorithm 1's arrival times, does not depend on the
+        disturbance.
 
-    ``disturbance`` is ``"mission"`` (the mission's d), ``"none"``, or a CasADi function
-    ``d(t, chi, v, u)`` or ``d(t, z, u)`` with ``z = (chi, v, chi_bar, v_bar)``; ``t0`` is the absolute time at the start (the disturbance may depend on it).
-    With ``dwell_steps`` the loop holds at ``target_id`` for exactly that many sampling steps
-    instead (a stay self-loop), and the ball must stay inside the region throughout.
+    Returns
+    -------
+    TransitionResult
+        Accepted with its duration, or rejected with the reason.
     """
-    m = ctx.mission
-    n = m.n
-    nm = m.nmpc
-    h = nm.sampling_time
-    regions = m.regions
-    target = m.region(target_id)
-    chi_d = np.asarray(target.center, float)
-    u_ref, _ = ctx.hold[target_id]
-    P = ctx.P[target_id]
-    active = ctx.obstacle_mask(source_id, target_id)
-    radius_test = ctx.terminal_radius(target_id)
-    step = ctx.step_function(disturbance)
-    solver = ctx.solver
-    r = m.robot.radius
-    e_tube, v_tube = ctx.tube.e_radius, ctx.tube.v_radius
-    # the real robot must keep clear of every other region, obstacle of the FHOCP or not
-    others = [g for g in regions if g.id not in (source_id, target_id)]
-    other_centers = np.array([g.center for g in others], float).reshape(-1, n)
-    other_radii = np.array([g.radius for g in others], float)
-    ws_lo, ws_hi = np.array(m.workspace.lower, float), np.array(m.workspace.upper, float)
-    vel_lo, vel_hi = np.array(m.velocity.lower, float), np.array(m.velocity.upper, float)
-
-    z = _start_vector(ctx, start_state)
-    zbar = z.copy() if nominal_start is None or nm.nominal_reset else _start_vector(ctx, nominal_start)
-    max_steps = dwell_steps if dwell_steps is not None else int(math.floor(nm.max_transition_time / h + 1e-9))
-    ts, reals, noms, ins, nom_ins = [t0], [z.copy()], [zbar.copy()], [], []
-    solve_ms, iters = [], []
-    failures = consecutive = fallbacks = 0
-    tail_steps = 0
-    max_slack = 0.0
-    dev_e = dev_v = 0.0
-    fill = 0.0  # largest Tube.ratio seen: 1 on the tube's boundary
-    clear_obs = clear_ws = math.inf
-    plan = None  # the last successful FHOCP solution
-    plan_age = 0
-    warm, lam = None, None
-    reason, accepted, steps_done = "", False, 0
-
-    k = 0
-    while True:
-        t_k = t0 + k * h
-        if nm.nominal_reset:
-            zbar = z.copy()
-        if dwell_steps is None and k > 0:
-            if (np.linalg.norm(zbar[:n] - chi_d) <= radius_test + _TOL
-                    and np.linalg.norm(zbar[n:]) <= radius_test + _TOL):
-                steps_done = k
-                accepted = True
-                break
-        if dwell_steps is not None and k == dwell_steps:
-            steps_done = k
-            accepted = True
-            break
-        if k >= max_steps:
-            reason = (f"not settled in the target after max_transition_time = {nm.max_transition_time:g} s "
-                      f"(Algorithm 1's test never held)")
-            break
-        res, lam_new = solver.solve(zbar, chi_d, u_ref, P, ctx.nearest_obstacles(active, zbar[:n]), warm, lam)
-        solve_ms.append(res.solve_ms)
-        iters.append(res.iterations)
-        fallbacks += res.fallback
-        if res.success:
-            plan, plan_age, consecutive = res, 0, 0
-            lam = lam_new
-            max_slack = max(max_slack, res.slack)
-        else:
-            failures += 1
-            consecutive += 1
-            plan_age += 1
-            if plan is None or plan_age >= len(plan.u):
-                reason = f"FHOCP infeasible at t = {round(t_k - t0, 10):g} s ({res.status}) with no earlier plan to fall back on"
-                break
-            if consecutive >= MAX_CONSECUTIVE_FAILURES:
-                reason = f"FHOCP failed {consecutive} times in a row (last at t = {round(t_k - t0, 10):g} s: {res.status})"
-                break
-            tail_steps += 1
-        u_bar = plan.u[plan_age]
-        out = step(z=np.concatenate([z, zbar]), u_bar=u_bar, t0=t_k)
-        Z = out["Z"].reshape(-1, 4 * n)  # column-major (4n x S+1) -> rows are substeps
-        U = out["U"].reshape(-1, n)
-        real, nom = Z[:, :2 * n], Z[:, 2 * n:]
-        for i in range(1, len(Z)):
-            ts.append(t_k + i * h / ctx.substeps)
-        reals.append(real[1:].copy())
-        noms.append(nom[1:].copy())
-        ins.append(U.copy())
-        nom_ins.append(u_bar)  # held over the interval's substeps (repeated below, once)
-        dev_e = max(dev_e, float(np.max(np.linalg.norm(real[:, :n] - nom[:, :n], axis=1))))
-        dev_v = max(dev_v, float(np.max(np.linalg.norm(real[:, n:] - nom[:, n:], axis=1))))
-        fill = max(fill, float(np.max(ctx.tube.ratio(real - nom))))
-        gaps = region_clearance(real[:, :n], other_centers, other_radii, r)
-        clear_obs = min(clear_obs, float(gaps.min())) if others else clear_obs
-        clear_ws = min(clear_ws, float(workspace_clearance(real[:, :n], ws_lo, ws_hi, r).min()))
-        z, zbar = real[-1].copy(), nom[-1].copy()
-        k += 1
-        when = f"at t = {round(k * h, 10):g} s"
-        if not np.all(np.isfinite(z)):
-            reason = f"the simulation diverged {when}"
-            break
-        if fill > 1.0 + _FILL_TOL:
-            reason = (f"left the tube {when}: position deviation {dev_e:.4g} (radius {e_tube:.4g}), "
-                      f"velocity deviation {dev_v:.4g} (radius {v_tube:.4g}), tube ratio {fill:.4g} > 1")
-            break
-        if clear_obs < -_TOL:
-            hit = others[int(np.argmin(gaps.min(axis=0)))]
-            outside = "" if active[regions.index(hit)] else " (outside the FHOCP's obstacle corridor)"
-            reason = f"touched region {hit.id}{outside} {when} (clearance {clear_obs:.4g})"
-            break
-        if clear_ws < -_TOL:
-            reason = f"left the workspace {when} (clearance {clear_ws:.4g})"
-            break
-        if np.any(real[:, n:] < vel_lo - _TOL) or np.any(real[:, n:] > vel_hi + _TOL):
-            reason = f"left the velocity box {when}"
-            break
-        if dwell_steps is not None:
-            inside = np.linalg.norm(real[:, :n] - chi_d, axis=1) + r <= target.radius + _TOL
-            if not np.all(inside):
-                reason = f"could not stay inside {target_id} ({when})"
-                break
-        if warm is not None or res.success:
-            base = res if res.success else plan
-            warm = solver.shifted(base, z if nm.nominal_reset else zbar)
-
-    real_arr = np.vstack([reals[0][None, :], *reals[1:]])
-    nom_arr = np.vstack([noms[0][None, :], *noms[1:]])
-    in_arr = np.vstack(ins) if ins else np.zeros((0, n))
-    nin_arr = np.repeat(np.reshape(nom_ins, (-1, n)), ctx.substeps, axis=0)
-    end = real_arr[-1, :n]
-    inside_end = bool(np.linalg.norm(end - chi_d) + r <= target.radius + _TOL)
-    if accepted and not inside_end:
-        accepted = False
-        reason = (f"Algorithm 1's test held at t = {round(steps_done * h, 10):g} s but the robot's ball is "
-                  f"not wholly inside {target_id} (distance {np.linalg.norm(end - chi_d):.4g} + r {r:g} "
-                  f"> radius {target.radius:g})")
-    duration = round(steps_done * h, 10) if accepted else None
-    if accepted:
-        reason = "accepted"
-    return TransitionResult(
-        source=source_id, target=target_id, accepted=accepted, reason=reason, duration=duration,
-        steps=steps_done if accepted else k, t=np.array(ts), real=real_arr, nominal=nom_arr,
-        inputs=in_arr, nominal_inputs=nin_arr, solves=len(solve_ms), failures=failures,
-        fallbacks=fallbacks, tail_steps=tail_steps, solve_ms=tuple(solve_ms),
-        iterations=tuple(iters), max_slack=max_slack, max_e_deviation=dev_e, max_v_deviation=dev_v,
-        max_tube_ratio=fill, min_obstacle_clearance=clear_obs, min_workspace_clearance=clear_ws,
-        ended_inside_target=inside_end, start=tuple(float(x) for x in np.asarray(start_state, float).ravel()))
+    nm = ctx.mission.nmpc
+    goal = Arrival(ctx.terminal_radius(target_id), steps_within(nm.max_transition_time, ctx.h), nm.max_transition_time)
+    loop = Loop(ctx, source_id, target_id, goal, t0, disturbance)
+    return loop.result(loop.run(loop.start(start_state, nominal_start)), start_state)
 
 
 def simulate_dwell(ctx: MissionContext, start_state, region_id: str, duration: float, t0: float = 0.0,
                    disturbance: Union[str, ca.Function, None] = "mission", *, nominal_start=None) -> TransitionResult:
-    """Hold the robot in ``region_id`` for ``duration`` (rounded up to the sampling grid)."""
-    steps = max(1, int(math.ceil(duration / ctx.h - 1e-9)))
-    return simulate_transition(ctx, start_state, region_id, region_id, t0, disturbance, dwell_steps=steps,
-                               nominal_start=nominal_start)
+    """Hold the robot in ``region_id`` for ``duration`` (rounded up to the sampling grid).
+
+    The loop steers towards the region's centre for exactly that many sampling steps, and the ball
+    must stay inside the region throughout. Parameters as for :func:`simulate_transition`.
+
+    Returns
+    -------
+    TransitionResult
+        Accepted with the rounded duration, or rejected with the reason.
+    """
+    goal = Hold(max(1, steps_covering(duration, ctx.h)))
+    loop = Loop(ctx, region_id, region_id, goal, t0, disturbance)
+    return loop.result(loop.run(loop.start(start_state, nominal_start)), start_state)

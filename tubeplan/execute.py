@@ -36,18 +36,19 @@ import casadi as ca
 import numpy as np
 
 from tubeplan import __version__
-from tubeplan.closedloop import (MissionContext, TransitionResult, build_context, region_clearance, simulate_dwell,
-                                 simulate_transition, workspace_clearance)
+from tubeplan.closedloop import MissionContext, TransitionResult, build_context, simulate_dwell, simulate_transition
+from tubeplan.dynamics import ball_inside, region_clearance, workspace_clearance
 from tubeplan.errors import InputError, SpecSyntaxError, printable
 from tubeplan.evaluator import evaluate
 from tubeplan.formats import Run, RunStep, where
 from tubeplan.limits import MAX_REPLAY_SECONDS, MAX_REPLAY_STEPS
 from tubeplan.mission import Mission
 from tubeplan.mitl import (
-    Always, And, Const, Eventually, Formula, Iff, Implies, Next, Not, Or, Prop, Until, conjuncts, format_formula,
-    parse, propositions,
+    UNBOUNDED, Always, And, Const, Eventually, Formula, Iff, Implies, Interval, Next, Not, Or, Prop, Until, children,
+    conjuncts, format_formula, parse, propositions,
 )
 from tubeplan.provenance import check_provenance
+from tubeplan.tolerances import GEOMETRY_TOL, TIME_TOL
 from tubeplan.tube import tightened_sets
 
 __all__ = [
@@ -64,6 +65,10 @@ __all__ = [
     "replay_run",
     "trajectory_run",
     "window_slacks",
+    "window_activations",
+    "timed_operators",
+    "Activation",
+    "WindowOccurrence",
     "Judgement",
     "judge_replay",
     "execute_run",
@@ -351,7 +356,7 @@ def _inside_and_touch(mission: Mission, chi: np.ndarray) -> tuple:
     centers = np.array([g.center for g in mission.regions], float)
     radii = np.array([g.radius for g in mission.regions], float)
     clearance = region_clearance(chi, centers, radii, r)
-    return clearance <= -2 * r + 1e-12, clearance < 0, clearance
+    return ball_inside(chi, centers, radii, r), clearance < 0, clearance
 
 
 def trajectory_run(replay: Replay, mission: Mission, formula: Formula) -> Optional[Run]:
@@ -369,7 +374,7 @@ def trajectory_run(replay: Replay, mission: Mission, formula: Formula) -> Option
         holds[:, k] = (touch if p in avoid else inside)[:, carriers].any(axis=1)
     cycle_start_seg = replay.prefix_steps + (replay.repetitions - 1) * replay.cycle_len
     cycle_t0 = replay.segments[cycle_start_seg].start
-    cycle_index = int(np.searchsorted(t, cycle_t0 - 1e-9))  # the first sample at or after the cycle's start
+    cycle_index = int(np.searchsorted(t, cycle_t0 - TIME_TOL))  # the first sample at or after the cycle's start
     positions = [("x", t[i], {props[k] for k in np.flatnonzero(holds[i])}) for i in range(len(t))]
     return _lasso(positions, cycle_index)
 
@@ -378,50 +383,251 @@ def trajectory_run(replay: Replay, mission: Mission, formula: Formula) -> Option
 # margins
 
 
-def window_slacks(formula: Formula, run: Run) -> list:
-    """For each top-level ``F_I p`` or ``q U_I p`` conjunct: when it was first met in its window, and
-    how early or late.
-
-    ``slack_after_start`` is how long after the window opened it was met, ``slack_before_end``
-    how long before it closed (None for an unbounded window); ``met_at`` is None when never met
-    (for an until, also when its left side fails before its right side holds in the window).
-    """
-    out = []
-    for c in conjuncts(formula):
-        if not isinstance(c, (Eventually, Until)):
-            continue
-        goal = c.arg if isinstance(c, Eventually) else c.right
-        iv = c.interval
-        horizon = (iv.hi if iv.hi is not None else iv.lo) + run.period * 2 + (run.prefix[-1].time if run.prefix else 0)
-        met = None
-        i = 0
-        while True:
-            _, tau, _ = run.position(i)
-            if tau > horizon:
-                break
-            if iv.contains(tau) and _holds_at(goal, run, i):
-                met = tau
-                break
-            if isinstance(c, Until) and not _holds_at(c.left, run, i):
-                break  # the left side failed first: the until is not met
-            i += 1
-        out.append({
-            "conjunct": format_formula(c), "operator": "F" if isinstance(c, Eventually) else "U",
-            "window": [float(iv.lo), None if iv.hi is None else float(iv.hi)],
-            "met_at": None if met is None else float(met),
-            "slack_after_start": None if met is None else float(met - iv.lo),
-            "slack_before_end": None if met is None or iv.hi is None else float(iv.hi - met),
-        })
+def timed_operators(f: Formula, path: tuple = ()) -> list:
+    """``(path, node)`` of every timed operator (``X F G U``) of ``f``, in reading order."""
+    out = [(path, f)] if isinstance(f, (Next, Eventually, Always, Until)) else []
+    for k, child in enumerate(children(f)):
+        out += timed_operators(child, path + (k,))
     return out
 
 
-def _holds_at(f: Formula, run: Run, i: int) -> bool:
-    """Truth of ``f`` at position ``i``: the reference evaluator on the run shifted to start at ``i``."""
-    if isinstance(f, Prop):
-        return f.name in run.position(i)[2]
-    from tubeplan.evaluator import truth_at
+_OPERATOR_NAMES = {Next: "X", Eventually: "F", Always: "G", Until: "U"}
 
-    return truth_at(f, run, i)
+
+@dataclass(frozen=True)
+class Activation:
+    """One opening of a timed operator: at position ``position`` (time ``opened_at``) its window
+    ``[opened_at + lo, opened_at + hi]`` starts to count.
+
+    For ``F``, ``U`` and ``X`` ``met_at`` is the time of the first position in the window that
+    meets it (None: not met); for ``G`` ``violated_at`` is the first position in the window where
+    its argument fails, for ``U`` the position where its left side fails before it is met.
+    ``slack`` is defined in :func:`window_slacks`.
+    """
+
+    position: int
+    opened_at: float
+    window: tuple  # absolute [start, end]; end None when unbounded
+    satisfied: bool
+    met_at: Optional[float] = None
+    violated_at: Optional[float] = None
+    slack_after_start: Optional[float] = None
+    slack_before_end: Optional[float] = None
+    slack: Optional[float] = None
+
+
+@dataclass(frozen=True)
+class WindowOccurrence:
+    """A timed operator of the formula (``path`` locates it in the AST) and its activations."""
+
+    path: tuple
+    node: Formula
+    conjunct: Formula
+    depth: int  # number of timed operators above it
+    activations: tuple
+
+    @property
+    def operator(self) -> str:
+        return _OPERATOR_NAMES[type(self.node)]
+
+    @property
+    def text(self) -> str:
+        return format_formula(self.node)
+
+    def tightest(self) -> Optional[Activation]:
+        """The activation nearest to failing: the first that fails, else the least slack."""
+        if not self.activations:
+            return None
+        failed = [a for a in self.activations if not a.satisfied]
+        if failed:
+            return failed[0]
+        return min(self.activations, key=lambda a: (math.inf if a.slack is None else a.slack, a.opened_at))
+
+
+def window_activations(formula: Formula, run: Run) -> list:
+    """Every timed operator of ``formula`` with its activations on ``run`` (see :func:`window_slacks`)."""
+    from tubeplan.evaluator import _evaluator_for
+
+    ev = _evaluator_for(run)
+    lasso = ev.lasso
+    size = lasso.size  # positions 0 .. size-1: the prefix and one turn of the cycle, every distinct one
+
+    def t(k: int) -> Fraction:
+        return lasso.time(k)
+
+    def at(g: Formula, k: int) -> bool:
+        return ev.at(g, k)
+
+    def canon(k: int) -> int:
+        return lasso.canon(k)
+
+    def in_window(i: int, iv) -> list:
+        """Positions ``j >= i`` with ``tau(j) - tau(i)`` in ``iv``, each distinct one once (canonical)."""
+        out, seen = [], set()
+        j = max(i, lasso.at_or_after(t(i) + iv.lo, strict=not iv.lo_closed))
+        while iv.contains(t(j) - t(i)):
+            c = canon(j)
+            if c in seen and j >= lasso.P + lasso.L:  # a whole turn of the cycle seen: the rest repeats
+                break
+            seen.add(c)
+            out.append(c)
+            j += 1
+        return out
+
+    found: dict = {}
+
+    def record(path, node, conjunct, depth, act):
+        found.setdefault(path, (node, conjunct, depth, {}))[3].setdefault(act.position, act)
+
+    def margins_of(i: int, iv, k: Optional[int]) -> tuple:
+        lo = t(i) + iv.lo
+        hi = None if iv.hi is None else t(i) + iv.hi
+        if k is None:
+            return None, None, None
+        after = float(t(k) - lo)
+        before = None if hi is None else float(hi - t(k))
+        return after, before, min(after, math.inf if before is None else before)
+
+    def visit(g: Formula, positions: list, path: tuple, conjunct: Formula, depth: int) -> None:
+        positions = sorted(set(canon(k) for k in positions))
+        if isinstance(g, (Prop, Const)) or not positions:
+            return
+        if isinstance(g, Not):
+            visit(g.arg, positions, path + (0,), conjunct, depth)
+            return
+        if isinstance(g, (And, Iff)):
+            visit(g.left, positions, path + (0,), conjunct, depth)
+            visit(g.right, positions, path + (1,), conjunct, depth)
+            return
+        if isinstance(g, Or):  # one side matters where the other is false
+            visit(g.left, [k for k in positions if not at(g.right, k)], path + (0,), conjunct, depth)
+            visit(g.right, [k for k in positions if not at(g.left, k)], path + (1,), conjunct, depth)
+            return
+        if isinstance(g, Implies):  # the premise where the conclusion is false, the conclusion where it holds
+            visit(g.left, [k for k in positions if not at(g.right, k)], path + (0,), conjunct, depth)
+            visit(g.right, [k for k in positions if at(g.left, k)], path + (1,), conjunct, depth)
+            return
+        iv = g.interval
+        below: dict = {}  # child index -> positions where it is opened
+        for i in positions:
+            start = t(i) + iv.lo
+            window = (float(start), None if iv.hi is None else float(t(i) + iv.hi))
+            if isinstance(g, Next):
+                ok = iv.contains(t(i + 1) - t(i)) and at(g.arg, i + 1)
+                k = i + 1 if iv.contains(t(i + 1) - t(i)) else None
+                after, before, slack = margins_of(i, iv, k)
+                act = Activation(i, float(t(i)), window, ok, met_at=float(t(i + 1)) if ok else None,
+                                 slack_after_start=after if ok else None, slack_before_end=before if ok else None,
+                                 slack=slack if ok else None)
+                if k is not None:
+                    below.setdefault(0, []).append(i + 1)
+            elif isinstance(g, (Eventually, Until)):
+                if isinstance(g, Eventually):
+                    goal, stop = g.arg, None
+                else:
+                    goal, stop = g.right, lasso.first(i, UNBOUNDED, ev.holding(g.left, False))
+                k = lasso.first(i, iv, ev.holding(goal), stop=stop)
+                after, before, slack = margins_of(i, iv, k)
+                # an until that fails because its left side fails first: where it failed
+                broke = k is None and stop is not None and (iv.hi is None or t(stop) - t(i) <= iv.hi)
+                act = Activation(i, float(t(i)), window, k is not None, met_at=None if k is None else float(t(k)),
+                                 violated_at=float(t(stop)) if broke else None,
+                                 slack_after_start=after, slack_before_end=before, slack=slack)
+                if isinstance(g, Eventually):
+                    if k is not None:
+                        below.setdefault(0, []).append(k)
+                else:
+                    last = k if k is not None else stop
+                    if last is None:
+                        last = i + lasso.L + max(0, lasso.P - i)
+                    below.setdefault(0, []).extend(range(i, last if k is not None else last + 1))
+                    if k is not None:
+                        below.setdefault(1, []).append(k)
+            else:  # Always
+                k = lasso.first(i, iv, ev.holding(g.arg, False))
+                slack = None
+                if k is None:
+                    fails = ev.holding(g.arg, False)
+                    sides = []
+                    before_window = [j for j in range(i, lasso.at_or_after(start, strict=not iv.lo_closed))
+                                     if not at(g.arg, j)]
+                    if before_window:
+                        sides.append(float(start - t(before_window[-1])))
+                    if iv.hi is not None:
+                        later = lasso.first(i, Interval(iv.hi, None, not iv.hi_closed), fails)
+                        if later is not None:
+                            sides.append(float(t(later) - (t(i) + iv.hi)))
+                    slack = min(sides) if sides else None
+                act = Activation(i, float(t(i)), window, k is None, violated_at=None if k is None else float(t(k)),
+                                 slack=slack)
+                below.setdefault(0, []).extend(in_window(i, iv))
+            record(path, g, conjunct, depth, act)
+        kids = children(g)
+        for index, child in enumerate(kids):
+            visit(child, below.get(index, []), path + (index,), conjunct, depth + 1)
+
+    tops = conjuncts(formula)
+    offset = 0
+    for c in tops:
+        visit(c, [0], ("conjunct", offset), c, 0)
+        offset += 1
+    out = []
+    for c_index, c in enumerate(tops):
+        for path, node in timed_operators(c, ("conjunct", c_index)):
+            node_, conjunct, depth, acts = found.get(path, (node, c, None, {}))
+            if depth is None:
+                depth = sum(1 for k in range(2, len(path)) if isinstance(_at_path(c, path[2:k]), (Next, Eventually, Always, Until)))
+            out.append(WindowOccurrence(path, node, c, depth, tuple(acts[k] for k in sorted(acts))))
+    return out
+
+
+def _at_path(f: Formula, path: tuple) -> Formula:
+    for k in path:
+        f = children(f)[k]
+    return f
+
+
+def window_slacks(formula: Formula, run: Run) -> list:
+    """Every timed operator of ``formula`` (``X F G U``, at any depth) with its tightest activation on
+    ``run`` (docs/formats.md, ``margins.windows``).
+
+    An operator is *opened* (activated) at each position whose truth of it matters: a top-level one at
+    position 0; under ``G_I`` at every position of that window, under ``F_I`` at the position that
+    met it, under ``U_I`` (right side) at the position that met it and (left side) at every position
+    before; under ``X`` at the next position; under ``a -> .`` where ``a`` holds, and under ``a | .``
+    where ``a`` fails. Opened at time ``s``, its window is ``[s + lo, s + hi]``. For ``F``, ``U``
+    and ``X``: ``met_at`` is the first position in the window that meets it, ``slack_after_start`` and
+    ``slack_before_end`` its distances to the window's ends, ``slack`` the smaller (how far the
+    arrival could move in time and still be in the window). For ``G``: ``violated_at`` is the first
+    position in the window where its argument fails (for ``U``: where its left side fails before it
+    is met, if it does), and ``slack`` (when it holds) how far either end
+    of the window could move outwards before a failing position falls in it (None: never). Each
+    operator is reported with its tightest activation: the first that fails, else the least slack.
+    """
+    out = []
+    for occ in window_activations(formula, run):
+        iv = occ.node.interval
+        a = occ.tightest()
+        entry = {
+            "conjunct": format_formula(occ.conjunct), "operator": occ.operator, "text": occ.text,
+            "nested": occ.depth > 0,
+            "window": [float(iv.lo), None if iv.hi is None else float(iv.hi)],
+            "activations": len(occ.activations),
+            "failed_activations": sum(not x.satisfied for x in occ.activations),
+            "opened_at": None, "window_at": None, "deadline": None, "satisfied": None,
+            "met_at": None, "violated_at": None,
+            "slack_after_start": None, "slack_before_end": None, "slack": None,
+        }
+        if a is not None:
+            entry.update({
+                "opened_at": _round(a.opened_at, 6), "window_at": [_round(a.window[0], 6), _round(a.window[1], 6)],
+                "deadline": _round(a.window[1], 6), "satisfied": a.satisfied,
+                "met_at": _round(a.met_at, 6), "violated_at": _round(a.violated_at, 6),
+                "slack_after_start": _round(a.slack_after_start, 6), "slack_before_end": _round(a.slack_before_end, 6),
+                "slack": _round(a.slack, 6),
+            })
+        out.append(entry)
+    return out
 
 
 def _round(x, digits=4):
@@ -476,7 +682,7 @@ def _margins(replay: Replay, mission: Mission, tube, formula: Formula, deviation
 def _tube_verdict(deviations: tuple, tube) -> dict:
     """Whether the real trajectory stayed inside the tube around the nominal one, everywhere."""
     dev_e, dev_v = deviations
-    tol = 1e-9
+    tol = GEOMETRY_TOL
     if dev_e <= tube.e_radius + tol and dev_v <= tube.v_radius + tol:
         return {"satisfied": True}
     which = []
@@ -513,12 +719,12 @@ def robust_verdict(replay: Replay, mission: Mission, tube, formula: Formula) -> 
     sets = tightened_sets(mission, tube)
     problems = []
     ws = workspace_clearance(nominal[:, :n], np.array(mission.workspace.lower), np.array(mission.workspace.upper), r + e)
-    if ws.min() < -1e-9:
+    if ws.min() < -GEOMETRY_TOL:
         i = int(np.argmin(ws))
         problems.append(f"the nominal leaves the tightened workspace at t = {t[i]:.2f} s (by {-ws[i]:.3g})")
     v_lo, v_hi = np.array(sets.velocity.lower), np.array(sets.velocity.upper)
     over_v = np.maximum(nominal[:, n:] - v_hi, v_lo - nominal[:, n:]).max(axis=1)
-    if over_v.max() > 1e-9:
+    if over_v.max() > GEOMETRY_TOL:
         i = int(np.argmax(over_v))
         problems.append(f"the nominal velocity leaves the tightened velocity box at t = {t[i]:.2f} s (by {over_v[i]:.3g})")
     u_bar = np.concatenate([seg.result.nominal_inputs for seg in replay.segments]) if replay.segments else np.zeros((0, n))
@@ -531,7 +737,7 @@ def robust_verdict(replay: Replay, mission: Mission, tube, formula: Formula) -> 
         target = mission.region(seg.target)
         end = seg.result.nominal[-1, :n]
         gap = target.radius - r - e - float(np.linalg.norm(end - np.asarray(target.center, float)))
-        if gap < -1e-9:
+        if gap < -GEOMETRY_TOL:
             problems.append(f"{seg.source} -> {seg.target}: the nominal ends {-gap:.3g} too far from {seg.target}'s "
                             "centre for the real ball to be inside whatever the disturbance")
             break
@@ -558,13 +764,14 @@ def robust_verdict(replay: Replay, mission: Mission, tube, formula: Formula) -> 
         if p in avoid:  # holds while the ball touches a carrier
             lower_holds, upper_holds = (d + e < r).any(axis=1), (d - e < r).any(axis=1)
         else:  # holds while the ball lies inside a carrier
-            lower_holds, upper_holds = (d + r + e <= 0).any(axis=1), (d + r - e <= 0).any(axis=1)
+            lower_holds, upper_holds = (ball_inside(nominal[:, :n], centers[carriers], radii[carriers], r + s).any(axis=1)
+                                        for s in (e, -e))
         for i in np.flatnonzero(lower_holds):
             labels[i].add(lower(p))
         for i in np.flatnonzero(upper_holds):
             labels[i].add(upper(p))
     cycle_start_seg = replay.prefix_steps + (replay.repetitions - 1) * replay.cycle_len
-    cycle_index = int(np.searchsorted(t, replay.segments[cycle_start_seg].start - 1e-9))
+    cycle_index = int(np.searchsorted(t, replay.segments[cycle_start_seg].start - TIME_TOL))
     run = _lasso([("x", t[i], labels[i]) for i in range(len(t))], cycle_index)
     v = evaluate(split_polarities(formula, lower, upper), run)
     if not v.satisfied:
@@ -675,12 +882,7 @@ class Execution:
                 lines.append(f"  guarantee: {g['scope']} (|d| <= {g['disturbance_bound']:g}; tube certified by "
                              f"{g['certificate']}, nominal run robust to the tube)")
         for w in r["margins"].get("windows", []):
-            if w["met_at"] is None:
-                lines.append(f"  {w['conjunct']}: never met")
-            else:
-                end = "" if w["slack_before_end"] is None else f", {w['slack_before_end']:.1f} s before it closed"
-                lines.append(f"  {w['conjunct']}: met at {w['met_at']:.1f} s, {w['slack_after_start']:.1f} s "
-                             f"after the window opened{end}")
+            lines.append("  " + _window_line(w))
         mg = r["margins"]
         if mg.get("least_avoided_clearance") is not None:
             lines.append(f"  least clearance to avoided regions: {mg['least_avoided_clearance']:.3f}")
@@ -697,6 +899,26 @@ class Execution:
                          + f"; largest {tr['tube_measure']} = {tr['worst']['tube_ratio']}"
                          + f", least avoided clearance {tr['worst']['least_avoided_clearance']}")
         return "\n".join(printable(line) for line in lines)  # one line each: names and ids escaped
+
+
+def _window_line(w: dict) -> str:
+    """One line of the summary for an entry of ``margins.windows``."""
+    name = w.get("text", w["conjunct"])
+    opened = w.get("opened_at")
+    where_ = ""
+    if w.get("nested") and opened is not None:
+        where_ = f" (tightest of {w['activations']} openings: opened at {opened:.1f} s)"
+    if w.get("nested") and not w.get("activations"):
+        return f"{name}: never opened"
+    if w["operator"] == "G":
+        if w.get("satisfied"):
+            return f"{name}: held throughout its window{where_}"
+        return f"{name}: fails at {w['violated_at']:.1f} s{where_}"
+    if w["met_at"] is None:
+        return f"{name}: never met{where_}"
+    end = "" if w["slack_before_end"] is None else f", {w['slack_before_end']:.1f} s before it closed"
+    return (f"{name}: met at {w['met_at']:.1f} s, {w['slack_after_start']:.1f} s after the window opened{end}"
+            f"{where_}")
 
 
 def _verdict_dict(formula: Formula, run: Optional[Run], failure: Optional[str]) -> dict:

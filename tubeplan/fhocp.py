@@ -1,4 +1,4 @@
-"""The finite-horizon optimal control problem (18) of the paper, built once and solved many times.
+"""The finite-horizon optimal control problem (18) of the paper: its transcription and the solvers behind it.
 
 The FHOCP steers the *nominal* system ``chi' = v, v' = f(chi, v, u)`` towards the centre ``chi_d`` of
 a target region. It is discretised by multiple shooting with one RK4 step of length ``h`` per
@@ -20,6 +20,13 @@ The problem is built once per mission with everything that changes between solve
 (initial state, target centre, holding input, terminal weight ``P``, region centres and grown
 radii; which regions are obstacles is set through the constraint bounds), so one solver serves every
 step of every pair, and editing a region's geometry does not change the compiled problem.
+
+Three pieces, kept apart: :class:`OcpData` is the problem (numbers and the dynamics, no solver
+policy); :class:`FhocpNlp` its transcription into one parametric NLP with the packing of guesses and
+solutions; a backend (:class:`FhocpBackend`: :class:`IpoptBackend`, :class:`FatropBackend`, compiled
+or not, and the composition :class:`Fallback`) solves it from a state with a warm start and shifts a
+solution into the next warm start. :func:`build_backend` makes the backend a
+:class:`~tubeplan.settings.SolverOptions` names.
 """
 from __future__ import annotations
 
@@ -29,78 +36,64 @@ import logging
 import os
 import re
 import shutil
-import signal
 import stat
 import subprocess
 import sys
 import tempfile
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Optional
+from typing import NamedTuple, Optional, Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
 
+from tubeplan.casadi_calls import BufferedFunction, deferred_sigint
+from tubeplan.dynamics import rk4_step
+from tubeplan.settings import BACKENDS, FATROP_OPTIONS, IPOPT_OPTIONS, SolverOptions
+
 __all__ = [
     "OcpData",
+    "FhocpNlp",
     "FhocpResult",
-    "FhocpSolver",
-    "rk4_step",
+    "WarmStart",
+    "FhocpBackend",
+    "IpoptBackend",
+    "FatropBackend",
+    "Fallback",
+    "build_backend",
     "discrete_lqr",
     "terminal_weight",
     "IPOPT_OPTIONS",
+    "FATROP_OPTIONS",
     "SOLVERS",
+    "INACTIVE",
     "BufferedFunction",
     "deferred_sigint",
 ]
 
 log = logging.getLogger(__name__)
 
-SOLVERS = ("auto", "ipopt", "fatrop")
+#: The backend names (``nmpc.solver``).
+SOLVERS = BACKENDS
 
-#: IPOPT options chosen for many small, warm-started solves of one problem structure:
-#: exact Hessians (few iterations on these small problems), adaptive barrier updates, a warm start
-#: from the shifted previous primal-dual solution with small push-offs, and no output.
-IPOPT_OPTIONS = {
-    "print_level": 0,
-    "sb": "yes",
-    "tol": 1e-6,
-    "acceptable_tol": 1e-4,
-    "acceptable_iter": 5,
-    "constr_viol_tol": 1e-6,
-    "max_iter": 200,
-    "mu_strategy": "adaptive",
-    "linear_solver": "mumps",
-    "hessian_approximation": "exact",
-    "warm_start_init_point": "yes",
-    "warm_start_bound_push": 1e-6,
-    "warm_start_bound_frac": 1e-6,
-    "warm_start_slack_bound_push": 1e-6,
-    "warm_start_slack_bound_frac": 1e-6,
-    "warm_start_mult_bound_push": 1e-6,
-}
-
+#: The squared radius of an unused obstacle slot is ``-INACTIVE``: its constraint can never bind.
 INACTIVE = 1e4
-#: C compiler flags of the compiled solver: -O1 compiles in half the time of -O2 (about 5 s against
-#: 9 s for the 12-region benchmark problem) and solves as fast.
-JIT_FLAGS = ("-O1",)
 
 #: IPOPT's linear solver MUMPS keeps global state: threads of one process solve with IPOPT one at a time.
 _IPOPT_LOCK = threading.Lock()
 
-FATROP_OPTIONS = {"print_level": 0, "max_iter": 200, "tol": 1e-6, "mu_init": 1e-1}
-
 
 @dataclass(frozen=True)
 class OcpData:
-    """Everything the FHOCP solver needs, as plain numbers and one CasADi function.
+    """The FHOCP as plain numbers and one CasADi function: what is solved, not how.
 
     ``f`` maps ``(chi, v, u)`` to ``v'`` (each of length ``n``). The bounds are the *tightened*
     sets: ``position_bounds`` already shrunk by ``r + e_radius``, ``velocity_bounds`` by
     ``v_radius``, ``input_bounds`` by ``k (e_radius + v_radius)``. Region ``j`` acts, when active,
-    as the obstacle ``|chi - centers[j]| >= radii[j] + margin`` with ``margin = r + e_radius``.
+    as the obstacle ``|chi - centers[j]| >= radii[j] + margin`` with ``margin = r + e_radius``;
+    ``slots`` obstacle constraints per stage (None: one per region) take the active ones.
     """
 
     n: int
@@ -118,9 +111,7 @@ class OcpData:
     epsilon: float
     terminal: str = "soft"
     terminal_penalty: float = 1e3
-    solver: str = "auto"
-    compile: bool = True
-    slots: Optional[int] = None  # obstacle constraints per stage (None: one per region)
+    slots: Optional[int] = None
 
     @property
     def nx(self) -> int:
@@ -141,7 +132,13 @@ class OcpData:
 
 @dataclass(frozen=True)
 class FhocpResult:
-    """One FHOCP solve: status, the optimal nominal plan, and how the solve went."""
+    """One FHOCP solve: status, the optimal nominal plan, its duals, and how the solve went.
+
+    ``lam_g`` and ``lam_x`` are the multipliers of the constraints and of the variable bounds
+    (they warm-start IPOPT's next solve, see :meth:`FhocpNlp.shift`). ``fallback`` says that the
+    first solver of a :class:`Fallback` failed and the second one solved instead (``solver`` names
+    the one that gave this result); ``iterations`` and ``solve_ms`` add up both.
+    """
 
     success: bool
     status: str
@@ -152,27 +149,27 @@ class FhocpResult:
     iterations: int
     solve_ms: float
     solver: str
-    fallback: bool = False  # True when the fast solver failed and IPOPT solved instead
+    fallback: bool = False
     max_violation: float = 0.0
+    lam_g: Optional[np.ndarray] = None
+    lam_x: Optional[np.ndarray] = None
 
 
-def rk4_step(f: ca.Function, n: int, h: float, substeps: int = 1) -> ca.Function:
-    """``Phi(x, u)``: RK4 over ``h`` (in ``substeps`` steps) of ``chi' = v, v' = f(chi, v, u)``."""
-    x = ca.SX.sym("x", 2 * n)
-    u = ca.SX.sym("u", n)
+@dataclass(frozen=True)
+class WarmStart:
+    """Where a solve starts: a primal guess ``w`` and, for the solvers that use them, the duals."""
 
-    def g(z):
-        return ca.vertcat(z[n:], f(z[:n], z[n:], u))
+    w: np.ndarray
+    lam_g: Optional[np.ndarray] = None
+    lam_x: Optional[np.ndarray] = None
 
-    dt = h / substeps
-    z = x
-    for _ in range(substeps):
-        k1 = g(z)
-        k2 = g(z + dt / 2 * k1)
-        k3 = g(z + dt / 2 * k2)
-        k4 = g(z + dt * k3)
-        z = z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("Phi", [x, u], [z], ["x", "u"], ["x_next"])
+    def primal(self) -> "WarmStart":
+        """The same start without the duals (for a solver that did not produce them)."""
+        return WarmStart(self.w)
+
+
+# ---------------------------------------------------------------------------------------------
+# discrete LQR (the terminal weight P: auto)
 
 
 def discrete_lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, *, tol: float = 1e-12,
@@ -226,7 +223,7 @@ def terminal_weight(f: ca.Function, n: int, h: float, Q: np.ndarray, R: np.ndarr
 
 
 # ---------------------------------------------------------------------------------------------
-# the NLP
+# the transcription
 
 
 @dataclass
@@ -239,150 +236,505 @@ class _Layout:
     nw: int
 
 
-def _build_nlp(d: OcpData):
-    """The NLP of (18) in stage-wise order: w = (x_0, u_0, x_1, u_1, ..., x_N[, s]).
+class _Parameters(NamedTuple):
+    """The symbolic parameters of the NLP, split into their meanings."""
 
-    Constraints are ordered per stage (initial condition, then for each stage the gap-closing RK4
-    equation followed by that stage's path constraints), as structure-exploiting solvers need.
-    The soft terminal slack ``s`` enters as an extra input of the last stage carried to an extra
-    terminal state, so that every constraint touches one stage only.
-    """
-    n, nx, N = d.n, d.nx, d.N
-    soft = d.terminal == "soft"
-    Phi = rk4_step(d.f, n, d.h)
+    p: ca.SX
+    x0: ca.SX  # the initial state
+    xd: ca.SX  # the target state (chi_d, 0)
+    uref: ca.SX  # the holding input at the target
+    P: ca.SX  # the terminal weight (nx x nx)
+    centers: ca.SX  # one column per obstacle slot
+    rad2: ca.SX  # (radius + margin)^2 per slot
+
+
+class _Rows:
+    """Constraint rows with their bounds, appended in order."""
+
+    def __init__(self):
+        self.g, self.lbg, self.ubg = [], [], []
+
+    def equal(self, expr) -> None:
+        self.g.append(expr)
+        self.lbg += [0.0] * expr.numel()
+        self.ubg += [0.0] * expr.numel()
+
+    def at_most(self, exprs: list, upper: float) -> None:
+        self.g += exprs
+        self.lbg += [-np.inf] * len(exprs)
+        self.ubg += [upper] * len(exprs)
+
+
+def _parameters(d: OcpData) -> _Parameters:
+    n, nx, M = d.n, d.nx, d.n_slots
     p = ca.SX.sym("p", d.n_params)
-    x0p = p[:nx]
-    xd = ca.vertcat(p[nx:nx + n], ca.DM.zeros(n))
-    uref = p[nx + n:nx + 2 * n]
-    Pm = ca.reshape(p[nx + 2 * n:nx + 2 * n + nx * nx], nx, nx)
-    M = d.n_slots
     off = nx + 2 * n + nx * nx
-    centers = ca.reshape(p[off:off + M * n], n, M)  # one column per region
-    rad2 = p[off + M * n:off + M * n + M]  # (radius + margin)^2
-    Q, R = ca.DM(d.Q), ca.DM(d.R)
+    return _Parameters(
+        p=p, x0=p[:nx], xd=ca.vertcat(p[nx:nx + n], ca.DM.zeros(n)), uref=p[nx + n:nx + 2 * n],
+        P=ca.reshape(p[nx + 2 * n:off], nx, nx),
+        centers=ca.reshape(p[off:off + M * n], n, M),
+        rad2=p[off + M * n:off + M * n + M])
 
-    xs = [ca.SX.sym(f"x{k}", nx) for k in range(N + 1)]
-    us = [ca.SX.sym(f"u{k}", n + (1 if soft and k == N - 1 else 0)) for k in range(N)]
-    sN = ca.SX.sym("sN", 1) if soft else None
 
-    w, lbw, ubw = [], [], []
+def _variables(d: OcpData) -> tuple:
+    """The stage variables ``x_0..x_N``, ``u_0..u_{N-1}`` and the soft terminal slack (or None).
+
+    The slack enters as an extra input of the last stage carried to an extra terminal variable, so
+    that every constraint touches one stage only.
+    """
+    soft = d.terminal == "soft"
+    xs = [ca.SX.sym(f"x{k}", d.nx) for k in range(d.N + 1)]
+    us = [ca.SX.sym(f"u{k}", d.n + (1 if soft and k == d.N - 1 else 0)) for k in range(d.N)]
+    return xs, us, ca.SX.sym("sN", 1) if soft else None
+
+
+def _stage_order(xs: list, us: list, sN) -> tuple:
+    """``w = (x_0, u_0, x_1, u_1, ..., x_N[, s])`` and the layout of its stages."""
+    w, xidx, uidx, offset = [], [], [], 0
+    for k, xk in enumerate(xs):
+        w.append(xk)
+        xidx.append(offset)
+        offset += xk.numel()
+        if k < len(us):
+            w.append(us[k])
+            uidx.append(offset)
+            offset += us[k].numel()
+    if sN is not None:
+        w.append(sN)
+    return w, _Layout(xidx, uidx, offset if sN is not None else None, offset + (1 if sN is not None else 0))
+
+
+def _variable_bounds(d: OcpData) -> tuple:
+    """Bounds of ``w``: free ``x_0`` (fixed by a constraint), the tightened boxes, a nonnegative slack."""
+    soft = d.terminal == "soft"
     pos_lo, pos_hi = (np.asarray(b, float) for b in d.position_bounds)
     vel_lo, vel_hi = (np.asarray(b, float) for b in d.velocity_bounds)
     in_lo, in_hi = (np.asarray(b, float) for b in d.input_bounds)
-    big = np.inf
-    g, lbg, ubg = [], [], []
-    J = 0
-    xidx, uidx, offset = [], [], 0
-
-    def obstacle_rows(xk):
-        return [rad2[j] - ca.sumsqr(xk[:n] - centers[:, j]) for j in range(M)]
-
-    for k in range(N + 1):
-        xk = xs[k]
-        w.append(xk)
-        xidx.append(offset)
-        offset += nx
-        if k == 0:  # the initial state is fixed by the constraint below, not by bounds
-            lbw += [-big] * nx
-            ubw += [big] * nx
+    lbw, ubw = [], []
+    for k in range(d.N + 1):
+        if k == 0:
+            lbw += [-np.inf] * d.nx
+            ubw += [np.inf] * d.nx
         else:
             lbw += list(pos_lo) + list(vel_lo)
             ubw += list(pos_hi) + list(vel_hi)
-        if k == N:
-            if soft:
-                w.append(sN)
-                lbw.append(0.0)
-                ubw.append(big)
+        if k == d.N:
             break
-        uk = us[k]
-        w.append(uk)
-        uidx.append(offset)
-        offset += uk.numel()
         lbw += list(in_lo)
         ubw += list(in_hi)
-        if soft and k == N - 1:
+        if soft and k == d.N - 1:  # the slack carried by the last input
             lbw.append(0.0)
-            ubw.append(big)
-        # stage k constraints: initial condition (k = 0), dynamics, path constraints of x_k
-        if k == 0:
-            g.append(xk - x0p)
-            lbg += [0.0] * nx
-            ubg += [0.0] * nx
-        dyn = xs[k + 1] - Phi(xk, uk[:n])
-        if soft and k == N - 1:
-            dyn = ca.vertcat(dyn, sN - uk[n])
-        g.append(dyn)
-        lbg += [0.0] * dyn.numel()
-        ubg += [0.0] * dyn.numel()
-        if k > 0 and M:
-            rows = obstacle_rows(xk)
-            g += rows
-            lbg += [-big] * len(rows)
-            ubg += [0.0] * len(rows)
-        xi = xk - xd
-        du = uk[:n] - uref
-        J += d.h * (ca.bilin(Q, xi, xi) + ca.bilin(R, du, du))
-    # terminal stage: obstacles and the terminal set
-    xi = xs[N] - xd
-    term = ca.bilin(Pm, xi, xi)
-    J += term
-    if M:
-        rows = obstacle_rows(xs[N])
-        g += rows
-        lbg += [-big] * len(rows)
-        ubg += [0.0] * len(rows)
+            ubw.append(np.inf)
     if soft:
-        g.append(term - sN)
+        lbw.append(0.0)
+        ubw.append(np.inf)
+    return np.array(lbw), np.array(ubw)
+
+
+def _constraints(d: OcpData, par: _Parameters, xs: list, us: list, sN, terminal_cost) -> _Rows:
+    """The rows of g: the initial condition, per stage the gap-closing RK4 equation followed by that
+    stage's obstacles, the terminal stage's obstacles, and last the terminal set (18d)."""
+    n, N = d.n, d.N
+    Phi = rk4_step(d.f, n, d.h)
+
+    def obstacles(xk):
+        return [par.rad2[j] - ca.sumsqr(xk[:n] - par.centers[:, j]) for j in range(d.n_slots)]
+
+    rows = _Rows()
+    rows.equal(xs[0] - par.x0)
+    for k in range(N):
+        dyn = xs[k + 1] - Phi(xs[k], us[k][:n])
+        if sN is not None and k == N - 1:
+            dyn = ca.vertcat(dyn, sN - us[k][n])
+        rows.equal(dyn)
+        if k > 0:
+            rows.at_most(obstacles(xs[k]), 0.0)
+    rows.at_most(obstacles(xs[N]), 0.0)
+    rows.at_most([terminal_cost - sN if sN is not None else terminal_cost], d.epsilon ** 2)
+    return rows
+
+
+def _cost(d: OcpData, par: _Parameters, xs: list, us: list, sN, terminal_cost):
+    """(18a) discretised: ``sum_k h (|xi_k|_Q^2 + |u_k - u_ref|_R^2) + |xi_N|_P^2`` (+ the slack's penalty)."""
+    Q, R = ca.DM(d.Q), ca.DM(d.R)
+    J = 0
+    for k in range(d.N):
+        xi = xs[k] - par.xd
+        du = us[k][:d.n] - par.uref
+        J += d.h * (ca.bilin(Q, xi, xi) + ca.bilin(R, du, du))
+    J += terminal_cost
+    if sN is not None:
         J += d.terminal_penalty * sN
-    else:
-        g.append(term)
-    lbg.append(-big)
-    ubg.append(d.epsilon ** 2)
-    nlp = {"x": ca.vertcat(*w), "p": p, "f": J, "g": ca.vertcat(*g)}
-    layout = _Layout(xidx, uidx, offset if soft else None, offset + (1 if soft else 0))
-    bounds = (np.array(lbw), np.array(ubw), np.array(lbg), np.array(ubg))
-    return nlp, layout, bounds
+    return J
+
+
+class FhocpNlp:
+    """The NLP of (18) in stage-wise order, ``w = (x_0, u_0, x_1, u_1, ..., x_N[, s])``, and its packing.
+
+    Constraints are ordered per stage (initial condition, then for each stage the gap-closing RK4
+    equation followed by that stage's path constraints), as structure-exploiting solvers need.
+    Built once per problem; :meth:`params`, :meth:`cold_start`, :meth:`shift` and :meth:`unpack`
+    translate between the loop's states and plans and the NLP's vectors.
+    """
+
+    def __init__(self, data: OcpData):
+        self.data = data
+        par = _parameters(data)
+        xs, us, sN = _variables(data)
+        xi_N = xs[-1] - par.xd
+        terminal_cost = ca.bilin(par.P, xi_N, xi_N)
+        rows = _constraints(data, par, xs, us, sN, terminal_cost)
+        w, self.layout = _stage_order(xs, us, sN)
+        self.nlp = {"x": ca.vertcat(*w), "p": par.p, "f": _cost(data, par, xs, us, sN, terminal_cost),
+                    "g": ca.vertcat(*rows.g)}
+        self.lbw, self.ubw = _variable_bounds(data)
+        self.lbg, self.ubg = np.array(rows.lbg), np.array(rows.ubg)
+        # index arrays of the stage variables in w, and the obstacle geometry of every region, once
+        self._x_at = np.asarray(self.layout.x)[:, None] + np.arange(data.nx)
+        self._u_at = np.asarray(self.layout.u)[:, None] + np.arange(data.n)
+        self._centers = np.asarray(data.centers, float).reshape(-1, data.n)
+        self._rad2 = (np.asarray(data.radii, float) + data.margin) ** 2
+
+    def params(self, x0, target, u_ref, P, obstacles) -> np.ndarray:
+        """The parameter vector of one solve (region geometry from the data, not baked in).
+
+        ``obstacles``: a boolean mask over the regions, or the indices of the regions to constrain
+        (at most ``n_slots``). Each obstacle fills one constraint slot; an unused slot gets the
+        centre 0 and the squared radius ``-INACTIVE``: its constraint ``-INACTIVE - |chi|^2 <= 0``
+        can never bind and does not depend on any region's geometry. (The bounds of g stay fixed:
+        switching rows off through infinite bounds made fatrop fail on later solves.)
+        """
+        d = self.data
+        obstacles = np.asarray(obstacles)
+        idx = np.flatnonzero(obstacles) if obstacles.dtype == bool else obstacles.astype(int).ravel()
+        if len(idx) > d.n_slots:
+            raise ValueError(f"{len(idx)} obstacles for {d.n_slots} constraint slots")
+        centers = np.zeros((d.n_slots, d.n))
+        rad2 = np.full(d.n_slots, -INACTIVE)
+        if len(idx):
+            centers[:len(idx)] = self._centers[idx]
+            rad2[:len(idx)] = self._rad2[idx]
+        return np.concatenate([np.asarray(x0, float).ravel(), np.asarray(target, float).ravel(),
+                               np.asarray(u_ref, float).ravel(), np.asarray(P, float).ravel(order="F"),
+                               centers.ravel(), rad2])
+
+    def cold_start(self, x0, u_ref) -> WarmStart:
+        """A start without a previous plan: the robot stays at ``x0`` with the holding input."""
+        w = np.zeros(self.layout.nw)
+        w[self._x_at] = np.asarray(x0, float)
+        w[self._u_at] = u_ref
+        return WarmStart(w)
+
+    def shift(self, result: FhocpResult, x0) -> WarmStart:
+        """A warm start: the plan of ``result`` shifted by one stage, its last input repeated, from ``x0``.
+
+        The duals of ``result`` come along unshifted (IPOPT's warm start uses them; fatrop does not).
+        """
+        xs = np.vstack([result.x[1:], result.x[-1:]])
+        xs[0] = x0
+        us = np.vstack([result.u[1:], result.u[-1:]])
+        w = np.zeros(self.layout.nw)
+        w[self._x_at] = xs
+        w[self._u_at] = us
+        if self.layout.slack is not None:
+            w[self.layout.slack] = result.slack
+            w[self.layout.u[-1] + self.data.n] = result.slack
+        return WarmStart(w, result.lam_g, result.lam_x)
+
+    def unpack(self, w) -> tuple:
+        """``(x, u, slack)`` of a decision vector."""
+        x, u = w[self._x_at], w[self._u_at]
+        s = float(w[self.layout.slack]) if self.layout.slack is not None else 0.0
+        return x, u, max(s, 0.0)
+
+    def violation(self, w, g) -> float:
+        """The largest violation of a bound or a constraint by ``w`` (with constraint values ``g``)."""
+        vg = np.maximum(self.lbg - g, 0) + np.maximum(g - self.ubg, 0)
+        vx = np.maximum(self.lbw - w, 0) + np.maximum(w - self.ubw, 0)
+        return float(max(vg.max(initial=0.0), vx.max(initial=0.0)))
+
+
+# ---------------------------------------------------------------------------------------------
+# backends
+
+
+@runtime_checkable
+class FhocpBackend(Protocol):
+    """What the closed loop needs of an FHOCP solver (built by :func:`build_backend`, or a test's fake).
+
+    ``solve`` solves the FHOCP from the state ``x0`` towards ``target`` with the regions
+    ``obstacles`` (mask or indices, see :meth:`FhocpNlp.params`), from ``warm`` (None: a cold
+    start) and returns a result, failed or not; ``shift`` makes the warm start of the next solve
+    from a result. ``compiled`` says whether the solver runs compiled code.
+    """
+
+    name: str
+    compiled: bool
+
+    def solve(self, x0, target, u_ref, P, obstacles, warm: Optional[WarmStart] = None) -> FhocpResult: ...
+
+    def shift(self, result: FhocpResult, x0) -> WarmStart: ...
+
+
+class _NlpBackend:
+    """A backend made of one CasADi NLP solver over a :class:`FhocpNlp`."""
+
+    name = ""
+    compiled = False
+
+    def __init__(self, nlp: FhocpNlp, options: SolverOptions):
+        self.nlp = nlp
+        self.options = options
+
+    def solve(self, x0, target, u_ref, P, obstacles, warm: Optional[WarmStart] = None) -> FhocpResult:
+        """Solve once from ``x0`` (see :class:`FhocpBackend`)."""
+        p = self.nlp.params(x0, target, u_ref, P, obstacles)
+        return self.solve_nlp(p, warm if warm is not None else self.nlp.cold_start(x0, u_ref))
+
+    def shift(self, result: FhocpResult, x0) -> WarmStart:
+        """The warm start of the next solve (see :meth:`FhocpNlp.shift`)."""
+        return self.nlp.shift(result, x0)
+
+    def solve_nlp(self, p: np.ndarray, start: WarmStart) -> FhocpResult:
+        """Solve the NLP with parameters ``p`` from ``start``."""
+        nlp = self.nlp
+        args = {"x0": start.w, "p": p, "lbx": nlp.lbw, "ubx": nlp.ubw, "lbg": nlp.lbg, "ubg": nlp.ubg}
+        t0 = time.perf_counter()
+        out, stats = self._call(args, start)
+        ms = (time.perf_counter() - t0) * 1e3
+        w = np.array(out["x"], float).ravel()
+        g = np.array(out["g"], float).ravel()
+        finite = bool(np.all(np.isfinite(w)))
+        viol = nlp.violation(w, g) if finite else float("inf")
+        ok = bool(stats.get("success", False)) and finite and viol <= self.options.max_violation
+        x, u, s = nlp.unpack(w)
+        return FhocpResult(ok, str(stats.get("return_status", "unknown")), x, u, float(np.asarray(out["f"]).ravel()[0]),
+                           s, max(int(stats.get("iter_count", -1)), 0), ms, self.name, False,
+                           viol if np.isfinite(viol) else float("inf"),
+                           np.array(out["lam_g"], float).ravel(), np.array(out["lam_x"], float).ravel())
+
+    def _call(self, args: dict, start: WarmStart) -> tuple:
+        raise NotImplementedError
+
+
+class IpoptBackend(_NlpBackend):
+    """IPOPT (robust, exact Hessians), warm-started from the shifted primal-dual solution; built on first use."""
+
+    name = "ipopt"
+
+    def __init__(self, nlp: FhocpNlp, options: SolverOptions):
+        super().__init__(nlp, options)
+        self._solver = None
+
+    def _call(self, args: dict, start: WarmStart) -> tuple:
+        if self._solver is None:
+            opts = {"print_time": False, "expand": True, "ipopt": self.options.ipopt_options(), "error_on_fail": False}
+            self._solver = ca.nlpsol("fhocp_ipopt", "ipopt", self.nlp.nlp, opts)
+        if start.lam_g is not None:
+            args["lam_g0"], args["lam_x0"] = start.lam_g, start.lam_x
+        with _IPOPT_LOCK, deferred_sigint():
+            raw = self._solver(**args)
+        return {k: np.array(v).ravel() for k, v in raw.items()}, self._solver.stats()
+
+
+class FatropBackend(_NlpBackend):
+    """fatrop, the structure-exploiting interior-point solver bundled with CasADi; compiled to C when it can be.
+
+    With ``options.compile`` and a C compiler, the problem functions are compiled once per problem
+    and cached on disk under ``cache_dir`` (keyed by a hash of the problem, the options and the
+    compiler flags). Raises ``RuntimeError`` when fatrop does not recognise the problem's structure.
+    Duals of a warm start are not used.
+    """
+
+    name = "fatrop"
+
+    def __init__(self, nlp: FhocpNlp, options: SolverOptions, cache_dir: Optional[Path] = None):
+        super().__init__(nlp, options)
+        self.cache_dir = Path(cache_dir) if cache_dir is not None else _cache_dir()
+        opts = self._solver_options()
+        solver = None
+        if options.compile and _have_compiler():
+            solver = self._compiled(opts)
+        self.compiled = solver is not None
+        if solver is None:
+            solver = ca.nlpsol("fhocp_fatrop", "fatrop", nlp.nlp, opts)
+        self._solver = BufferedFunction(solver)
+
+    def _solver_options(self) -> dict:
+        return {"print_time": False, "expand": True, "structure_detection": "auto",
+                "equality": [bool(a == b) for a, b in zip(self.nlp.lbg, self.nlp.ubg)],
+                "fatrop": self.options.fatrop_options(), "error_on_fail": False}
+
+    def _call(self, args: dict, start: WarmStart) -> tuple:
+        return self._solver(**args), self._solver.stats()
+
+    def _compiled(self, opts: dict):
+        """fatrop with its problem functions compiled to C, from the disk cache when present.
+
+        The compiled library ``libfhocp.so`` and the serialised solver ``solver.casadi`` (which
+        links to the library by its absolute path) live in one folder per problem,
+        ``<store>/fhocp-fatrop-<hash>/`` (see :func:`_solver_store`); a lock file makes concurrent
+        processes compile a problem once, and loading only reads the folder. The compile runs in a
+        child process started in that folder (this process never changes its working directory);
+        no path ever reaches a shell unless it is made of plain characters.
+        """
+        nlp = self.nlp.nlp
+        flags = tuple(self.options.jit_flags)
+        fn = ca.Function("fhocp_nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]], ["x", "p"], ["f", "g"])
+        serialized = fn.serialize()
+        text = serialized + repr(sorted(opts.items())) + repr(flags) + _LAYOUT + ca.__version__
+        key = hashlib.sha256(text.encode()).hexdigest()[:24]
+        store = _solver_store(self.cache_dir)
+        if store is None:
+            return None
+        folder = store / f"fhocp-fatrop-{key}"
+        saved = folder / "solver.casadi"
+        loaded = _load_solver(saved)
+        if loaded is not None:
+            return loaded
+        jit = dict(opts, jit=True, compiler="shell", jit_serialize="link", jit_cleanup=False,
+                   jit_temp_suffix=False, jit_name="fhocp_jit",
+                   jit_options={"flags": list(flags), "cleanup": False, "verbose": False,
+                                "temp_suffix": False, "name": "libfhocp"})
+        try:
+            store.mkdir(parents=True, exist_ok=True)
+            _remove_stale(store)
+            with open(store / f"fhocp-fatrop-{key}.lock", "a") as lock:
+                _lock(lock)
+                loaded = _load_solver(saved)  # compiled by another process meanwhile
+                if loaded is not None:
+                    return loaded
+                shutil.rmtree(folder, ignore_errors=True)
+                folder.mkdir()
+                try:
+                    _compile_in_child(serialized, jit, folder, saved)
+                except BaseException:
+                    shutil.rmtree(folder, ignore_errors=True)
+                    raise
+        except (RuntimeError, OSError) as exc:
+            log.warning("warning: compiling the FHOCP failed (%s); using the uncompiled solver", exc)
+            return None
+        return _load_solver(saved)
+
+
+class Fallback:
+    """``primary``, and ``secondary`` from the same start (without duals) whenever ``primary`` fails.
+
+    The result of a fallback says so (``fallback``), names the solver that gave it, and counts the
+    iterations and time of both. Both backends must share one :class:`FhocpNlp`.
+
+    Parameters
+    ----------
+    primary, secondary : backend
+        Backends with ``solve_nlp`` (:class:`IpoptBackend`, :class:`FatropBackend`, a Fallback).
+    """
+
+    def __init__(self, primary, secondary):
+        if primary.nlp is not secondary.nlp:
+            raise ValueError("the backends of a Fallback must solve the same NLP")
+        self.primary, self.secondary = primary, secondary
+        self.nlp = primary.nlp
+
+    @property
+    def name(self) -> str:
+        return self.primary.name
+
+    @property
+    def compiled(self) -> bool:
+        return self.primary.compiled
+
+    def solve(self, x0, target, u_ref, P, obstacles, warm: Optional[WarmStart] = None) -> FhocpResult:
+        """Solve once from ``x0`` (see :class:`FhocpBackend`)."""
+        p = self.nlp.params(x0, target, u_ref, P, obstacles)
+        return self.solve_nlp(p, warm if warm is not None else self.nlp.cold_start(x0, u_ref))
+
+    def shift(self, result: FhocpResult, x0) -> WarmStart:
+        """The warm start of the next solve (see :meth:`FhocpNlp.shift`)."""
+        return self.nlp.shift(result, x0)
+
+    def solve_nlp(self, p: np.ndarray, start: WarmStart) -> FhocpResult:
+        """Solve with ``primary``; if that fails, with ``secondary`` from the same primal start."""
+        first = self.primary.solve_nlp(p, start)
+        if first.success:
+            return first
+        log.debug("%s failed (%s); falling back to %s", self.primary.name, first.status, self.secondary.name)
+        second = self.secondary.solve_nlp(p, start.primal())
+        return replace(second, fallback=True, iterations=first.iterations + second.iterations,
+                       solve_ms=first.solve_ms + second.solve_ms)
+
+
+def build_backend(data: OcpData, options: SolverOptions = SolverOptions(), cache_dir: Optional[Path] = None):
+    """The FHOCP backend ``options.backend`` names, built for ``data``.
+
+    ``ipopt``: :class:`IpoptBackend`. ``auto`` and ``fatrop``: ``Fallback(fatrop, ipopt)``, fatrop
+    compiled when ``options.compile`` and a C compiler allow; IPOPT alone when fatrop does not
+    recognise the problem's structure.
+
+    Measured on closed loops of this problem (2 shared cores; median time per solve): IPOPT built
+    once with parameters, warm start and its options, about 4.6 ms; fatrop uncompiled 1.7 ms;
+    fatrop compiled 0.9-1.0 ms, with about one fallback per thousand solves; ``sqpmethod`` with
+    ``qrqp`` 7.3 ms and 29 % failures on a recorded sequence of these problems. Hence fatrop,
+    compiled when possible, with IPOPT behind it.
+
+    Parameters
+    ----------
+    data : OcpData
+        The problem.
+    options : SolverOptions
+        Which backend (None counts as ``auto``) and its options.
+    cache_dir : path, optional
+        Where compiled solvers are kept (default: the user's cache, ``TUBEPLAN_CACHE`` moves it).
+
+    Returns
+    -------
+    FhocpBackend
+    """
+    name = options.backend or "auto"
+    if name not in BACKENDS:
+        raise ValueError(f"unknown FHOCP backend {name!r} (one of {', '.join(BACKENDS)})")
+    nlp = FhocpNlp(data)
+    ipopt = IpoptBackend(nlp, options)
+    if name == "ipopt":
+        return ipopt
+    try:
+        fatrop = FatropBackend(nlp, options, cache_dir)
+    except RuntimeError as exc:  # structure not recognised: IPOPT only
+        log.info("fatrop unavailable for this problem (%s); using IPOPT", exc)
+        return ipopt
+    return Fallback(fatrop, ipopt)
+
+
+def _compile_in_child(serialized: str, options: dict, folder: Path, saved: Path) -> None:
+    """Build the compiled fatrop solver in a child process whose working directory is ``folder``.
+
+    CasADi writes its generated files to the working directory; the child gets it as the ``cwd`` of
+    :func:`subprocess.run`, the problem as a serialised CasADi function and the options as JSON.
+    """
+    from tubeplan.tempfiles import temporary_path
+
+    output = temporary_path(saved)
+    request = {"parent": os.getpid(), "name": "fhocp_fatrop", "nlp": serialized, "options": options,
+               "output": output.name}
+    # the child imports the CasADi this process uses, wherever it was found
+    here = os.path.dirname(os.path.dirname(os.path.abspath(ca.__file__)))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH")) if p))
+    child = subprocess.run([sys.executable, "-c", _COMPILE], input=json.dumps(request), cwd=folder, env=env,
+                           capture_output=True, text=True)
+    if child.returncode != 0 or not output.exists():
+        lines = (child.stderr or "").strip().splitlines() or [f"exit status {child.returncode}"]
+        raise RuntimeError(lines[-1])
+    for junk in ("fhocp_jit.c", "libfhocp.o"):
+        (folder / junk).unlink(missing_ok=True)
+    os.replace(output, saved)
+
+
+# ---------------------------------------------------------------------------------------------
+# the compiled solvers on disk
 
 
 def _cache_dir() -> Path:
     base = os.environ.get("TUBEPLAN_CACHE") or os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
     return Path(os.path.abspath(base)) / "tubeplan" / f"casadi-{ca.__version__}"
-
-
-class deferred_sigint:
-    """Context manager: a Ctrl-C (SIGINT) arriving inside is held back until the block ends.
-
-    CasADi checks for interrupts inside its calls; a KeyboardInterrupt raised there leaves the call
-    returning a result with an exception set (``SystemError``). Within the block, in the main
-    thread, SIGINT only records that it came; on leaving, the previous handler is back and gets the
-    signal (by default: ``KeyboardInterrupt`` raised here, outside CasADi). Elsewhere, and where
-    SIGINT is ignored, the block changes nothing.
-    """
-
-    __slots__ = ("_previous", "_pending")
-
-    def __enter__(self):
-        self._previous = None
-        self._pending = False
-        if threading.current_thread() is not threading.main_thread():
-            return self
-        previous = signal.getsignal(signal.SIGINT)
-        if callable(previous):
-            signal.signal(signal.SIGINT, self._hold)
-            self._previous = previous
-        return self
-
-    def _hold(self, signum, frame):
-        self._pending = True
-
-    def __exit__(self, exc_type, exc, tb):
-        previous = self._previous
-        if previous is None:
-            return False
-        signal.signal(signal.SIGINT, previous)
-        if self._pending:
-            previous(signal.SIGINT, None)  # default_int_handler raises KeyboardInterrupt
-        return False
 
 
 def _lock(handle, block: bool = True) -> bool:
@@ -399,7 +751,7 @@ def _lock(handle, block: bool = True) -> bool:
 
 
 def _load_solver(path: Path):
-    """A compiled solver saved by :meth:`FhocpSolver._compiled_fatrop`, or None.
+    """A compiled solver saved by :meth:`FatropBackend._compiled`, or None.
 
     Loading reads the solver and the library it links to; it writes nothing (the solver was built
     with fixed file names, so CasADi reserves no temporary source file for it).
@@ -507,262 +859,3 @@ def _remove_stale(store: Path) -> None:
             pass
 
 
-class BufferedFunction:
-    """A CasADi function evaluated through persistent numpy buffers (no per-call conversion)."""
-
-    def __init__(self, fn: ca.Function):
-        self.fn = fn
-        self._buf, self._eval = fn.buffer()
-        self.inputs = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
-        self.outputs = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
-        for i, a in enumerate(self.inputs):
-            self._buf.set_arg(i, memoryview(a))
-        for i, a in enumerate(self.outputs):
-            self._buf.set_res(i, memoryview(a))
-        self.index_in = {name: i for i, name in enumerate(fn.name_in())}
-        self.index_out = {name: i for i, name in enumerate(fn.name_out())}
-
-    def __call__(self, **kwargs) -> dict:
-        for name, value in kwargs.items():
-            self.inputs[self.index_in[name]][:] = value
-        with deferred_sigint():
-            self._eval()
-        return {name: self.outputs[i] for name, i in self.index_out.items()}
-
-    def stats(self) -> dict:
-        """Statistics of the last evaluation through the buffer (its own memory)."""
-        return self._buf.stats()
-
-
-class FhocpSolver:
-    """The FHOCP (18) for one mission, built once, solved at every step of every pair.
-
-    ``solve(x0, target, u_ref, P, obstacles, warm)`` returns an :class:`FhocpResult`. With ``solver``
-    ``auto`` or ``fatrop`` the structure-exploiting interior-point solver fatrop (bundled with
-    CasADi) is used first, its problem functions compiled to C when a C compiler exists (the compiled
-    solver is cached on disk, keyed by a hash of the problem); when it fails, IPOPT (robust, built on
-    first need) solves the same problem from the same start and the result says ``fallback``.
-
-    Measured on closed loops of this problem (2 shared cores; median time per solve): IPOPT built
-    once with parameters, warm start and the options above, about 4.6 ms; fatrop uncompiled 1.7 ms;
-    fatrop compiled 0.9-1.0 ms, with about one fallback per thousand solves; ``sqpmethod`` with
-    ``qrqp`` 7.3 ms and 29 % failures on a recorded sequence of these problems. Hence fatrop,
-    compiled when possible, with IPOPT behind it.
-    """
-
-    def __init__(self, data: OcpData, cache_dir: Optional[Path] = None):
-        self.data = data
-        nlp, self.layout, (self.lbw, self.ubw, self.lbg, self.ubg) = _build_nlp(data)
-        self._nlp = nlp
-        # index arrays of the stage variables in w, and the obstacle geometry of every region, once
-        self._x_at = np.asarray(self.layout.x)[:, None] + np.arange(data.nx)
-        self._u_at = np.asarray(self.layout.u)[:, None] + np.arange(data.n)
-        self._centers = np.asarray(data.centers, float).reshape(-1, data.n)
-        self._rad2 = (np.asarray(data.radii, float) + data.margin) ** 2
-        self._ipopt = None
-        self._fast = None
-        self.compiled = False
-        self.cache_dir = Path(cache_dir) if cache_dir is not None else _cache_dir()
-        if data.solver in ("auto", "fatrop"):
-            self._fast = self._make_fatrop(nlp)
-        if self._fast is None:
-            self._ipopt = self._make_ipopt(nlp)
-
-    # -- construction ------------------------------------------------------------------------
-    def _make_ipopt(self, nlp):
-        opts = {"print_time": False, "expand": True, "ipopt": dict(IPOPT_OPTIONS), "error_on_fail": False}
-        return ca.nlpsol("fhocp_ipopt", "ipopt", nlp, opts)
-
-    def _fatrop_options(self) -> dict:
-        return {"print_time": False, "expand": True, "structure_detection": "auto",
-                "equality": [bool(a == b) for a, b in zip(self.lbg, self.ubg)],
-                "fatrop": dict(FATROP_OPTIONS), "error_on_fail": False}
-
-    def _make_fatrop(self, nlp):
-        opts = self._fatrop_options()
-        if self.data.compile and _have_compiler():
-            solver = self._compiled_fatrop(nlp, opts)
-            if solver is not None:
-                self.compiled = True
-                return BufferedFunction(solver)
-        try:
-            return BufferedFunction(ca.nlpsol("fhocp_fatrop", "fatrop", nlp, opts))
-        except RuntimeError as exc:  # structure not recognised: IPOPT only
-            log.info("fatrop unavailable for this problem (%s); using IPOPT", exc)
-            return None
-
-    def _compiled_fatrop(self, nlp, opts):
-        """fatrop with its problem functions compiled to C, from the disk cache when present.
-
-        The compiled library ``libfhocp.so`` and the serialised solver ``solver.casadi`` (which
-        links to the library by its absolute path) live in one folder per problem,
-        ``<store>/fhocp-fatrop-<hash>/`` (see :func:`_solver_store`); a lock file makes concurrent
-        processes compile a problem once, and loading only reads the folder. The compile runs in a
-        child process; no path ever reaches a shell unless it is made of plain characters.
-        """
-        fn = ca.Function("fhocp_nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]], ["x", "p"], ["f", "g"])
-        serialized = fn.serialize()
-        text = serialized + repr(sorted(opts.items())) + repr(JIT_FLAGS) + _LAYOUT + ca.__version__
-        key = hashlib.sha256(text.encode()).hexdigest()[:24]
-        store = _solver_store(self.cache_dir)
-        if store is None:
-            return None
-        folder = store / f"fhocp-fatrop-{key}"
-        saved = folder / "solver.casadi"
-        loaded = _load_solver(saved)
-        if loaded is not None:
-            return loaded
-        jit = dict(opts, jit=True, compiler="shell", jit_serialize="link", jit_cleanup=False,
-                   jit_temp_suffix=False, jit_name="fhocp_jit",
-                   jit_options={"flags": list(JIT_FLAGS), "cleanup": False, "verbose": False,
-                                "temp_suffix": False, "name": "libfhocp"})
-        try:
-            store.mkdir(parents=True, exist_ok=True)
-            _remove_stale(store)
-            with open(store / f"fhocp-fatrop-{key}.lock", "a") as lock:
-                _lock(lock)
-                loaded = _load_solver(saved)  # compiled by another process meanwhile
-                if loaded is not None:
-                    return loaded
-                shutil.rmtree(folder, ignore_errors=True)
-                folder.mkdir()
-                try:
-                    self._compile_in_child(serialized, jit, folder, saved)
-                except BaseException:
-                    shutil.rmtree(folder, ignore_errors=True)
-                    raise
-        except (RuntimeError, OSError) as exc:
-            log.warning("warning: compiling the FHOCP failed (%s); using the uncompiled solver", exc)
-            return None
-        return _load_solver(saved)
-
-    @staticmethod
-    def _compile_in_child(serialized: str, options: dict, folder: Path, saved: Path) -> None:
-        from tubeplan.tempfiles import temporary_path
-
-        output = temporary_path(saved)
-        request = {"parent": os.getpid(), "name": "fhocp_fatrop", "nlp": serialized, "options": options,
-                   "output": output.name}
-        # the child imports the CasADi this process uses, wherever it was found
-        here = os.path.dirname(os.path.dirname(os.path.abspath(ca.__file__)))
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH")) if p))
-        child = subprocess.run([sys.executable, "-c", _COMPILE], input=json.dumps(request), cwd=folder, env=env,
-                               capture_output=True, text=True)
-        if child.returncode != 0 or not output.exists():
-            lines = (child.stderr or "").strip().splitlines() or [f"exit status {child.returncode}"]
-            raise RuntimeError(lines[-1])
-        for junk in ("fhocp_jit.c", "libfhocp.o"):
-            (folder / junk).unlink(missing_ok=True)
-        os.replace(output, saved)
-
-    # -- solving -----------------------------------------------------------------------------
-    def params(self, x0, target, u_ref, P, obstacles) -> np.ndarray:
-        """The parameter vector of one solve (region geometry from the data, not baked in).
-
-        ``obstacles``: a boolean mask over the regions, or the indices of the regions to constrain
-        (at most ``n_slots``). Each obstacle fills one constraint slot; an unused slot gets the
-        centre 0 and the squared radius ``-INACTIVE``: its constraint ``-INACTIVE - |chi|^2 <= 0``
-        can never bind and does not depend on any region's geometry. (The bounds of g stay fixed:
-        switching rows off through infinite bounds made fatrop fail on later solves.)
-        """
-        d = self.data
-        obstacles = np.asarray(obstacles)
-        idx = np.flatnonzero(obstacles) if obstacles.dtype == bool else obstacles.astype(int).ravel()
-        if len(idx) > d.n_slots:
-            raise ValueError(f"{len(idx)} obstacles for {d.n_slots} constraint slots")
-        centers = np.zeros((d.n_slots, d.n))
-        rad2 = np.full(d.n_slots, -INACTIVE)
-        if len(idx):
-            centers[:len(idx)] = self._centers[idx]
-            rad2[:len(idx)] = self._rad2[idx]
-        return np.concatenate([np.asarray(x0, float).ravel(), np.asarray(target, float).ravel(),
-                               np.asarray(u_ref, float).ravel(), np.asarray(P, float).ravel(order="F"),
-                               centers.ravel(), rad2])
-
-    def initial_guess(self, x0, u_ref) -> np.ndarray:
-        """A cold start: the robot stays at ``x0`` with the holding input."""
-        w = np.zeros(self.layout.nw)
-        w[self._x_at] = x0
-        w[self._u_at] = u_ref
-        return w
-
-    def shifted(self, result: FhocpResult, x0) -> np.ndarray:
-        """A warm start: the previous plan shifted by one stage, its last input repeated."""
-        d = self.data
-        xs = np.vstack([result.x[1:], result.x[-1:]])
-        xs[0] = x0
-        us = np.vstack([result.u[1:], result.u[-1:]])
-        w = np.zeros(self.layout.nw)
-        w[self._x_at] = xs
-        w[self._u_at] = us
-        if self.layout.slack is not None:
-            w[self.layout.slack] = result.slack
-            w[self.layout.u[-1] + d.n] = result.slack
-        return w
-
-    def _unpack(self, w) -> tuple:
-        x, u = w[self._x_at], w[self._u_at]
-        s = float(w[self.layout.slack]) if self.layout.slack is not None else 0.0
-        return x, u, max(s, 0.0)
-
-    def _violation(self, w, g) -> float:
-        vg = np.maximum(self.lbg - g, 0) + np.maximum(g - self.ubg, 0)
-        vx = np.maximum(self.lbw - w, 0) + np.maximum(w - self.ubw, 0)
-        return float(max(vg.max(initial=0.0), vx.max(initial=0.0)))
-
-    def _run(self, solver, w0, p, lam) -> tuple:
-        args = {"x0": w0, "p": p, "lbx": self.lbw, "ubx": self.ubw, "lbg": self.lbg, "ubg": self.ubg}
-        t0 = time.perf_counter()
-        if isinstance(solver, BufferedFunction):
-            out = solver(**args)
-            stats = solver.stats()
-        else:
-            if lam is not None:
-                args["lam_g0"], args["lam_x0"] = lam
-            with _IPOPT_LOCK, deferred_sigint():
-                raw = solver(**args)
-            out = {k: np.array(v).ravel() for k, v in raw.items()}
-            stats = solver.stats()
-        ms = (time.perf_counter() - t0) * 1e3
-        w = np.array(out["x"], float).ravel()
-        g = np.array(out["g"], float).ravel()
-        finite = bool(np.all(np.isfinite(w)))
-        viol = self._violation(w, g) if finite else float("inf")
-        # a claimed success far from feasibility is a failure (some solvers report convergence
-        # with a large primal residual)
-        ok = bool(stats.get("success", False)) and finite and viol <= 1e-5
-        status = str(stats.get("return_status", "unknown"))
-        iters = int(stats.get("iter_count", -1))
-        lam_out = (np.array(out["lam_g"], float).ravel(), np.array(out["lam_x"], float).ravel())
-        return ok, status, w, float(np.asarray(out["f"]).ravel()[0]), iters, ms, viol, lam_out
-
-    def solve(self, x0, target, u_ref, P, obstacles, warm: Optional[np.ndarray] = None,
-              lam: Optional[tuple] = None) -> tuple:
-        """Solve once; return ``(FhocpResult, duals)`` (duals warm-start IPOPT the next time).
-
-        ``obstacles`` says which regions are obstacles of this problem (mask or indices, see
-        :meth:`params`); the others do not influence the solution.
-        """
-        p = self.params(x0, target, u_ref, P, obstacles)
-        w0 = self.initial_guess(np.asarray(x0, float), u_ref) if warm is None else warm
-        fallback = False
-        total_ms, total_it = 0.0, 0
-        name = "fatrop" if self._fast is not None else "ipopt"
-        if self._fast is not None:
-            ok, status, w, cost, iters, ms, viol, lam_out = self._run(self._fast, w0, p, None)
-            total_ms += ms
-            total_it += max(iters, 0)
-            if not ok:
-                fallback = True
-                name = "ipopt"
-                log.debug("fatrop failed (%s); falling back to IPOPT", status)
-        if self._fast is None or fallback:
-            if self._ipopt is None:
-                self._ipopt = self._make_ipopt(self._nlp)
-            ok, status, w, cost, iters, ms, viol, lam_out = self._run(self._ipopt, w0, p, lam if not fallback else None)
-            total_ms += ms
-            total_it += max(iters, 0)
-        x, u, s = self._unpack(w)
-        res = FhocpResult(ok, status, x, u, cost, s, total_it, total_ms, name, fallback,
-                          viol if np.isfinite(viol) else float("inf"))
-        return res, lam_out

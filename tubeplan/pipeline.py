@@ -2,7 +2,8 @@
 
 ``run_mission`` chains check, abstract (with a cache under the output folder, so a second run
 after a small edit recomputes only the pairs the edit affects), synth and execute, and writes
-``check.json``, ``wts.json``, ``run.json``, ``report.json`` and the figures under ``plots/``.
+``check.json``, ``wts.json``, ``run.json``, ``report.json``, the figures under ``plots/`` and
+``report.html`` (one self-contained page of it all, :mod:`tubeplan.htmlreport`).
 
 A run is built in a staging folder inside the output folder and swapped in when it ends, however
 it ends (a stage that fails, an error, Ctrl-C): every output it wrote replaces the previous run's,
@@ -34,7 +35,7 @@ log = logging.getLogger(__name__)
 
 PLOT_FORMATS = ("png", "svg", "pdf")
 #: What ``tubeplan run`` writes into its output folder (besides the pair cache ``cache/``).
-RUN_OUTPUTS = ("check.json", "wts.json", "run.json", "report.json", "plots")
+RUN_OUTPUTS = ("check.json", "wts.json", "run.json", "report.json", "report.html", "plots")
 STAGING_PREFIX = ".tubeplan-staging."
 #: The file in the output folder of ``tubeplan run`` that the running run holds locked.
 LOCK_NAME = ".tubeplan.lock"
@@ -50,7 +51,7 @@ def _plot_format(fmt: str) -> str:
 def _figures(ex, folder, fmt: str, warn: Callable[[str], None]) -> None:
     """Draw the figures into ``folder``: their paths in ``report["plots"]``, and what failed in
     ``report["plot_warnings"]`` (and through ``warn``), since no figure is worth the report."""
-    from tubeplan.plots import save_figures
+    from tubeplan.plots import figure_entry, save_figures
 
     failures = []
 
@@ -58,17 +59,39 @@ def _figures(ex, folder, fmt: str, warn: Callable[[str], None]) -> None:
         failures.append(message)
         warn(message)
 
-    ex.report["plots"] = [str(p) for p in save_figures(ex, folder, fmt, on_error=failed)]
+    paths = save_figures(ex, folder, fmt, on_error=failed)
+    ex.report["plots"] = [str(p) for p in paths]
+    ex.report["figures"] = [figure_entry(ex, Path(p).stem, p) for p in paths]
     if failures:
         ex.report["plot_warnings"] = failures
 
 
+def _html(ex, path, shown, warn: Callable[[str], None], *, entries=None, wts=None) -> None:
+    """Write ``report.html`` to ``path`` (``shown``: the path the report names); a page that cannot
+    be written is a warning (``warn``, and the report's ``plot_warnings``), like a figure."""
+    from tubeplan.htmlreport import write_html
+
+    def failed(message: str) -> None:
+        ex.report.setdefault("plot_warnings", []).append(message)
+        warn(message)
+
+    ex.report["html"] = str(shown)
+    try:
+        write_html(ex, path, entries=entries, wts=wts, warn=failed)
+    except OutputError as exc:
+        ex.report.pop("html", None)
+        failed(f"report.html not written: {exc}")
+
+
 def execute_file(mission_path, run_path, output="-", *, plots=None, plot_format="png", cycles=None,
                  trials=0, seed=0, formula=None, progress: Optional[Callable] = None, allow_mismatch: bool = False,
-                 warn: Callable[[str], None] = log.warning):
-    """``tubeplan execute``: replay RUN on MISSION, write the report (and figures); return the Execution.
+                 warn: Callable[[str], None] = log.warning, html=None, wts=None):
+    """``tubeplan execute``: replay RUN on MISSION, write the report (and figures, and with ``html``
+    the HTML page, with the abstraction's tables when the WTS file ``wts`` is given); return the
+    Execution.
 
-    A figure that cannot be drawn or written is a warning (``warn``, and the report's ``plot_warnings``).
+    A figure or page that cannot be drawn or written is a warning (``warn``, and the report's
+    ``plot_warnings``).
     """
     from tubeplan.execute import execute_run
     from tubeplan.mission import load_mission
@@ -81,11 +104,23 @@ def execute_file(mission_path, run_path, output="-", *, plots=None, plot_format=
     mission = load_mission(mission_path)
     run = load_run(run_path)
     ensure_writable(output)
+    wts_doc = None
+    if html is not None:
+        ensure_writable(html)
+        if wts is not None:
+            from tubeplan.formats import read_json, wts_from_dict
+
+            wts_doc, _ = read_json(wts, "WTS")
+            wts_from_dict(wts_doc, str(wts))  # a malformed WTS is refused before the replay
+    elif wts is not None:
+        raise InputError("--wts is only read for --html")
     ex = execute_run(mission, run, formula_text=formula, cycles=cycles, trials=trials, seed=seed,
                      progress=progress, allow_mismatch=allow_mismatch,
                      run_name="standard input" if str(run_path) == "-" else str(run_path))
     if plots:
         _figures(ex, plots, fmt, warn)
+    if html is not None:
+        _html(ex, html, html, warn, entries=ex.report.get("figures"), wts=wts_doc)
     write_text_atomic(output, dumps(ex.report))
     return ex
 
@@ -134,8 +169,8 @@ def run_mission(mission_path, out, *, workers=None, scheduler=None, plot_format=
     """``tubeplan run``: check, abstract, synth, execute, writing everything under ``out``.
 
     One run at a time writes into ``out`` (see :func:`_folder_lock`). ``report.json`` is written
-    before the figures are drawn and again with their list; a figure that fails is a warning
-    (``warn``, and the report's ``plot_warnings``), not a lost run.
+    before the figures are drawn and again with their list, after ``report.html``; a figure (or
+    page) that fails is a warning (``warn``, and the report's ``plot_warnings``), not a lost run.
     """
     fmt = _plot_format(plot_format)
     out = Path(out)
@@ -239,10 +274,16 @@ def _run_stages(mission_path, out: Path, *, final: Path, workers, scheduler, fmt
     t0 = time.perf_counter()
     _figures(ex, out / "plots", fmt, warn)
     ex.report["plots"] = [str(final / Path(p).relative_to(out)) for p in ex.report["plots"]]
+    staged = []  # where the page reads each figure now, and the path it names
+    for entry in ex.report["figures"]:
+        staged.append(dict(entry, file=entry["path"], path=str(final / Path(entry["path"]).relative_to(out))))
+        entry["path"] = staged[-1]["path"]
     seconds["plots"] = time.perf_counter() - t0
     ex.report["stages_seconds"] = {k: round(v, 3) for k, v in seconds.items()}
+    _html(ex, out / "report.html", final / "report.html", warn, entries=staged, wts=document)
     write_text_atomic(out / "report.json", dumps(ex.report))
     drawn = len(ex.report["plots"])
     say(printable(f"execute: {'satisfied' if ex.satisfied else 'violated'} in {seconds['execute']:.1f} s; "
-                  f"{drawn} figure(s) in {final / 'plots'}"))
+                  f"{drawn} figure(s) in {final / 'plots'}"
+                  + (f"; the report as a page: {ex.report['html']}" if ex.report.get("html") else "")))
     return PipelineResult(0 if ex.satisfied else 1, "execute", ex.summary(), seconds, ex)

@@ -8,17 +8,23 @@ position coordinates, and are left out when the position has only one.
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
+from matplotlib import patheffects
 from matplotlib.collections import PatchCollection
 from matplotlib.figure import Figure
-from matplotlib.patches import Circle, Rectangle
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle, Patch, Rectangle
+from matplotlib.ticker import MaxNLocator
 
 from tubeplan.errors import OutputError
-from tubeplan.execute import Execution, avoided_propositions
+from tubeplan.evaluator import truth_at
+from tubeplan.execute import Execution, avoided_propositions, window_activations
 from tubeplan.formats import open_output
-from tubeplan.mitl import Always, Eventually, conjuncts, format_formula, propositions
+from tubeplan.mitl import conjuncts, format_formula
 
 __all__ = [
     "workspace_figure",
@@ -28,8 +34,16 @@ __all__ = [
     "tube_zoom_figure",
     "position_figure",
     "timeline_figure",
+    "trials_figure",
+    "timeline_occurrences",
+    "timeline_end",
+    "drawn_figures",
+    "figure_span",
+    "figure_entry",
     "save_figures",
     "FIGURES",
+    "FIGURE_KINDS",
+    "TRIAL_FIGURES",
     "PLANE_FIGURES",
     "LINE_FIGURES",
 ]
@@ -52,7 +66,12 @@ def _text(text) -> str:
     return str(text).replace("$", "\\$")
 
 
+HALO = [patheffects.withStroke(linewidth=2.6, foreground="white")]
+
+
 def _draw_regions(ax, ex: Execution, label_times: bool = True):
+    """The regions (avoided ones red), each named above the paths with a white halo, and the times
+    the robot arrived there below it."""
     m = ex.context.mission
     avoid = avoided_propositions(ex.formula)
     arrivals: dict = {}
@@ -62,36 +81,63 @@ def _draw_regions(ax, ex: Execution, label_times: bool = True):
     for g in m.regions:
         bad = bool(g.labels & avoid)
         colour = AVOID if bad else SAFE
-        ax.add_patch(Circle(g.center[:2], g.radius, facecolor=colour, alpha=0.25, edgecolor=colour, lw=1.2))
+        ax.add_patch(Circle(g.center[:2], g.radius, facecolor=colour, alpha=0.22, edgecolor=colour, lw=1.2,
+                            zorder=1))
         extra = sorted(g.labels - {g.id})
         name = g.id + (f"\n{{{','.join(extra)}}}" if extra else "")
-        ax.text(g.center[0], g.center[1], _text(name), ha="center", va="center", fontsize=7, color="0.15")
+        ax.text(g.center[0], g.center[1] + 0.45 * g.radius, _text(name), ha="center", va="center", fontsize=7.5,
+                color="0.1", zorder=8, path_effects=HALO)
         if label_times and g.id in arrivals:
-            times = ", ".join(f"{t:.1f}" for t in arrivals[g.id][:3])
-            ax.text(g.center[0], g.center[1] - g.radius - 0.12, f"t = {times} s", ha="center", va="top",
-                    fontsize=7, color="0.1", bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
+            times = ", ".join(f"{t:.1f}" for t in arrivals[g.id][:3]) + (" …" if len(arrivals[g.id]) > 3 else "")
+            ax.text(g.center[0], g.center[1] - g.radius - 0.08, f"t = {times} s", ha="center", va="top",
+                    fontsize=7, color="0.1", zorder=8, path_effects=HALO)
 
 
-def _tube_patches(ex: Execution, nominal_xy: np.ndarray, every: int = 2):
-    e = ex.context.tube.e_radius
-    return PatchCollection([Circle(p, e) for p in nominal_xy[::every]], facecolor=TUBE, edgecolor="none",
-                           zorder=1, label="tube")
+#: At most this many discs draw the tube along a path (beyond it the band is below a pixel anyway).
+MAX_TUBE_DISCS = 6000
+
+
+def _tube_band(nominal_xy: np.ndarray, e: float, zorder: int = 2) -> Optional[PatchCollection]:
+    """The tube along the whole path: the union of the discs of radius ``e`` round every point of the
+    nominal path, drawn as discs close enough (an eighth of a radius apart) that they make one band."""
+    if e <= 0 or not math.isfinite(e) or len(nominal_xy) == 0:
+        return None
+    steps = np.linalg.norm(np.diff(nominal_xy, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(steps)])
+    spacing = max(e / 8, s[-1] / MAX_TUBE_DISCS if s[-1] > 0 else e)
+    at = np.arange(0.0, s[-1] + spacing, spacing) if s[-1] > 0 else np.zeros(1)
+    pts = np.column_stack([np.interp(at, s, nominal_xy[:, k]) for k in range(2)])
+    return PatchCollection([Circle(p, e) for p in pts], facecolor=TUBE, edgecolor="none", zorder=zorder,
+                           label="tube")
 
 
 def workspace_figure(ex: Execution) -> Figure:
-    """Fig. 3: workspace, regions (blue, avoided red), tube (grey), nominal (dashed) and real (orange)."""
+    """Fig. 3: workspace, regions (blue, avoided red), the tube along the whole path (grey), the real
+    path (orange) and the nominal one (thin black, on top)."""
     m = ex.context.mission
-    fig = Figure(figsize=(7, 7), layout="constrained")
+    fig = Figure(figsize=(9.2, 7), layout="constrained")
     ax = fig.add_subplot()
     lo, hi = m.workspace.lower, m.workspace.upper
-    ax.add_patch(Rectangle(lo[:2], hi[0] - lo[0], hi[1] - lo[1], fill=False, ec="black", lw=1.5))
+    ax.add_patch(Rectangle(lo[:2], hi[0] - lo[0], hi[1] - lo[1], fill=False, ec="black", lw=1.5, zorder=0))
     _draw_regions(ax, ex)
     t, real, nominal, _ = ex.replay.trajectory()
+    e = ex.context.tube.e_radius
+    handles = [Patch(fc=SAFE, ec=SAFE, alpha=0.3, label="region"),
+               Patch(fc=AVOID, ec=AVOID, alpha=0.3, label="region to avoid")]
     if len(t):
-        ax.add_collection(_tube_patches(ex, nominal[:, :2]))
-        ax.plot(nominal[:, 0], nominal[:, 1], "--", color=NOMINAL, lw=1, label="nominal $\\bar\\chi(t)$")
-        ax.plot(real[:, 0], real[:, 1], color=REAL, lw=1.6, label="real $\\chi(t)$")
-        ax.plot(*real[0, :2], "o", color=REAL, ms=5)
+        band = _tube_band(nominal[:, :2], e)
+        if band is not None:
+            ax.add_collection(band)
+            handles.append(Patch(fc=TUBE, label=f"tube, radius {e:.3g} m\n(to scale)"))
+        real_line, = ax.plot(real[:, 0], real[:, 1], color=REAL, lw=1.4, zorder=3,
+                             solid_capstyle="round", label="real $\\chi(t)$")
+        nom_line, = ax.plot(nominal[:, 0], nominal[:, 1], color=NOMINAL, lw=0.6, zorder=4,
+                            label="nominal $\\bar\\chi(t)$\n(thin, on top)")
+        start, = ax.plot(*real[0, :2], "o", color=REAL, mec="black", mew=0.8, ms=6, zorder=5, label="start")
+        handles += [real_line, nom_line, start]
+        if ex.replay.failure:
+            stop, = ax.plot(*real[-1, :2], "X", color=AVOID, mec="black", ms=8, zorder=5, label="replay stopped")
+            handles.append(stop)
     ax.set_xlim(lo[0] - 0.2, hi[0] + 0.2)
     ax.set_ylim(lo[1] - 0.2, hi[1] + 0.2)
     ax.set_aspect("equal")
@@ -99,11 +145,7 @@ def workspace_figure(ex: Execution) -> Figure:
     ax.set_ylabel("y [m]")
     verdict = "satisfied" if ex.satisfied else "violated"
     ax.set_title(_text(f"{m.name}: {format_formula(ex.formula)}  ({verdict})"), fontsize=9)
-    handles = [Circle((0, 0), 1, fc=SAFE, alpha=0.25), Circle((0, 0), 1, fc=AVOID, alpha=0.25),
-               Circle((0, 0), 1, fc=TUBE)]
-    lines = ax.get_lines()[:2]
-    ax.legend(handles + lines, ["region", "region to avoid", "tube"] + [ln.get_label() for ln in lines],
-              loc="upper right", fontsize=8, framealpha=0.9)
+    fig.legend(handles=handles, loc="outside right upper", fontsize=8, frameon=False)
     return fig
 
 
@@ -155,8 +197,19 @@ def _step_groups(ex: Execution) -> list:
     return [(a, b, name + (f" ×{k}" if k > 1 else "")) for a, b, name, _, k in groups]
 
 
+def _span(ex: Execution) -> tuple:
+    """``(first, last)`` time of the whole replay (``(0, 1)`` when nothing was replayed)."""
+    t = ex.replay.trajectory()[0]
+    if len(t) == 0 or t[-1] <= t[0]:
+        return (0.0, 1.0)
+    return (float(t[0]), float(t[-1]))
+
+
 def _mark_steps(axes, ex: Execution) -> None:
-    """A thin line where each replayed step begins, its name above the first axes where it fits."""
+    """A thin line where each replayed step begins, its name above the first axes where it fits;
+    the time axis spans the whole replay, exactly."""
+    for ax in axes:
+        ax.set_xlim(*_span(ex))
     groups = _step_groups(ex)
     if not groups:
         return
@@ -275,23 +328,27 @@ def tube_zoom_figure(ex: Execution) -> Figure:
                     and (s.end is None or t[worst] <= s.end + 1e-9)), None)
         centre = nominal[worst, :2]
         half = 3 * e if e > 0 else max(3 * float(dev.max()), 1e-3)
-        near = np.all(np.abs(nominal[:, :2] - centre) <= half + e, axis=1)
-        ax.add_collection(_tube_patches(ex, nominal[near, :2], every=1))
-        ax.plot(nominal[:, 0], nominal[:, 1], "--", color=NOMINAL, lw=1, label="nominal $\\bar\\chi$", zorder=2)
-        ax.plot(real[:, 0], real[:, 1], color=REAL, lw=1.4, label="real $\\chi$", zorder=3)
+        near = np.flatnonzero(np.all(np.abs(nominal[:, :2] - centre) <= half + e, axis=1))
+        if len(near):  # the stretch of the path round the worst point, as one band
+            band = _tube_band(nominal[near.min():near.max() + 1, :2], e, zorder=1)
+            if band is not None:
+                ax.add_collection(band)
+        ax.plot(real[:, 0], real[:, 1], color=REAL, lw=1.6, label="real $\\chi$", zorder=3)
+        ax.plot(nominal[:, 0], nominal[:, 1], "--", color=NOMINAL, lw=0.9, label="nominal $\\bar\\chi$", zorder=4)
         ax.plot(*real[worst, :2], "o", color=REAL, ms=4, zorder=4)
         ax.set_xlim(centre[0] - half, centre[0] + half)
         ax.set_ylim(centre[1] - half, centre[1] + half)
         ax.set_aspect("equal")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
-        ax.legend(fontsize=8, handles=[Circle((0, 0), 1, fc=TUBE, label="tube"), *ax.get_lines()[:2]])
+        ax.legend(fontsize=8, handles=[Patch(fc=TUBE, label=f"tube, radius {e:.3g} m"), *ax.get_lines()[:2]])
         where = f"{_step_name(seg)}, " if seg is not None else ""
         ax.set_title(f"largest deviation of the mission: {where}t = {t[worst]:.1f} s", fontsize=9)
         ax2.plot(t, dev, color=REAL, lw=1.1, label="$\\|\\chi - \\bar\\chi\\|$")
         ax2.axhline(e, color=AVOID, ls=":", label=f"tube radius {e:.3g}")
         ax2.plot(t[worst], dev[worst], "o", color=REAL, ms=4)
         ax2.set_xlabel("t [s]")
+        ax2.set_xlim(*_span(ex))
         ax2.set_ylabel("deviation [m]")
         ax2.set_ylim(0, max(e, float(dev.max())) * 1.15)
         ax2.grid(alpha=0.3)
@@ -328,51 +385,203 @@ def position_figure(ex: Execution) -> Figure:
     return fig
 
 
+#: Colour of each timed operator's windows on the timeline.
+OPERATOR_COLOURS = {"F": "tab:green", "G": "tab:purple", "U": "tab:olive", "X": "tab:brown"}
+OPERATOR_WORDS = {"F": "eventually", "G": "always", "U": "until", "X": "next"}
+MET = "darkgreen"
+
+
+def timeline_occurrences(ex: Execution) -> list:
+    """The timed operators of the formula with their activations on the realised run, as drawn on the
+    timeline (:func:`tubeplan.execute.window_activations`); without a realised run (a replay that
+    stopped), the top-level ones opened at 0 with no verdict."""
+    from tubeplan.execute import Activation, WindowOccurrence, timed_operators
+
+    if ex.realised is not None:
+        return window_activations(ex.formula, ex.realised)
+    out = []
+    for k, c in enumerate(conjuncts(ex.formula)):
+        for path, node in timed_operators(c, ("conjunct", k)):
+            top = path == ("conjunct", k)
+            acts = ()
+            if top:  # opened at 0; nested ones: where is not known
+                iv = node.interval
+                acts = (Activation(0, 0.0, (float(iv.lo), None if iv.hi is None else float(iv.hi)), False),)
+            out.append(WindowOccurrence(path, node, c, 0 if top else 1, acts))
+    return out
+
+
+def timeline_end(ex: Execution) -> float:
+    """The right end of the timeline: the replay's end or the last finite window end, whichever is later."""
+    segs = ex.replay.segments
+    ends = [s.end if s.end is not None else (float(s.result.t[-1]) if len(s.result.t) else s.start) for s in segs]
+    for occ in timeline_occurrences(ex):
+        ends += [a.window[1] for a in occ.activations if a.window[1] is not None]
+    return max(ends + [1.0]) * 1.03
+
+
 def timeline_figure(ex: Execution) -> Figure:
-    """The run against the formula's time windows: regions visited over time, windows shaded."""
+    """The run against every timed operator of the formula (``F G U X``, at any depth).
+
+    Top row: the replayed steps (transitions dark, stays light, consecutive stays merged). One row
+    per timed operator, nested ones indented under the operator that opens them: each activation's
+    window is drawn where it lies in time, from the position that opened it (a tick joined to the
+    window by a dotted line), with the time it was met (▼) or failed (✕); the tightest activation
+    is drawn darkest and its slack written next to it.
+    """
     m = ex.context.mission
-    windows = [c for c in conjuncts(ex.formula) if isinstance(c, (Eventually, Always))]
-    fig = Figure(figsize=(10, 2.2 + 0.45 * (len(windows) + 1)), layout="constrained")
+    occs = timeline_occurrences(ex)
+    end = timeline_end(ex)
+    fig = Figure(figsize=(11, 2.6 + 0.55 * (len(occs) + 1)), layout="constrained")
     ax = fig.add_subplot()
-    segs = [s for s in ex.replay.segments if s.end is not None]
-    bounds = [float(c.interval.hi) for c in windows if c.interval.hi is not None]
-    end = max([s.end for s in segs] + bounds + [1.0])
     avoid = avoided_propositions(ex.formula)
-    rows = [_text(format_formula(c)) for c in windows] + ["regions"]
-    for y, c in enumerate(windows):
-        iv = c.interval
-        hi = float(iv.hi) if iv.hi is not None else end
-        colour = "tab:green" if isinstance(c, Eventually) else "tab:purple"
-        ax.barh(y, hi - float(iv.lo), left=float(iv.lo), height=0.5, color=colour, alpha=0.3)
-        props = propositions(c.arg)
-        for s in segs:
-            labels = m.region(s.target).labels
-            if labels & props:
-                moved = s.source != s.target
-                ax.plot(s.end, y, "v" if moved else "|", color="black", ms=7 if moved else 5)
-                if moved:
-                    ax.annotate(_text(f"{s.target} {s.end:.1f} s"), (s.end, y), xytext=(0, 9),
-                                textcoords="offset points", ha="center", fontsize=7)
-    y = len(windows)
-    for s in segs:
-        labels = m.region(s.target).labels
-        colour = AVOID if labels & avoid else SAFE
-        ax.barh(y, s.end - s.start, left=s.start, height=0.5, color=colour, alpha=0.5, edgecolor="white")
-        if s.end - s.start > 0.06 * end:
-            ax.text((s.start + s.end) / 2, y, _text(f"→{s.target}"), ha="center", va="center", fontsize=7)
-    failed = [s for s in ex.replay.segments if s.end is None]
-    for s in failed:
-        stop = float(s.result.t[-1]) if len(s.result.t) else s.start
-        ax.barh(y, stop - s.start, left=s.start, height=0.5, color="white", edgecolor=AVOID, hatch="//")
-        ax.text((s.start + stop) / 2, y + 0.32, _text(f"{s.source}→{s.target} failed"), ha="center", fontsize=7,
-                color=AVOID)
+    rows = ["replayed steps"] + [_text("    " * o.depth + o.text) for o in occs]
+    # the replayed steps
+    y = 0
+    for start, stop, name, region, moved in _step_blocks(ex):
+        bad = region is not None and bool(m.region(region).labels & avoid)
+        colour = AVOID if bad else SAFE
+        ax.barh(y, stop - start, left=start, height=0.6, color=colour, alpha=0.6 if moved else 0.2,
+                edgecolor="white", lw=0.8)
+        if (stop - start) > 0.05 * end:
+            ax.text((start + stop) / 2, y, name, ha="center", va="center", fontsize=7, color="0.1")
+    for s in ex.replay.segments:
+        if s.end is None:
+            stop = float(s.result.t[-1]) if len(s.result.t) else s.start
+            ax.barh(y, max(stop - s.start, 0.01 * end), left=s.start, height=0.6, color="white", edgecolor=AVOID,
+                    hatch="//")
+            ax.text(stop, y - 0.42, _text(f"{s.source}→{s.target} failed: replay stopped"), ha="right",
+                    fontsize=7, color=AVOID)
+    used, broken = set(), False
+    for y, occ in enumerate(occs, start=1):
+        op = occ.operator
+        used.add(op)
+        colour = OPERATOR_COLOURS[op]
+        tight = occ.tightest()
+        many = len(occ.activations) > 6
+        for a in occ.activations:
+            lo, hi = a.window
+            stop = end if hi is None else hi
+            strong = a is tight
+            bar = ax.barh(y, max(stop - lo, 0.004 * end), left=lo, height=0.5, color=colour,
+                          alpha=(0.45 if strong else (0.08 if many else 0.2)), lw=0)
+            bar.patches[0].set_gid(f"window {occ.text} opened at {a.opened_at:g}")
+            if hi is None:
+                ax.text(end, y, "→∞", ha="right", va="center", fontsize=7, color=colour)
+            if lo > a.opened_at:
+                ax.plot([a.opened_at, lo], [y, y], ls=":", color=colour, lw=0.9)
+            ax.plot(a.opened_at, y, "|", color="0.15", ms=9 if strong else 6, mew=1.2)
+            if a.met_at is not None:
+                ax.plot(a.met_at, y - 0.08, "v", color=MET, ms=7 if strong else 4, zorder=4, gid=f"met {occ.text}")
+            elif a.violated_at is not None:
+                ax.plot(a.violated_at, y, "X", color=AVOID, ms=8, zorder=4, gid=f"failed {occ.text}")
+            elif not a.satisfied and ex.realised is not None and hi is not None:
+                ax.plot(hi, y, "X", color=AVOID, ms=8, zorder=4, gid=f"failed {occ.text}")
+        if ex.realised is not None:  # where the run's positions meet (F U X) or break (G) the operator's argument
+            for k, tau in _positions(ex.realised):
+                wanted = occ.node.right if op == "U" else occ.node.arg
+                if truth_at(wanted, ex.realised, k) != (op == "G"):
+                    broken |= op == "G"
+                    ax.plot(tau, y + 0.36, "." if op != "G" else "x", color=MET if op != "G" else AVOID,
+                            ms=4, alpha=0.8)
+        if tight is not None and ex.realised is not None:
+            if tight.satisfied and tight.met_at is not None:
+                note = f"met at {tight.met_at:.1f} s, slack {tight.slack:.2f} s"
+                x = tight.met_at
+            elif tight.satisfied:
+                note = "held throughout" + ("" if tight.slack is None else f", slack {tight.slack:.2f} s")
+                x = tight.opened_at
+            else:
+                when = tight.violated_at if tight.violated_at is not None else tight.window[1]
+                note = "failed" + ("" if when is None else f" at {when:.1f} s")
+                x = when if when is not None else tight.opened_at
+            if len(occ.activations) > 1:
+                note += f" (tightest of {len(occ.activations)}, opened at {tight.opened_at:.1f} s)"
+            ax.annotate(note, (x, y), xytext=(4, 8), textcoords="offset points", fontsize=7, color="0.1",
+                        path_effects=HALO, zorder=6)
     ax.set_yticks(range(len(rows)), rows, fontsize=8)
-    ax.set_xlim(0, end * 1.03)
-    ax.set_ylim(-0.6, len(rows) - 0.4)
+    ax.set_xlim(-0.01 * end, end)
+    ax.set_ylim(len(rows) - 0.4, -0.6)  # the replayed steps on top
     ax.set_xlabel("t [s]")
     ax.grid(axis="x", alpha=0.3)
-    ax.set_title("timeline: transitions (top row; unlabelled blocks are stays) and the formula's time windows; "
-                 "▼ arrival, | still there", fontsize=9)
+    verdict = "satisfied" if ex.satisfied else "violated"
+    ax.set_title(_text(f"{m.name}: {format_formula(ex.formula)}  ({verdict})"), fontsize=9)
+    handles = [Patch(fc=SAFE, alpha=0.6, label="transition (→ target)"),
+               Patch(fc=SAFE, alpha=0.2, label="stay in a region")]
+    if any(region is not None and m.region(region).labels & avoid for *_, region, _ in _step_blocks(ex)):
+        handles.append(Patch(fc=AVOID, alpha=0.6, label="step into a region to avoid"))
+    handles += [Patch(fc=OPERATOR_COLOURS[op], alpha=0.45, label=f"{op} window ({OPERATOR_WORDS[op]})")
+                for op in "FGUX" if op in used]
+    handles += [Line2D([], [], ls="none", marker="|", color="0.15", ms=8, mew=1.2, label="opened"),
+                Line2D([], [], ls="none", marker="v", color=MET, ms=6, label="met"),
+                Line2D([], [], ls="none", marker="X", color=AVOID, ms=7, label="failed"),
+                Line2D([], [], ls="none", marker=".", color=MET, ms=5,
+                       label="a position of the run meeting the goal\n(F, X: the argument; U: the right side)")]
+    if broken:
+        handles.append(Line2D([], [], ls="none", marker="x", color=AVOID, ms=4,
+                              label="a position where a G's argument fails"))
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5), fontsize=8, frameon=False)
+    return fig
+
+
+def _positions(run) -> list:
+    """``(index, time)`` of every distinct position of a lasso run: the prefix and one turn of the cycle."""
+    return [(k, float(run.position(k)[1])) for k in range(len(run.prefix) + len(run.cycle))]
+
+
+def _step_blocks(ex: Execution) -> list:
+    """``(start, stop, name, target, moved)`` of each completed step, consecutive stays merged."""
+    blocks = []
+    for s in ex.replay.segments:
+        if s.end is None:
+            continue
+        moved = s.source != s.target
+        if blocks and not moved and not blocks[-1][4] and blocks[-1][3] == s.target:
+            b = blocks[-1]
+            blocks[-1] = (b[0], s.end, b[2], b[3], False, b[5] + 1)
+        else:
+            blocks.append((s.start, s.end, None, s.target, moved, 1))
+    out = []
+    for start, stop, _, region, moved, count in blocks:
+        name = f"→{region}" if moved else f"stay {region}" + (f" ×{count}" if count > 1 else "")
+        out.append((start, stop, _text(name), region, moved))
+    return out
+
+
+def trials_figure(ex: Execution) -> Figure:
+    """Monte Carlo: per trial, the largest tube measure (at most 1 inside the tube) and the least
+    clearance to the regions to avoid, by kind of disturbance; failed trials crossed."""
+    rows = ex.trials
+    fig = Figure(figsize=(10, 4.4), layout="constrained")
+    ax1, ax2 = fig.subplots(1, 2)
+    kinds = sorted({r["kind"] for r in rows})
+    markers = "osD^v<>p"
+    for k, kind in enumerate(kinds):
+        mine = [r for r in rows if r["kind"] == kind]
+        for ax, key in ((ax1, "tube_ratio"), (ax2, "least_avoided_clearance")):
+            pts = [(r["trial"], r[key]) for r in mine if r[key] is not None]
+            if pts:
+                ax.plot(*zip(*pts), markers[k % len(markers)], ls="none", ms=6, label=_text(kind),
+                        color=f"C{k}")
+            bad = [(r["trial"], r[key]) for r in mine if r[key] is not None and not r["satisfied"]]
+            if bad:
+                ax.plot(*zip(*bad), "x", color=AVOID, ms=10, mew=2)
+    summary = ex.report.get("trials") or {}
+    ax1.axhline(1.0, color=AVOID, ls=":", lw=1, label="tube boundary")
+    ax1.set_ylim(0, max([1.1] + [r["tube_ratio"] * 1.1 for r in rows if r["tube_ratio"] is not None]))
+    ax1.set_ylabel(_text(summary.get("tube_measure", "tube measure")))
+    ax1.set_title("largest tube measure of each trial", fontsize=9)
+    ax2.axhline(0.0, color=AVOID, ls=":", lw=1, label="touching")
+    ax2.set_ylabel("least clearance to regions to avoid [m]")
+    ax2.set_title("least clearance of each trial", fontsize=9)
+    for ax in (ax1, ax2):
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_xlabel("trial")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+    if summary:
+        fig.suptitle(f"{summary['satisfied']}/{summary['count']} trials satisfied (seed {summary['seed']}); "
+                     "a cross marks a violated trial", fontsize=10)
     return fig
 
 
@@ -384,17 +593,59 @@ FIGURES = {
     "tube": tube_zoom_figure,
     "timeline": timeline_figure,
     "position": position_figure,
+    "trials": trials_figure,
 }
 #: The figures drawn in the plane of the first two position coordinates.
 PLANE_FIGURES = ("workspace", "tube")
 #: The figures drawn only for a one-coordinate position.
 LINE_FIGURES = ("position",)
+#: The figures drawn only when there are Monte Carlo trials.
+TRIAL_FIGURES = ("trials",)
+#: What each figure shows, for the report's list of figures: ``(kind, caption)``.
+FIGURE_KINDS = {
+    "workspace": ("plane", "the workspace, the regions, the tube along the whole path, the real and nominal paths"),
+    "errors": ("time-series", "position errors to the current target, real and nominal"),
+    "velocities": ("time-series", "velocities, real and nominal, with their bounds and tightened bounds"),
+    "inputs": ("time-series", "inputs applied and nominal inputs, with their bounds and tightened bounds"),
+    "tube": ("plane+time-series", "a zoom on the tube where the real robot strays furthest, and the deviation "
+                                  "over time"),
+    "timeline": ("timeline", "the replayed steps against every timed operator of the formula"),
+    "position": ("time-series", "the position over time against the regions"),
+    "trials": ("monte-carlo", "the Monte Carlo trials: tube measure and clearance per trial"),
+}
+
+
+def drawn_figures(ex: Execution) -> list:
+    """The names of the figures that apply to ``ex``, in the order they are written."""
+    n = ex.context.mission.n
+    return [name for name in FIGURES
+            if not (name in PLANE_FIGURES and n < 2) and not (name in LINE_FIGURES and n != 1)
+            and not (name in TRIAL_FIGURES and not ex.trials)]
+
+
+def figure_span(ex: Execution, name: str) -> Optional[list]:
+    """The time span ``[first, last]`` (s) that figure ``name`` covers, or None for one without time."""
+    kind = FIGURE_KINDS[name][0]
+    if kind == "monte-carlo":
+        return None
+    if kind == "timeline":
+        return [0.0, round(timeline_end(ex), 6)]
+    return [round(x, 6) for x in _span(ex)]
+
+
+def figure_entry(ex: Execution, name: str, path) -> dict:
+    """The report's entry for figure ``name`` written at ``path``: ``name``, ``path``, ``kind``,
+    ``span`` and ``caption``."""
+    kind, caption = FIGURE_KINDS[name]
+    return {"name": name, "path": None if path is None else str(path), "kind": kind, "span": figure_span(ex, name),
+            "caption": caption}
 
 
 def save_figures(ex: Execution, folder, fmt: str = "png", on_error=None) -> list:
     """Write every figure as ``<folder>/<name>.<fmt>``; return the paths written.
 
-    With a one-coordinate position there is no plane: the ``PLANE_FIGURES`` are not written.
+    With a one-coordinate position there is no plane: the ``PLANE_FIGURES`` are not written; the
+    ``TRIAL_FIGURES`` only with Monte Carlo trials (:func:`drawn_figures`).
     Each file is written as :func:`tubeplan.formats.open_output` writes (a temporary file of
     its own, then renamed; a device in place). Without ``on_error`` the first figure that cannot be
     drawn or written raises; with it, ``on_error(message)`` is called instead and the others are
@@ -415,9 +666,8 @@ def save_figures(ex: Execution, folder, fmt: str = "png", on_error=None) -> list
         failed(message, OutputError(f"cannot create the figures folder {folder}: {exc.strerror or exc}"))
         return []
     paths = []
-    for name, make in FIGURES.items():
-        if (name in PLANE_FIGURES and ex.context.mission.n < 2) or (name in LINE_FIGURES and ex.context.mission.n != 1):
-            continue
+    for name in drawn_figures(ex):
+        make = FIGURES[name]
         path = folder / f"{name}.{fmt}"
         try:
             fig = make(ex)

@@ -1,0 +1,74 @@
+"""Calling CasADi functions from the loops: Ctrl-C held back during a call, and buffered evaluation."""
+from __future__ import annotations
+
+import signal
+import threading
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["deferred_sigint", "BufferedFunction"]
+
+
+class deferred_sigint:
+    """Context manager: a Ctrl-C (SIGINT) arriving inside is held back until the block ends.
+
+    CasADi checks for interrupts inside its calls; a KeyboardInterrupt raised there leaves the call
+    returning a result with an exception set (``SystemError``). Within the block, in the main
+    thread, SIGINT only records that it came; on leaving, the previous handler is back and gets the
+    signal (by default: ``KeyboardInterrupt`` raised here, outside CasADi). Elsewhere, and where
+    SIGINT is ignored, the block changes nothing.
+    """
+
+    __slots__ = ("_previous", "_pending")
+
+    def __enter__(self):
+        self._previous = None
+        self._pending = False
+        if threading.current_thread() is not threading.main_thread():
+            return self
+        previous = signal.getsignal(signal.SIGINT)
+        if callable(previous):
+            signal.signal(signal.SIGINT, self._hold)
+            self._previous = previous
+        return self
+
+    def _hold(self, signum, frame):
+        self._pending = True
+
+    def __exit__(self, exc_type, exc, tb):
+        previous = self._previous
+        if previous is None:
+            return False
+        signal.signal(signal.SIGINT, previous)
+        if self._pending:
+            previous(signal.SIGINT, None)  # default_int_handler raises KeyboardInterrupt
+        return False
+
+
+class BufferedFunction:
+    """A CasADi function evaluated through persistent numpy buffers (no per-call conversion)."""
+
+    def __init__(self, fn: ca.Function):
+        self.fn = fn
+        self._buf, self._eval = fn.buffer()
+        self.inputs = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self.outputs = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        for i, a in enumerate(self.inputs):
+            self._buf.set_arg(i, memoryview(a))
+        for i, a in enumerate(self.outputs):
+            self._buf.set_res(i, memoryview(a))
+        self.index_in = {name: i for i, name in enumerate(fn.name_in())}
+        self.index_out = {name: i for i, name in enumerate(fn.name_out())}
+
+    def __call__(self, **kwargs) -> dict:
+        """Evaluate with the named inputs; the outputs are views of the buffers (copy what you keep)."""
+        for name, value in kwargs.items():
+            self.inputs[self.index_in[name]][:] = value
+        with deferred_sigint():
+            self._eval()
+        return {name: self.outputs[i] for name, i in self.index_out.items()}
+
+    def stats(self) -> dict:
+        """Statistics of the last evaluation through the buffer (its own memory)."""
+        return self._buf.stats()

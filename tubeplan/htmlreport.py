@@ -1,0 +1,365 @@
+"""One self-contained HTML page of an execution: ``report.html`` of ``tubeplan run`` and of
+``tubeplan execute --html FILE``.
+
+The page holds the verdicts and the guarantee, the plan as a table, the formula with the slack of
+each of its timed operators, the tube certificate, the replayed transitions, the abstraction's
+transitions and rejected pairs (when the WTS is given), the Monte Carlo trials and every figure,
+embedded as a ``data:`` URI. It needs no network and no JavaScript: the CSS is inline, every user
+text is escaped.
+"""
+from __future__ import annotations
+
+import base64
+import html
+import io
+import logging
+import numbers
+from pathlib import Path
+from typing import Callable, Optional
+
+from tubeplan.formats import write_text_atomic
+
+__all__ = ["render_html", "write_html", "figure_images"]
+
+log = logging.getLogger(__name__)
+
+_MIME = {"png": "image/png", "svg": "image/svg+xml"}
+
+CSS = """
+body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, "DejaVu Sans", sans-serif; margin: 0;
+       color: #1d2329; background: #f6f7f9; line-height: 1.45; }
+main { max-width: 1180px; margin: 0 auto; padding: 1.2rem 1.6rem 3rem; background: #fff; }
+h1 { font-size: 1.5rem; margin: 0.4rem 0 0.2rem; }
+h2 { font-size: 1.15rem; margin: 2rem 0 0.5rem; border-bottom: 1px solid #d8dde3; padding-bottom: 0.2rem; }
+h3 { font-size: 1rem; margin: 1.2rem 0 0.4rem; }
+code, .formula { font-family: "DejaVu Sans Mono", Menlo, Consolas, monospace; font-size: 0.92em; }
+.formula { background: #f1f3f5; padding: 0.4rem 0.6rem; border-radius: 4px; display: inline-block; }
+.badge { display: inline-block; padding: 0.1rem 0.55rem; border-radius: 3px; font-weight: 600; font-size: 0.85em; }
+.ok { background: #d9f2df; color: #11602a; }
+.bad { background: #fbdcdc; color: #8a1010; }
+.na { background: #eceff2; color: #4a5560; }
+table { border-collapse: collapse; margin: 0.4rem 0 0.8rem; font-size: 0.88rem; }
+th, td { border: 1px solid #d8dde3; padding: 0.22rem 0.5rem; text-align: left; vertical-align: top; }
+th { background: #eef1f4; font-weight: 600; }
+td.num { text-align: right; font-variant-numeric: tabular-nums; }
+tr.cycle td { background: #f5f9ff; }
+.scroll { max-height: 26rem; overflow: auto; display: inline-block; max-width: 100%; }
+figure { margin: 1rem 0 1.6rem; }
+figure img { max-width: 100%; height: auto; border: 1px solid #e3e6ea; }
+figcaption { font-size: 0.85rem; color: #4a5560; margin-top: 0.3rem; }
+.note { color: #4a5560; font-size: 0.88rem; }
+nav a { margin-right: 0.8rem; font-size: 0.88rem; }
+ul.tight { margin: 0.2rem 0 0.6rem; padding-left: 1.3rem; }
+"""
+
+
+def _e(x) -> str:
+    return html.escape("" if x is None else str(x), quote=True)
+
+
+def _num(x, digits: int = 4) -> str:
+    if x is None:
+        return "—"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, numbers.Real):
+        return f"{float(x):.{digits}g}"
+    return _e(x)
+
+
+def _badge(ok: Optional[bool], yes: str = "satisfied", no: str = "violated") -> str:
+    if ok is None:
+        return '<span class="badge na">—</span>'
+    return f'<span class="badge {"ok" if ok else "bad"}">{_e(yes if ok else no)}</span>'
+
+
+def _table(headers: list, rows: list, classes: Optional[list] = None, numeric: tuple = ()) -> str:
+    """A table; ``rows`` hold cells already escaped; ``numeric`` are the right-aligned column indices."""
+    out = ["<table>", "<thead><tr>" + "".join(f"<th>{_e(h)}</th>" for h in headers) + "</tr></thead>", "<tbody>"]
+    for k, row in enumerate(rows):
+        cls = f' class="{classes[k]}"' if classes and classes[k] else ""
+        cells = "".join(f'<td class="num">{c}</td>' if i in numeric else f"<td>{c}</td>" for i, c in enumerate(row))
+        out.append(f"<tr{cls}>{cells}</tr>")
+    out.append("</tbody></table>")
+    return "\n".join(out)
+
+
+def figure_images(ex, entries: Optional[list] = None, warn: Callable[[str], None] = log.warning) -> list:
+    """``(entry, data URI)`` of every figure that applies to ``ex``.
+
+    A figure listed in ``entries`` (the report's ``figures``; an entry's ``file``, when present, is
+    where to read it now, else its ``path``) is read from its file when that is PNG or SVG; any
+    other figure (a PDF, one not written) is drawn again, as PNG.
+    """
+    from tubeplan import plots
+
+    by_name = {e["name"]: e for e in entries or []}
+    out = []
+    for name in plots.drawn_figures(ex):
+        entry = by_name.get(name)
+        data = mime = None
+        if entry is not None:
+            source = Path(entry.get("file") or entry["path"])
+            mime = _MIME.get(source.suffix.lstrip(".").lower())
+            if mime:
+                try:
+                    data = source.read_bytes()
+                except OSError as exc:
+                    warn(f"report.html: figure {name} not read from {source}: {exc.strerror or exc}")
+        if data is None:
+            try:
+                buf = io.BytesIO()
+                plots.FIGURES[name](ex).savefig(buf, dpi=110, format="png")
+                data, mime = buf.getvalue(), "image/png"
+            except Exception as exc:  # a figure that cannot be drawn costs that figure only
+                warn(f"report.html: figure {name} not drawn: {type(exc).__name__}: {exc}")
+                continue
+        shown = {k: v for k, v in (entry or plots.figure_entry(ex, name, None)).items() if k != "file"}
+        out.append((shown, f"data:{mime};base64," + base64.b64encode(data).decode("ascii")))
+    return out
+
+
+def _plan_rows(ex) -> tuple:
+    """Rows of the plan: every replayed position with its planned and real arrival and labels."""
+    r = ex.report
+    m = ex.context.mission
+    labels = {g.id: sorted(g.labels) for g in m.regions}
+    rp = ex.replay
+    cycle_from = rp.prefix_steps + (rp.repetitions - 1) * rp.cycle_len  # the repetition taken as the cycle
+    rows, classes = [], []
+    trans = r.get("transitions", [])
+    if trans:
+        first = trans[0]["source"]
+        rows.append(["0", _e(first), _num(0.0), _num(0.0), _e(", ".join(labels.get(first, []))) or "—", "prefix"])
+        classes.append("")
+    for k, t in enumerate(trans, start=1):
+        part = ("prefix" if k - 1 < rp.prefix_steps else
+                f"cycle, repetition {(k - 1 - rp.prefix_steps) // max(rp.cycle_len, 1) + 1}")
+        real = _num(t["end"]) if t["accepted"] else f'<span class="badge bad">{_e(t["reason"])}</span>'
+        rows.append([str(k), ("→ " if t["source"] != t["target"] else "stay ") + _e(t["target"]),
+                     _num(t["planned"][1]), real, _e(", ".join(labels.get(t["target"], []))) or "—", _e(part)])
+        classes.append("cycle" if k - 1 >= cycle_from else "")
+    return rows, classes
+
+
+def _windows_table(report: dict) -> str:
+    rows = []
+    for w in report.get("margins", {}).get("windows", []):
+        window = f"[{_num(w['window'][0])}, {'∞' if w['window'][1] is None else _num(w['window'][1])}]"
+        at = w.get("window_at")
+        at_text = "—" if not at else f"[{_num(at[0])}, {'∞' if at[1] is None else _num(at[1])}]"
+        if w["operator"] == "G":
+            event = "—" if w.get("violated_at") is None else f"fails at {_num(w['violated_at'])}"
+        else:
+            event = "—" if w.get("met_at") is None else f"met at {_num(w['met_at'])}"
+            if w.get("violated_at") is not None:
+                event = f"left side fails at {_num(w['violated_at'])}"
+        ok = w.get("satisfied")
+        if ok is None and "satisfied" not in w:
+            ok = w.get("met_at") is not None
+        rows.append([f"<code>{_e(w.get('text', w['conjunct']))}</code>", _e(w["operator"]),
+                     "nested" if w.get("nested") else "top level", window, _num(w.get("opened_at")), at_text, event,
+                     _num(w.get("slack_after_start")), _num(w.get("slack_before_end")), _num(w.get("slack")),
+                     _num(w.get("activations")),
+                     _badge(ok, "held" if w["operator"] == "G" else "met", "failed") if w.get("activations", 1) else
+                     '<span class="badge na">never opened</span>'])
+    if not rows:
+        return '<p class="note">No timed operator was judged (the replay did not complete).</p>'
+    return _table(["operator", "", "where", "window", "opened at [s]", "window in time [s]", "event [s]",
+                   "after start [s]", "before end [s]", "slack [s]", "openings", "tightest"], rows,
+                  numeric=(4, 7, 8, 9, 10))
+
+
+def _value(v) -> str:
+    if isinstance(v, list):
+        return ", ".join(_value(x) for x in v) or "—"
+    if isinstance(v, dict):
+        return f"<code>{_e(v)}</code>"
+    return _num(v)
+
+
+def _kv(d: dict, keys: list) -> str:
+    """The entries of ``d`` named in ``keys`` that it holds (not null), as a two-column table."""
+    return _table(["key", "value"], [[_e(k), _value(d[k])] for k in keys if d.get(k) not in (None, [], {})])
+
+
+def render_html(ex, images: list, wts: Optional[dict] = None, warnings: Optional[list] = None) -> str:
+    """The page (see the module docstring) of the execution ``ex`` with the figures ``images``
+    (``(entry, data URI)`` pairs, :func:`figure_images`) and, when given, the WTS document."""
+    r = ex.report
+    name = r["mission"]["name"]
+    parts = []
+    sections = [("verdicts", "Verdicts"), ("plan", "Plan"), ("formula", "Formula and windows"),
+                ("margins", "Margins"), ("tube", "Tube certificate"), ("transitions", "Transitions")]
+    if wts is not None:
+        sections.append(("abstraction", "Abstraction"))
+    if r.get("trials"):
+        sections.append(("trials", "Monte Carlo"))
+    sections.append(("figures", "Figures"))
+    parts.append(f"<h1>{_e(name)} {_badge(r['satisfied'], 'SATISFIED', 'VIOLATED')}</h1>")
+    parts.append(f'<p><span class="formula">{_e(r["formula"])}</span></p>')
+    parts.append("<nav>" + "".join(f'<a href="#{k}">{_e(t)}</a>' for k, t in sections) + "</nav>")
+
+    # verdicts and guarantee
+    parts.append('<h2 id="verdicts">Verdicts and guarantee</h2>')
+    rows = [[_e(k.replace("_", " ")), _badge(v["satisfied"]), _e(v.get("explanation", ""))]
+            for k, v in r["verdicts"].items()]
+    parts.append(_table(["verdict", "", "why"], rows))
+    if r.get("failure"):
+        parts.append(f'<p><span class="badge bad">replay stopped</span> {_e(r["failure"])}</p>')
+    g = r.get("guarantee") or {}
+    if g:
+        parts.append(f"<p>The verdict holds for <strong>{_e(g['scope'])}</strong> "
+                     f"(|d| &le; {_num(g.get('disturbance_bound'))}; certificate: {_e(g.get('certificate') or 'none')}; "
+                     f"nominal run robust to the tube: {_badge((g.get('robust') or {}).get('satisfied'), 'yes', 'no')}).</p>")
+        if g.get("reasons"):
+            parts.append('<ul class="tight">' + "".join(f"<li>{_e(x)}</li>" for x in g["reasons"]) + "</ul>")
+        prem = [[_e(p["statement"]), _e(p["basis"]), _badge(p["proven"], "proven", "assumed")]
+                for p in g.get("premises", [])]
+        if prem:
+            parts.append("<h3>What the guarantee rests on</h3>")
+            parts.append(_table(["premise", "basis", ""], prem))
+    prov = r.get("provenance") or {}
+    if prov.get("status") == "mismatch":
+        parts.append('<p><span class="badge bad">run planned on another mission</span> '
+                     + _e("; ".join(prov.get("problems", []))) + "</p>")
+
+    # plan
+    parts.append('<h2 id="plan">Plan</h2>')
+    rows, classes = _plan_rows(ex)
+    parts.append('<p class="note">Every replayed step: the planned arrival time (synth), the real one '
+                 "(Algorithm 1 during the replay) and the labels of the state reached. Shaded rows: the cycle "
+                 "repetition taken as the realised lasso's cycle.</p>")
+    parts.append('<div class="scroll">' + _table(["#", "state", "planned arrival [s]", "real arrival [s]", "labels",
+                                                  "part"], rows, classes, numeric=(0, 2, 3)) + "</div>")
+
+    # formula
+    parts.append('<h2 id="formula">Formula and windows</h2>')
+    parts.append(f'<p><span class="formula">{_e(r["formula"])}</span></p>')
+    parts.append('<p class="note">Every timed operator, at any depth, with its tightest opening on the realised '
+                 "timed run. A nested operator is opened at each position whose truth of it matters, and its "
+                 "window counts from there; the slack is the distance of the meeting time to the nearer end of "
+                 "the window (for G: how far the window could widen before a failing position falls in it).</p>")
+    parts.append(_windows_table(r))
+
+    # margins
+    mg = r.get("margins") or {}
+    parts.append('<h2 id="margins">Margins</h2>')
+    rows = []
+    if "least_avoided_clearance" in mg:
+        rows.append(["least clearance to regions to avoid [m]", _num(mg.get("least_avoided_clearance"))])
+    if "workspace_clearance" in mg:
+        rows.append(["least clearance to the workspace boundary [m]", _num(mg.get("workspace_clearance"))])
+    tb = mg.get("tube") or {}
+    if tb:
+        rows.append(["largest position deviation / e_radius [m]",
+                     f"{_num(tb.get('max_e_deviation'))} / {_num(tb.get('e_radius'))}"])
+        rows.append(["largest velocity deviation / v_radius [m/s]",
+                     f"{_num(tb.get('max_v_deviation'))} / {_num(tb.get('v_radius'))}"])
+        rows.append(["largest tube measure (at most 1 inside)", _num(tb.get("max_ratio"))])
+    for key in ("input", "velocity"):
+        if key in mg:
+            rows.append([f"largest {key} / bound", f"{_num(100 * mg[key]['ratio'], 3)} %"])
+    for rid, c in (mg.get("avoided_region_clearance") or {}).items():
+        rows.append([f"clearance to {_e(rid)} [m]", _num(c)])
+    parts.append(_table(["margin", "value"], rows, numeric=(1,)))
+
+    # tube
+    tube = r.get("tube") or {}
+    parts.append('<h2 id="tube">Tube certificate</h2>')
+    parts.append(f"<p>Mode <code>{_e(tube.get('mode'))}</code>, "
+                 f"{_badge(tube.get('certified'), 'certified', 'not certified')} by "
+                 f"{_e(tube.get('certificate') or 'nothing')}.</p>")
+    parts.append(_kv(tube, ["e_radius", "v_radius", "input_tightening", "tightening", "disturbance_bound", "c",
+                            "gain_norm", "rho", "k", "L", "J_lower", "problems"]))
+
+    # replayed transitions
+    parts.append('<h2 id="transitions">Transitions replayed</h2>')
+    rows = [[_e(t["source"]), _e(t["target"]), _num(t["planned_duration"]), _num(t["duration"]),
+             _badge(t["accepted"], "accepted", "rejected"), _e(t["reason"]), _num(t["max_e_deviation"]),
+             _num(t["max_v_deviation"]), _num(t["min_obstacle_clearance"])] for t in r.get("transitions", [])]
+    parts.append('<div class="scroll">' + _table(
+        ["from", "to", "planned [s]", "real [s]", "", "reason", "max |e| [m]", "max |e_v| [m/s]",
+         "least obstacle clearance [m]"], rows, numeric=(2, 3, 6, 7, 8)) + "</div>")
+
+    # abstraction
+    if wts is not None:
+        parts.append('<h2 id="abstraction">Abstraction</h2>')
+        tr = wts.get("transitions", [])
+        rej = wts.get("rejected", [])
+        parts.append(f"<p>{len(tr)} transitions, {len(rej)} rejected pairs.</p>")
+        rows = []
+        for t in tr:
+            st = t.get("stats") or {}
+            rows.append([_e(t["source"]), _e(t["target"]), _num(t["duration"]), _num(st.get("solves")),
+                         _num(st.get("max_e_deviation")), _num(st.get("max_tube_ratio")),
+                         _num(st.get("min_obstacle_clearance")), _num(st.get("median_solve_ms")),
+                         _num(st.get("solver_fallbacks"))])
+        parts.append("<h3>Transitions with their durations</h3>")
+        parts.append('<div class="scroll">' + _table(
+            ["from", "to", "duration [s]", "solves", "max |e| [m]", "tube measure", "least obstacle clearance [m]",
+             "median solve [ms]", "fallbacks"], rows, numeric=(2, 3, 4, 5, 6, 7, 8)) + "</div>")
+        parts.append("<h3>Rejected pairs</h3>")
+        if rej:
+            parts.append('<div class="scroll">' + _table(["from", "to", "reason"], [
+                [_e(x["source"]), _e(x["target"]), _e(x["reason"])] for x in rej]) + "</div>")
+        else:
+            parts.append('<p class="note">None.</p>')
+
+    # trials
+    trials = r.get("trials")
+    if trials:
+        parts.append('<h2 id="trials">Monte Carlo</h2>')
+        parts.append(f"<p>{trials['satisfied']} of {trials['count']} trials satisfied (seed {trials['seed']}); "
+                     f"inside the tube: {_badge(trials.get('inside_tube'), 'yes', 'no')}; tube measure "
+                     f"<code>{_e(trials.get('tube_measure'))}</code>.</p>")
+        rows = [[_num(x["trial"]), _e(x["kind"]), _e(x["disturbance"]), _badge(x["satisfied"]),
+                 _num(x.get("tube_ratio")), _num(x.get("least_avoided_clearance")), _e(x.get("failure") or "")]
+                for x in trials.get("runs", [])]
+        parts.append('<div class="scroll">' + _table(["trial", "kind", "disturbance", "", "tube measure",
+                                                      "least avoided clearance [m]", "failure"], rows,
+                                                     numeric=(0, 4, 5)) + "</div>")
+        for entry, uri in images:
+            if entry["kind"] == "monte-carlo":
+                parts.append(_figure(entry, uri))
+
+    # figures
+    parts.append('<h2 id="figures">Figures</h2>')
+    rows = [[_e(entry["name"]), _e(entry["kind"]),
+             "—" if entry["span"] is None else f"{_num(entry['span'][0])} – {_num(entry['span'][1])}",
+             f"<code>{_e(entry['path'])}</code>" if entry.get("path") else "embedded only"] for entry, _ in images]
+    parts.append(_table(["figure", "kind", "time span [s]", "file"], rows))
+    for entry, uri in images:
+        if entry["kind"] != "monte-carlo":
+            parts.append(_figure(entry, uri))
+    for w in warnings or []:
+        parts.append(f'<p><span class="badge bad">warning</span> {_e(w)}</p>')
+    gen = (r.get("generator") or {}).get("tubeplan")
+    parts.append(f'<p class="note">Written by tubeplan {_e(gen)}.</p>')
+    body = "\n".join(parts)
+    return ("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
+            "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n"
+            f"<title>{_e(name)}: tubeplan report</title>\n<style>{CSS}</style>\n</head>\n<body>\n<main>\n"
+            f"{body}\n</main>\n</body>\n</html>\n")
+
+
+def _figure(entry: dict, uri: str) -> str:
+    span = "" if entry["span"] is None else f", t = {_num(entry['span'][0])} – {_num(entry['span'][1])} s"
+    return (f'<figure id="figure-{_e(entry["name"])}"><img src="{uri}" alt="{_e(entry["name"])}: '
+            f'{_e(entry["caption"])}">\n<figcaption><strong>{_e(entry["name"])}</strong> ({_e(entry["kind"])}{span}): '
+            f"{_e(entry['caption'])}</figcaption></figure>")
+
+
+def write_html(ex, path, *, entries: Optional[list] = None, wts: Optional[dict] = None,
+               warn: Callable[[str], None] = log.warning) -> Path:
+    """Write the page of ``ex`` to ``path`` (atomically); figures from ``entries`` (see
+    :func:`figure_images`), the abstraction's tables from the WTS document ``wts``."""
+    problems = []
+
+    def note(message: str) -> None:
+        problems.append(message)
+        warn(message)
+
+    images = figure_images(ex, entries, warn=note)
+    write_text_atomic(path, render_html(ex, images, wts, warnings=(ex.report.get("plot_warnings") or []) + problems))
+    return Path(path)
