@@ -90,10 +90,19 @@ def check_tck(text: str) -> dict:
         args = [str(c) for c in d.children if not hasattr(c, "data")]
         attrs = next((attributes(str(c.children[0])) for c in d.children if getattr(c, "data", None) == "attrs"), {})
         if d.data in ("event", "clock", "process"):
+            # TChecker: "multiple declarations of event ..."; clocks and processes alike
+            assert args[-1] not in declared[d.data], f"multiple declarations of {d.data} {args[-1]}"
             declared[d.data].add(args[-1])
+        elif d.data == "sync":
+            procs = [c.split("@")[0] for c in args]
+            assert len(procs) >= 2 and len(set(procs)) == len(procs), f"bad sync {args}"
+            for c in args:
+                proc, ev = c.rstrip("?").split("@")
+                assert proc in declared["process"] and ev in declared["event"], f"undeclared in sync {c}"
         elif d.data == "location":
             proc, name = args
             assert proc in declared["process"], f"location of undeclared process {proc}"
+            assert (proc, name) not in declared["location"], f"multiple declarations of location {proc}:{name}"
             declared["location"].add((proc, name))
             if "initial" in attrs:
                 initial.setdefault(proc, []).append(name)

@@ -52,14 +52,14 @@ handles the generalised condition directly by asking its cycles to visit every s
 
 The automaton is explored lazily: :meth:`TimedBuchiAutomaton.step` gives the edges out of a
 location for a letter and the guard outcome of every obligation; the product computes the
-outcomes from exact integer clock values, and :func:`explore` enumerates every letter and every
-consistent guard outcome to write the whole reachable automaton (:func:`export_text`: TChecker
-``.tck``, Graphviz ``.dot`` or ``.json``). Constants are in integer ticks of ``time_unit`` seconds.
+outcomes from exact integer clock values. :func:`explore` enumerates every letter and every
+consistent guard outcome of the whole reachable automaton; :mod:`tubeplan.exports` follows the
+runs of a WTS instead and writes the result (:func:`export_text`: TChecker ``.tck``, Graphviz
+``.dot`` or ``.json``). Constants are in integer ticks of ``time_unit`` seconds.
 """
 from __future__ import annotations
 
 import itertools
-import json
 from collections import deque
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -203,7 +203,7 @@ def _ticks(x: Fraction, unit: Fraction, max_ticks: Optional[int] = None) -> int:
     if max_ticks is not None and q > max_ticks:
         raise ClockRangeError(
             f"time bound {_dec(x)} s is {int(q)} ticks of the time unit {_dec(unit)} s (the greatest common "
-            f"divisor of the durations and the bounds); at most {max_ticks} ticks (raise --max-clock-ticks)")
+            f"divisor of the durations and the bounds); at most {max_ticks} ticks (raise `max_clock_ticks`)")
     return int(q)
 
 
@@ -523,13 +523,19 @@ def _conj(a: tuple, b: tuple) -> tuple:
 
 @dataclass
 class ExportedAutomaton:
-    """The reachable automaton, every letter and guard outcome enumerated."""
+    """A reachable part of the automaton: its locations and edges with their guards, for the exports."""
 
     tba: TimedBuchiAutomaton
     min_delay: int
     locations: list = field(default_factory=list)  # location ids, initial first
     edges: list = field(default_factory=list)  # (source, letter, guard, clock sources, target)
     clocks: int = 0
+    #: the letters the automaton may read, smallest first (None: every subset of the propositions)
+    letters: Optional[list] = None
+    #: what the exploration was restricted to, one line for the exports' headers ("" = nothing)
+    scope: str = ""
+    #: product nodes the exploration built (0 when it enumerated letters and guard outcomes)
+    product_nodes: int = 0
 
 
 def _consistent(guards: list, order: list, min_delay: int) -> bool:
@@ -579,16 +585,22 @@ def _simplify(guard: list) -> tuple:
     return tuple(out)
 
 
-def explore(tba: TimedBuchiAutomaton, min_delay: int = 1, limit: int = 200_000) -> ExportedAutomaton:
+def explore(tba: TimedBuchiAutomaton, min_delay: int = 1, limit: int = 200_000,
+            letters: Optional[list] = None) -> ExportedAutomaton:
     """Enumerate the reachable automaton for timed words whose delays are at least ``min_delay`` ticks.
 
-    Every letter over the formula's propositions and every consistent guard outcome is tried.
+    Every letter over the formula's propositions (or only ``letters``) and every consistent guard
+    outcome is tried; the number of guard outcomes grows exponentially with the clocks, so that
+    :func:`tubeplan.exports.explore_wts`, which follows the runs of a WTS, is what ``synth`` exports.
     Raises :class:`InputError` when more than ``limit`` edges would be written.
     """
     if min_delay < 1:
         raise ValueError("min_delay must be at least one tick")
-    letters = _letters(tba.propositions)
-    out = ExportedAutomaton(tba, min_delay)
+    if letters is None:
+        letters = _letters(tba.propositions)
+    else:
+        letters = sorted({frozenset(l) & tba.propositions for l in letters}, key=lambda l: (len(l), sorted(l)))
+    out = ExportedAutomaton(tba, min_delay, letters=None if len(letters) == 2 ** len(tba.propositions) else letters)
     seen = {tba.initial}
     queue = deque([tba.initial])
     max_clock = -1
@@ -631,94 +643,11 @@ def _letters(propositions) -> list:
     return [frozenset(c) for r in range(len(props) + 1) for c in itertools.combinations(props, r)]
 
 
-def _updates(sources: tuple) -> list:
-    """Clock updates of an edge, in an order that reads every clock before overwriting it."""
-    return [f"x{i}=0" if src is None else f"x{i}=x{src}" for i, src in enumerate(sources) if src != i]
-
-
-def _letter_name(letter: frozenset) -> str:
-    return "e_" + "_".join(sorted(letter)) if letter else "e"
-
-
 def export_text(exp: ExportedAutomaton, kind: str) -> str:
     """The explored automaton as TChecker (``tck``), Graphviz (``dot``) or ``json`` text.
 
-    Every edge also carries the delay clock ``z``: ``z == 0`` on the first letter (time 0),
-    ``z >= min_delay`` afterwards, reset on every edge, so the automaton reads exactly the
-    strictly monotone timed words starting at 0. Accepting locations carry the label ``accK``
-    for each generalised Büchi set ``K`` they belong to (``acc`` alone when there is one set or
-    none), as TChecker's ``tck-liveness -a couvscc -l acc0,acc1,...`` expects. Events name the
-    letter read (``e_goal1_obs``: exactly goal1 and obs hold; ``e``: none of the propositions).
+    See :func:`tubeplan.exports.tba_text`, which writes it.
     """
-    tba = exp.tba
-    index = {lid: i for i, lid in enumerate(exp.locations)}
-    single = len(tba.acceptance) <= 1
+    from tubeplan.exports import tba_text
 
-    def labels(lid):
-        if tba.locations[lid].initial:
-            return [] if tba.acceptance else ["acc"]
-        acc = tba.accepting(lid)
-        if not tba.acceptance:
-            return ["acc"]
-        if single:
-            return ["acc"] if acc else []
-        return [f"acc{k}" for k in sorted(acc)]
-
-    def delay_guard(src):
-        return [("z", "==", 0)] if tba.locations[src].initial else [("z", ">=", exp.min_delay)]
-
-    if kind == "json":
-        data = {
-            "formula": tba.describe(tba.root),
-            "time_unit": _dec(tba.time_unit),
-            "min_delay_ticks": exp.min_delay,
-            "clocks": [f"x{i}" for i in range(exp.clocks)] + ["z"],
-            "acceptance": [tba.describe(n) for n in tba.acceptance],
-            "locations": [
-                {"id": f"l{index[lid]}", "initial": tba.locations[lid].initial, "labels": labels(lid),
-                 "obligations": tba.location_text(lid)}
-                for lid in exp.locations
-            ],
-            "edges": [
-                {"source": f"l{index[s]}", "target": f"l{index[t]}", "letter": sorted(letter),
-                 "guard": [f"{c}{op}{k}" for c, op, k in delay_guard(s) + list(g)],
-                 "update": _updates(r) + ["z=0"]}
-                for s, letter, g, r, t in exp.edges
-            ],
-        }
-        return json.dumps(data, indent=2, sort_keys=True) + "\n"
-    if kind == "dot":
-        lines = ["digraph tba {", "  rankdir=LR;", '  node [shape=box, fontname="monospace"];']
-        for lid in exp.locations:
-            shape = ", peripheries=2" if labels(lid) else ""
-            text = tba.location_text(lid).replace('"', '\\"')
-            lines.append(f'  l{index[lid]} [label="l{index[lid]}\\n{text}"{shape}];')
-        lines.append('  start [shape=point]; start -> l0;')
-        for s, letter, g, r, t in exp.edges:
-            guard = " && ".join(f"{c}{op}{k}" for c, op, k in g) or "true"
-            reset = " / " + ", ".join(u.replace("=", ":=") for u in _updates(r)) if _updates(r) else ""
-            lines.append(f'  l{index[s]} -> l{index[t]} [label="{{{",".join(sorted(letter))}}} {guard}{reset}"];')
-        lines.append("}")
-        return "\n".join(lines) + "\n"
-    if kind == "tck":
-        letters = _letters(tba.propositions)
-        lines = [
-            "# timed Buchi automaton of: " + tba.describe(tba.root),
-            f"# time unit {_dec(tba.time_unit)} s per tick; events name the letter (propositions that hold)",
-            "system:tba",
-        ]
-        lines += [f"event:{_letter_name(letter)}" for letter in letters]
-        lines += [f"clock:1:x{i}" for i in range(exp.clocks)] + ["clock:1:z", "process:A"]
-        for lid in exp.locations:
-            attrs = []
-            if tba.locations[lid].initial:
-                attrs.append("initial:")
-            if labels(lid):
-                attrs.append("labels:" + ",".join(labels(lid)))
-            lines.append(f"location:A:l{index[lid]}{{{' : '.join(attrs)}}}")
-        for s, letter, g, r, t in exp.edges:
-            guard = "&&".join(f"{c}{op}{k}" for c, op, k in delay_guard(s) + list(g))
-            do = ";".join(_updates(r) + ["z=0"])
-            lines.append(f"edge:A:l{index[s]}:l{index[t]}:{_letter_name(letter)}{{provided:{guard} : do:{do}}}")
-        return "\n".join(lines) + "\n"
-    raise InputError(f"unknown automaton export format {kind!r} (use .tck, .dot or .json)")
+    return tba_text(exp, kind)

@@ -18,6 +18,8 @@ limit                      default    what it bounds (option)
                                       unit (``--max-clock-ticks`` of synth)
 ``MAX_PRODUCT_NODES``      250,000    nodes of the product synth builds
                                       (``--max-product-nodes`` of synth)
+``MAX_EXPORT_EDGES``       200,000    edges of an automaton or product that synth exports
+                                      (``--max-export-edges`` of synth)
 ``MAX_HORIZON_STEPS``      1,000      sampling steps of the FHOCP horizon, ``T / h``
 ``MAX_REPLAY_SECONDS``     10^5       mission time execute replays
 ``MAX_REPLAY_STEPS``       10^6       sampling steps execute replays
@@ -36,6 +38,7 @@ __all__ = [
     "MAX_FORMULA_SIZE",
     "MAX_CLOCK_TICKS",
     "MAX_PRODUCT_NODES",
+    "MAX_EXPORT_EDGES",
     "MAX_HORIZON_STEPS",
     "MAX_REPLAY_SECONDS",
     "MAX_REPLAY_STEPS",
@@ -46,6 +49,7 @@ MAX_YAML_ALIAS_NODES = 10_000
 MAX_FORMULA_SIZE = 500
 MAX_CLOCK_TICKS = 1_000_000
 MAX_PRODUCT_NODES = 250_000
+MAX_EXPORT_EDGES = 200_000
 MAX_HORIZON_STEPS = 1_000
 MAX_REPLAY_SECONDS = 100_000
 MAX_REPLAY_STEPS = 1_000_000

@@ -17,15 +17,15 @@ from pathlib import Path
 from typing import Optional, Union
 
 from tubeplan import mitl
-from tubeplan.automaton import ClockRangeError, TimedBuchiAutomaton, explore, export_text, formula_constants
+from tubeplan.automaton import ClockRangeError, TimedBuchiAutomaton, formula_constants
 from tubeplan.errors import FormatError, InputError
 from tubeplan.formats import (WTS, Run, RunStep, decimal_number, dumps, load_wts, run_to_dict, where,
                               write_text_atomic)
-from tubeplan.limits import MAX_CLOCK_TICKS, MAX_FORMULA_SIZE, MAX_PRODUCT_NODES
+from tubeplan.limits import MAX_CLOCK_TICKS, MAX_EXPORT_EDGES, MAX_FORMULA_SIZE, MAX_PRODUCT_NODES
 from tubeplan.lassos import least_lasso
 from tubeplan.product import Lasso, Product, time_unit
 
-__all__ = ["SynthResult", "synthesize", "synth_file"]
+__all__ = ["SynthResult", "synthesize", "synth_file", "write_exports", "query_path"]
 
 log = logging.getLogger(__name__)
 
@@ -204,20 +204,71 @@ def _formula_source(wts: WTS, text: Optional[str], source: str) -> str:
     if text is None:
         text = wts.specification
         if text is None:
-            raise InputError(f"{source}: no formula: the WTS has no mission.specification; give --formula")
+            raise InputError(f"{source}: no formula: the WTS has no mission.specification; give `formula`")
     return text
 
 
+_TBA_KINDS = ("tck", "dot", "json")
+_PRODUCT_KINDS = ("tck", "xml")
+
+
+def _export_kind(path, kinds: tuple, what: str) -> Optional[str]:
+    if path is None:
+        return None
+    kind = Path(str(path)).suffix.lstrip(".").lower()
+    if kind not in kinds:
+        names = ", ".join(f".{k}" for k in kinds[:-1]) + f" or .{kinds[-1]}"
+        raise InputError(f"{path}: {what} export needs a {names} file name")
+    return kind
+
+
+def query_path(xml_path: Union[str, Path]) -> Path:
+    """The UPPAAL query file written beside an ``.xml`` product export: same name, suffix ``.q``."""
+    return Path(str(xml_path)).with_suffix(".q")
+
+
+def write_exports(wts: WTS, result: SynthResult, *, export_tba=None, export_product=None, name: str = "the WTS",
+                  max_product_nodes: Optional[int] = MAX_PRODUCT_NODES,
+                  max_export_edges: Optional[int] = MAX_EXPORT_EDGES, progress=None) -> None:
+    """Write the automaton and/or the product network of ``result`` (:mod:`tubeplan.exports`).
+
+    Both are built from the part of the automaton that the runs of ``wts`` take
+    (:func:`tubeplan.exports.explore_wts`); an ``.xml`` product gets its query file beside it.
+    """
+    from tubeplan import exports
+
+    tba_kind = _export_kind(export_tba, _TBA_KINDS, "automaton")
+    product_kind = _export_kind(export_product, _PRODUCT_KINDS, "product")
+    if tba_kind is None and product_kind is None:
+        return
+    started = time.perf_counter()
+    exp = exports.explore_wts(result.automaton, wts, result.unit, max_nodes=max_product_nodes,
+                              max_edges=max_export_edges, progress=progress)
+    log.info("export: %d locations, %d edges, %d clocks from %d product nodes in %.3f s", len(exp.locations),
+             len(exp.edges), exp.clocks, exp.product_nodes, time.perf_counter() - started)
+    if tba_kind is not None:
+        write_text_atomic(export_tba, exports.tba_text(exp, tba_kind))
+    if product_kind == "tck":
+        write_text_atomic(export_product, exports.product_tck(exp, wts, name))
+    elif product_kind == "xml":
+        write_text_atomic(export_product, exports.product_uppaal(exp, wts, name))
+        write_text_atomic(query_path(export_product), exports.uppaal_query(exp, wts))
+
+
 def synth_file(wts_path: Union[str, Path], formula: Optional[str] = None, output: str = "-",
-               export_tba: Optional[Union[str, Path]] = None, *, max_formula_size: int = MAX_FORMULA_SIZE,
+               export_tba: Optional[Union[str, Path]] = None, *, export_product: Optional[Union[str, Path]] = None,
+               max_formula_size: int = MAX_FORMULA_SIZE,
                max_product_nodes: Optional[int] = MAX_PRODUCT_NODES,
-               max_clock_ticks: Optional[int] = MAX_CLOCK_TICKS) -> Run:
-    """``tubeplan synth``: read the WTS, synthesise, write the run file (and the automaton)."""
-    kind = None
-    if export_tba is not None:
-        kind = Path(str(export_tba)).suffix.lstrip(".").lower()
-        if kind not in ("tck", "dot", "json"):
-            raise InputError(f"{export_tba}: automaton export needs a .tck, .dot or .json file name")
+               max_clock_ticks: Optional[int] = MAX_CLOCK_TICKS,
+               max_export_edges: Optional[int] = MAX_EXPORT_EDGES, progress=None) -> Run:
+    """``tubeplan synth``: read the WTS, synthesise, write the run file (and the exports).
+
+    ``export_tba`` (``.tck``, ``.dot``, ``.json``) and ``export_product`` (``.tck``, or ``.xml``
+    with a ``.q`` file beside it) are written before the run file; ``progress(done, known)``
+    follows the exploration of the product they are built from.
+    """
+    _export_kind(export_tba, _TBA_KINDS, "automaton")
+    _export_kind(export_product, _PRODUCT_KINDS, "product")
     wts = load_wts(wts_path)
     text = _formula_source(wts, formula, str(wts_path))
     parsed = mitl.parse(text, max_size=max_formula_size)
@@ -225,11 +276,11 @@ def synth_file(wts_path: Union[str, Path], formula: Optional[str] = None, output
         result = synthesize(wts, parsed, text=text, max_product_nodes=max_product_nodes,
                             max_clock_ticks=max_clock_ticks)
     except ClockRangeError as exc:  # say where the bound was written
-        origin = "--formula" if formula is not None else where(wts, "mission.specification")
+        origin = "`formula`" if formula is not None else where(wts, "mission.specification")
         raise ClockRangeError(f"{origin}: {exc}") from None
-    if export_tba is not None:
-        durations = [t.duration for t in wts.transitions]
-        min_delay = int(min(durations) / result.unit) if durations else 1
-        write_text_atomic(export_tba, export_text(explore(result.automaton, min_delay), kind))
+    name = wts.mission.get("name") if isinstance(wts.mission, dict) else None
+    write_exports(wts, result, export_tba=export_tba, export_product=export_product,
+                  name=f"WTS {name}" if isinstance(name, str) else f"WTS {Path(str(wts_path)).name}",
+                  max_product_nodes=max_product_nodes, max_export_edges=max_export_edges, progress=progress)
     write_text_atomic(output, dumps(run_to_dict(result.run)))
     return result.run
