@@ -416,7 +416,7 @@ def test_timeouts_must_be_positive(tmp_path):
             res = run_cli(*command, option, 0)
             assert res.exit_code == 2 and f"Invalid value for '{option}'" in res.stderr, res.output
     m = load_mission(FIVE)
-    with pytest.raises(TubeplanError, match="--stall-timeout must be positive, got -1"):
+    with pytest.raises(TubeplanError, match="`stall_timeout` must be positive, got -1"):
         abstract_mission(m, compute_tube(m), scheduler="tcp://127.0.0.1:1", stall_timeout=-1)
     assert not (tmp_path / "w.json").exists() and not (tmp_path / "out").exists()
 

@@ -167,7 +167,7 @@ def parse_pairs(text: str) -> list:
     for i, item in enumerate(t.strip() for t in text.split(",")):
         parts = item.split(":")
         if len(parts) != 2 or not all(p.strip() for p in parts):
-            raise InputError(f"--pairs: item {i + 1} {item!r} is not SOURCE:TARGET")
+            raise InputError(f"`pairs`: item {i + 1} {item!r} is not SOURCE:TARGET")
         out.append((parts[0].strip(), parts[1].strip()))
     return out
 
@@ -199,9 +199,9 @@ def plan_pairs(mission: Mission, tube: Tube, holdable: dict, options: AbstractOp
         for s, t in only:
             for rid in (s, t):
                 if rid not in ids:
-                    raise InputError(f"--pairs: no region has id {rid!r}")
+                    raise InputError(f"`pairs`: no region has id {rid!r}")
             if s == t and dwell is None:
-                raise InputError(f"--pairs: {s}:{t} is a stay loop, but abstraction.dwell is not set")
+                raise InputError(f"`pairs`: {s}:{t} is a stay loop, but abstraction.dwell is not set")
         wanted = list(dict.fromkeys(only))
     else:
         wanted = [(s, t) for s in ids for t in ids if s != t]
@@ -498,7 +498,7 @@ class _Cache:
             try:
                 self.folder.mkdir(parents=True, exist_ok=True)
             except OSError as exc:
-                raise InputError(f"--cache: cannot create {self.folder}: {exc.strerror}") from None
+                raise InputError(f"`cache_dir`: cannot create {self.folder}: {exc.strerror}") from None
             remove_stale(self.folder)  # temporaries of runs that were killed while writing
 
     def get(self, task: PairTask, h: float, max_steps: int, n: int) -> Optional[PairOutcome]:
@@ -530,7 +530,7 @@ class _Cache:
             try:  # through a temporary named after this process (see tubeplan.tempfiles)
                 write_atomic(path, json.dumps(outcome.to_cache()))
             except OSError as exc:
-                raise InputError(f"--cache: cannot write {path}: {exc.strerror or exc}") from None
+                raise InputError(f"`cache_dir`: cannot write {path}: {exc.strerror or exc}") from None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -554,17 +554,17 @@ def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = N
     number of pairs and an estimate of the time they take.
     """
     if workers is not None and workers < 1:
-        raise InputError(f"--workers must be at least 1, got {workers}")
+        raise InputError(f"`workers` must be at least 1, got {workers}")
     if max_pairs < 1:
-        raise InputError(f"--max-pairs must be at least 1, got {max_pairs}")
-    for option, value in (("--connect-timeout", connect_timeout), ("--stall-timeout", stall_timeout)):
+        raise InputError(f"`max_pairs` must be at least 1, got {max_pairs}")
+    for option, value in (("`connect_timeout`", connect_timeout), ("`stall_timeout`", stall_timeout)):
         if not value > 0:
             raise InputError(f"{option} must be positive, got {value:g}")
     if pairs is None:  # planning 39,800 pairs alone takes a minute: refuse at once what is surely too many
         least = _least_to_simulate(mission, cache_dir)
         if least > max_pairs:
-            raise InputError(f"{least} pairs to simulate, more than --max-pairs {max_pairs}; choose pairs with "
-                             "--pairs or raise --max-pairs")
+            raise InputError(f"{least} pairs to simulate, more than `max_pairs` {max_pairs}; choose pairs with "
+                             "`pairs` or raise `max_pairs`")
     t_start = time.perf_counter()
     settings = options.settings()
     ctx = build_context(mission, tube, settings=settings)
@@ -589,8 +589,8 @@ def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = N
                     len(cache.invalid), "y" if len(cache.invalid) == 1 else "ies", name, why, more)
     log.info("%d pairs: %d cached, %d to simulate", len(tasks), len(tasks) - len(todo), len(todo))
     if len(todo) > max_pairs:
-        raise InputError(f"{len(todo)} pairs to simulate, more than --max-pairs {max_pairs}; choose pairs with "
-                         "--pairs or raise --max-pairs")
+        raise InputError(f"{len(todo)} pairs to simulate, more than `max_pairs` {max_pairs}; choose pairs with "
+                         "`pairs` or raise `max_pairs`")
     n_workers = workers if workers is not None else (os.cpu_count() or 1)
     estimate = _Estimate(say, len(todo), len(tasks) - len(todo),
                          1 if n_workers <= 1 or len(todo) == 1 else min(n_workers, len(todo)))
@@ -721,7 +721,7 @@ def _check_address(address: str) -> None:
         if scheme in ("tcp", "tls"):
             get_address_host_port(address)
     except ValueError as exc:
-        raise InputError(f"--scheduler: {exc} (expected tcp://HOST:PORT)") from None
+        raise InputError(f"`scheduler`: {exc} (expected tcp://HOST:PORT)") from None
 
 
 def _probe(address: str, timeout: float) -> None:
@@ -752,9 +752,9 @@ def _probe(address: str, timeout: float) -> None:
     thread.start()
     thread.join(timeout + 5)
     if thread.is_alive() or (failure and isinstance(failure[0], asyncio.TimeoutError)):
-        raise InputError(f"--scheduler: {address} did not answer within {timeout:g} s (--connect-timeout)")
+        raise InputError(f"`scheduler`: {address} did not answer within {timeout:g} s (`connect_timeout`)")
     if failure:
-        raise InputError(f"--scheduler: cannot connect to {address}: {_first_line(failure[0])}")
+        raise InputError(f"`scheduler`: cannot connect to {address}: {_first_line(failure[0])}")
 
 
 def _first_line(exc: BaseException) -> str:
@@ -767,13 +767,13 @@ def _run_dask(address, mission, tube, settings, todo, done, *, connect_timeout: 
     try:
         from distributed import Client
     except ModuleNotFoundError:
-        raise InputError("--scheduler needs Dask distributed: pip install 'tubeplan[dask]'") from None
+        raise InputError("`scheduler` needs Dask distributed: pip install 'tubeplan[dask]'") from None
     _check_address(address)
     _probe(address, connect_timeout)
     try:
         client = Client(address, timeout=connect_timeout, set_as_default=False)
     except (OSError, TimeoutError, ValueError) as exc:
-        raise InputError(f"--scheduler: cannot connect to {address}: {_first_line(exc)}") from None
+        raise InputError(f"`scheduler`: cannot connect to {address}: {_first_line(exc)}") from None
     futures = []
     try:
         estimate.slots = _threads(client, connect_timeout) or estimate.slots
@@ -790,9 +790,9 @@ def _run_dask(address, mission, tube, settings, todo, done, *, connect_timeout: 
             except Exception as exc:  # noqa: BLE001 - a task that failed or a lost scheduler
                 kept = _kept(cached, count)
                 if isinstance(exc, cf.CancelledError):
-                    raise ClusterError(f"--scheduler: lost the connection to the scheduler; {count} of "
+                    raise ClusterError(f"`scheduler`: lost the connection to the scheduler; {count} of "
                                        f"{len(futures)} pairs finished{kept}") from None
-                raise ClusterError(f"--scheduler: a pair failed on the cluster ({_first_line(exc)}); {count} of "
+                raise ClusterError(f"`scheduler`: a pair failed on the cluster ({_first_line(exc)}); {count} of "
                                    f"{len(futures)} pairs finished{kept}") from None
             done(outcome)
     except BaseException:
@@ -826,7 +826,7 @@ def _stalled(client, stall_timeout: float, finished: int, total: int, cached: bo
     threads = _threads(client, 5)
     why = ("the scheduler does not answer" if threads is None else "the cluster has no workers" if threads == 0
            else f"the cluster has {threads} worker threads")
-    return (f"--scheduler: no pair finished in {stall_timeout:g} s (--stall-timeout); {why}; "
+    return (f"`scheduler`: no pair finished in {stall_timeout:g} s (`stall_timeout`); {why}; "
             f"{finished} of {total} pairs finished{_kept(cached, finished)}")
 
 

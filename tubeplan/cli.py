@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 import logging
 import os
+import re
 import signal
 import sys
 
@@ -37,12 +38,18 @@ class Settings:
     def info(self, message: str) -> None:
         """A human message on stderr (suppressed by ``-q``); its lines are the library's, escaped there."""
         if not self.quiet:
-            _stderr(message)
+            _stderr(_in_command(message))
 
     def warn(self, message: str) -> None:
         """``warning: MESSAGE`` on stderr, one line (suppressed by ``-q``, like the log's warnings)."""
         if not self.quiet:
-            _stderr(f"warning: {printable(message)}")
+            _stderr(f"warning: {_in_command(printable(message))}")
+
+
+def _in_command(message: str) -> str:
+    """``message`` with parameter names written as the running command's flags (see :func:`_as_flags`)."""
+    ctx = click.get_current_context(silent=True)
+    return _as_flags(message, ctx.command) if ctx is not None else message
 
 
 def _stderr(line: str) -> None:
@@ -57,6 +64,24 @@ def _exit_interrupted():
     except OutputError:
         pass
     sys.exit(130)
+
+
+_PARAMETER = re.compile(r"`([a-z][a-z0-9_]*)`")
+
+
+def _as_flags(message: str, command: click.Command) -> str:
+    """``message`` with the library's parameter names (```max_pairs```) written as this command's flags.
+
+    The library names a parameter of its functions in backquotes; when the command has an option
+    for it (click names an option's parameter after its flag, ``--max-pairs`` -> ``max_pairs``),
+    the user reads the flag they can type. Other backquoted words stay as they are.
+    """
+    flags = {p.name: max(p.opts, key=len) for p in command.params if isinstance(p, click.Option) and p.name}
+
+    def flag(match: re.Match) -> str:
+        return flags.get(match.group(1), match.group(0))
+
+    return _PARAMETER.sub(flag, message)
 
 
 def _exit_with_error(message: str, status: int):
@@ -151,7 +176,7 @@ def command(group, name=None, **kwargs):
             except TubeplanError as exc:
                 if settings.debug:
                     raise
-                _exit_with_error(str(exc), exc.exit_status)
+                _exit_with_error(_in_command(str(exc)), exc.exit_status)
             except KeyboardInterrupt:
                 if settings.debug:
                     raise
@@ -275,23 +300,34 @@ def check_command(settings, mission, as_json, plot):
 @click.option("--formula", default=None, help="MITL formula; overrides the WTS's mission.specification.")
 @click.option("-o", "--output", default="-", show_default=True, help="Run file to write (- = stdout).")
 @click.option("--export-tba", type=click.Path(dir_okay=False), default=None,
-              help="Also write the timed Büchi automaton (.tck for TChecker, .dot, .json).")
+              help="Also write the timed Büchi automaton, restricted to the runs of WTS (.tck for TChecker, .dot, "
+                   ".json).")
+@click.option("--export-product", type=click.Path(dir_okay=False), default=None,
+              help="Also write the automaton and a timed automaton of WTS as one network (.tck for tck-liveness; "
+                   ".xml for UPPAAL, with its query in a .q file of the same name).")
 @click.option("--max-formula-size", type=click.IntRange(min=1), default=limits.MAX_FORMULA_SIZE, show_default=True,
               help="Most operators and propositions of the formula.")
 @click.option("--max-product-nodes", type=click.IntRange(min=1), default=limits.MAX_PRODUCT_NODES,
               show_default=True, help="Most nodes of the product of the WTS and the automaton (about 1.5 kB each).")
 @click.option("--max-clock-ticks", type=click.IntRange(min=1), default=limits.MAX_CLOCK_TICKS, show_default=True,
               help="Largest time bound of the formula, in ticks of the time unit (the GCD of durations and bounds).")
-def synth_command(settings, wts, formula, output, export_tba, max_formula_size, max_product_nodes,
-                  max_clock_ticks):
+@click.option("--max-export-edges", type=click.IntRange(min=1), default=limits.MAX_EXPORT_EDGES, show_default=True,
+              help="Most edges of the exported automaton (--export-tba, --export-product).")
+def synth_command(settings, wts, formula, output, export_tba, export_product, max_formula_size, max_product_nodes,
+                  max_clock_ticks, max_export_edges):
     """Find a run of WTS of least duration that satisfies the MITL formula.
 
     Exit status 0: run found; 1: no accepting run (the run file says why); 2: malformed input.
     """
     from tubeplan.synth import synth_file
 
-    run = synth_file(wts, formula, output, export_tba, max_formula_size=max_formula_size,
-                     max_product_nodes=max_product_nodes, max_clock_ticks=max_clock_ticks)
+    update, close = _progress_bar(settings, "export") if export_tba or export_product else (None, lambda: None)
+    try:
+        run = synth_file(wts, formula, output, export_tba, export_product=export_product,
+                         max_formula_size=max_formula_size, max_product_nodes=max_product_nodes,
+                         max_clock_ticks=max_clock_ticks, max_export_edges=max_export_edges, progress=update)
+    finally:
+        close()
     if not run.satisfiable:
         settings.info(printable(f"no accepting run: {run.reason}"))
         sys.exit(1)
@@ -410,7 +446,7 @@ def run_command(settings, mission, out, workers, scheduler, plot_format, trials,
                          warn=settings.warn, max_pairs=max_pairs, connect_timeout=connect_timeout,
                          stall_timeout=stall_timeout, allow_unused_propositions=allow_unused_propositions)
     if result.status:
-        _stderr(result.message)
+        _stderr(_in_command(result.message))
     else:
         settings.info(result.message)
     times = ", ".join(f"{k} {v:.1f} s" for k, v in result.seconds.items())

@@ -364,7 +364,7 @@ def evaluate_run(run: Run, formula: Union[Formula, str, None] = None, *,
     if formula is None:
         formula = run.formula
     if formula is None:
-        raise InputError(f"{where(run, 'formula')}: no formula to evaluate: give --formula or a run file with a "
+        raise InputError(f"{where(run, 'formula')}: no formula to evaluate: give `formula` or a run file with a "
                          "'formula' field")
     if isinstance(formula, str):
         try:

@@ -868,7 +868,7 @@ class Execution:
         lines = [f"{r['mission']['name']}: {'SATISFIED' if self.satisfied else 'VIOLATED'}  {r['formula']}"]
         prov = r.get("provenance") or {}
         if prov.get("status") == "mismatch":
-            lines.append("  warning: executed with --allow-mismatch: " + "; ".join(prov["problems"]))
+            lines.append("  warning: executed with `allow_mismatch`: " + "; ".join(prov["problems"]))
         for key, v in r["verdicts"].items():
             lines.append(f"  {key.replace('_', ' ')}: {'satisfied' if v['satisfied'] else 'violated'}"
                          + ("" if v["satisfied"] else f" ({v['explanation']})"))
@@ -953,9 +953,9 @@ def execute_run(mission: Mission, run: Run, *, formula_text: Optional[str] = Non
         except SpecSyntaxError as exc:
             raise InputError(f"{where(run, 'formula')}: {exc}") from None
     if cycles is not None:
-        origin = "--cycles"
+        origin = "`cycles`"
     elif formula_text:
-        origin = "--formula"
+        origin = "`formula`"
     elif run.formula:
         origin = where(run, "formula")
     else:

@@ -427,7 +427,7 @@ def _check_shape(text: str, tree, max_size: int, max_depth: int) -> None:
             message = f"the formula is nested more than {max_depth} levels deep"
         elif size > max_size:
             message = (f"the formula has more than {max_size} operators and propositions "
-                       f"(raise the limit with --max-formula-size)")
+                       f"(raise the limit with `max_formula_size`)")
         if message:
             line, column = getattr(node.meta, "line", 1), getattr(node.meta, "column", 1)
             raise SpecSyntaxError(message, text=_line_of(text, line), column=column)

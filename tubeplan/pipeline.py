@@ -44,7 +44,7 @@ LOCK_NAME = ".tubeplan.lock"
 def _plot_format(fmt: str) -> str:
     fmt = fmt.lower()
     if fmt not in PLOT_FORMATS:
-        raise InputError(f"--plot-format must be one of {', '.join(PLOT_FORMATS)}, got {fmt!r}")
+        raise InputError(f"`plot_format` must be one of {', '.join(PLOT_FORMATS)}, got {fmt!r}")
     return fmt
 
 
@@ -98,9 +98,9 @@ def execute_file(mission_path, run_path, output="-", *, plots=None, plot_format=
 
     fmt = _plot_format(plot_format)
     if cycles is not None and cycles < 1:
-        raise InputError(f"--cycles must be at least 1, got {cycles}")
+        raise InputError(f"`cycles` must be at least 1, got {cycles}")
     if trials < 0:
-        raise InputError(f"--trials must not be negative, got {trials}")
+        raise InputError(f"`trials` must not be negative, got {trials}")
     mission = load_mission(mission_path)
     run = load_run(run_path)
     ensure_writable(output)
@@ -113,7 +113,7 @@ def execute_file(mission_path, run_path, output="-", *, plots=None, plot_format=
             wts_doc, _ = read_json(wts, "WTS")
             wts_from_dict(wts_doc, str(wts))  # a malformed WTS is refused before the replay
     elif wts is not None:
-        raise InputError("--wts is only read for --html")
+        raise InputError("`wts` is only read for `html`")
     ex = execute_run(mission, run, formula_text=formula, cycles=cycles, trials=trials, seed=seed,
                      progress=progress, allow_mismatch=allow_mismatch,
                      run_name="standard input" if str(run_path) == "-" else str(run_path))
@@ -177,7 +177,7 @@ def run_mission(mission_path, out, *, workers=None, scheduler=None, plot_format=
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise InputError(f"--out: cannot create {out}: {exc.strerror}") from None
+        raise InputError(f"`out`: cannot create {out}: {exc.strerror}") from None
     with _folder_lock(out):
         for stale in out.glob(STAGING_PREFIX + "*"):  # left by a killed run: we hold the lock
             shutil.rmtree(stale, ignore_errors=True)
@@ -242,7 +242,7 @@ def _run_stages(mission_path, out: Path, *, final: Path, workers, scheduler, fmt
     unused = [w for w in mission.warnings if w.code == "unused-proposition"]
     if unused and not allow_unused:
         return PipelineResult(2, "check", printable(
-            f"error: {unused[0]}; run stops before abstract (--allow-unused-propositions goes on)"), seconds)
+            f"error: {unused[0]}; run stops before abstract (`allow_unused_propositions` goes on)"), seconds)
     say(f"check: ok ({len(report.warnings)} warning(s)) in {seconds['check']:.1f} s")
 
     t0 = time.perf_counter()

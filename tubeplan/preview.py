@@ -285,7 +285,7 @@ def check_preview_path(path) -> str:
     """The format of a preview file, from its suffix; anything but .png, .svg or .pdf is refused."""
     fmt = Path(path).suffix.lower().lstrip(".")
     if fmt not in PREVIEW_FORMATS:
-        raise InputError(f"--plot: {path}: the file name must end in .png, .svg or .pdf")
+        raise InputError(f"`plot`: {path}: the file name must end in .png, .svg or .pdf")
     return fmt
 
 

@@ -120,7 +120,7 @@ class Product:
         nid = self._ids.get(key)
         if nid is None:
             if self.max_nodes is not None and len(self._keys) >= self.max_nodes:
-                raise InputError(f"product grew beyond {self.max_nodes} nodes; raise --max-product-nodes")
+                raise InputError(f"product grew beyond {self.max_nodes} nodes; raise `max_product_nodes`")
             nid = self._ids[key] = len(self._keys)
             self._keys.append(key)
             self.dist.append(math.inf)

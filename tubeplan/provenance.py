@@ -77,7 +77,7 @@ def check_provenance(mission, tube, run, *, allow_mismatch: bool = False, run_na
             break
     if problems and not allow_mismatch:
         raise InputError("; ".join(problems) + ": the plan does not belong to this mission (execute it anyway "
-                         "with --allow-mismatch)")
+                         "with `allow_mismatch`)")
     status = "mismatch" if problems else ("matches" if record is not None else "unknown")
     return {"status": status, "mission_decision": here,
             "run_decision": record["decision"] if record is not None else None,
