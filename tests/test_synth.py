@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from tubeplan import mitl
 from tubeplan.cli import cli
 from tubeplan.automaton import TimedBuchiAutomaton, formula_constants
-from tubeplan.formats import load_run
+from tubeplan.formats import dumps, load_run, wts_to_dict
 from tubeplan.run import Run
 from tubeplan.wts import WTS, State, Transition
 from tubeplan.product import Lasso, Product, shortest_form, time_unit
@@ -350,3 +350,27 @@ def test_the_cycle_searches_grow_with_the_accepting_nodes_not_with_the_component
     # per component, at most three searches per node of its smallest acceptance set (a few here),
     # where one search per node would be thousands
     assert calls["cycle"] + calls["sweep"] < nodes / 20, (calls, nodes)
+
+
+def test_the_lasso_search_limit_keeps_the_products_answer_and_says_so(tmp_path):
+    """With no budget for the WTS-lasso search, ``G[0,10] !obs`` gets the product's least lasso
+    (13 s: its clock must first pass 10 s) and the run file says the plan is not proven least;
+    with the default budget it gets s0 -> s2 and s2's 3 s loop (6 s)."""
+    wts = wts_of([("s0", []), ("s1", ["obs"]), ("s2", [])],
+                 [("s1", "s1", 1), ("s0", "s2", 3), ("s2", "s2", 3), ("s2", "s1", 3)], ["s0"])
+    formula = mitl.parse("G[0,10] !obs")
+    unlimited = synthesize(wts, formula).run
+    limited = synthesize(wts, formula, max_lasso_search=0).run
+    assert cost(unlimited) == 6 and "least" not in unlimited.extra
+    assert cost(limited) == 13 and "max_lasso_search" in limited.extra["least"]
+    assert check_holds(formula, limited) and check_holds(formula, unlimited)
+    # on the command line the limit is --max-lasso-search
+    path = tmp_path / "wts.json"
+    path.write_text(dumps(wts_to_dict(wts)))
+    out = tmp_path / "run.json"
+    res = synth_cli(path, "--formula", "G[0,10] !obs", "-o", out, "--max-lasso-search", "0")
+    assert res.exit_code == 0, res.output
+    run = load_run(out)
+    assert cost(run) == 13 and "least" in run.extra
+    res = synth_cli(path, "--formula", "G[0,10] !obs", "-o", out)
+    assert res.exit_code == 0 and cost(load_run(out)) == 6

@@ -313,8 +313,11 @@ def check_command(settings, mission, as_json, plot):
               help="Largest time bound of the formula, in ticks of the time unit (the GCD of durations and bounds).")
 @click.option("--max-export-edges", type=click.IntRange(min=1), default=limits.MAX_EXPORT_EDGES, show_default=True,
               help="Most edges of the exported automaton (--export-tba, --export-product).")
+@click.option("--max-lasso-search", type=click.IntRange(min=0), default=limits.MAX_LASSO_SEARCH, show_default=True,
+              help="Most paths and candidates examined in the search for a WTS lasso shorter than the product's; "
+                   "past it the product's least lasso is kept and the run file says so under 'least'.")
 def synth_command(settings, wts, formula, output, export_tba, export_product, max_formula_size, max_product_nodes,
-                  max_clock_ticks, max_export_edges):
+                  max_clock_ticks, max_export_edges, max_lasso_search):
     """Find a run of WTS of least duration that satisfies the MITL formula.
 
     Exit status 0: run found; 1: no accepting run (the run file says why); 2: malformed input.
@@ -325,7 +328,8 @@ def synth_command(settings, wts, formula, output, export_tba, export_product, ma
     try:
         run = synth_file(wts, formula, output, export_tba, export_product=export_product,
                          max_formula_size=max_formula_size, max_product_nodes=max_product_nodes,
-                         max_clock_ticks=max_clock_ticks, max_export_edges=max_export_edges, progress=update)
+                         max_clock_ticks=max_clock_ticks, max_export_edges=max_export_edges,
+                         max_lasso_search=max_lasso_search, progress=update)
     finally:
         close()
     if not run.satisfiable:

@@ -30,13 +30,14 @@ from fractions import Fraction
 from typing import Optional
 
 from tubeplan.evaluator import evaluate
+from tubeplan.limits import MAX_LASSO_SEARCH
 from tubeplan.product import Lasso, Product, shortest_form
 from tubeplan.run import Run, RunStep
 
 __all__ = ["LassoSearch", "least_lasso", "DEFAULT_BUDGET"]
 
 #: Paths and candidates examined at most before the product's answer is kept as it is.
-DEFAULT_BUDGET = 20_000
+DEFAULT_BUDGET = MAX_LASSO_SEARCH
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from tubeplan.automaton import ClockRangeError, TimedBuchiAutomaton, formula_con
 from tubeplan.errors import FormatError, InputError
 from tubeplan.formats import (WTS, Run, RunStep, decimal_number, dumps, load_wts, run_to_dict, where,
                               write_text_atomic)
-from tubeplan.limits import MAX_CLOCK_TICKS, MAX_EXPORT_EDGES, MAX_FORMULA_SIZE, MAX_PRODUCT_NODES
+from tubeplan.limits import MAX_CLOCK_TICKS, MAX_EXPORT_EDGES, MAX_FORMULA_SIZE, MAX_LASSO_SEARCH, MAX_PRODUCT_NODES
 from tubeplan.lassos import least_lasso
 from tubeplan.product import Lasso, Product, time_unit
 
@@ -140,7 +140,8 @@ def _time_unit_number(wts: WTS, unit: Fraction):
 
 def synthesize(wts: WTS, formula: mitl.Formula, *, explain: bool = True, text: Optional[str] = None,
                max_product_nodes: Optional[int] = MAX_PRODUCT_NODES,
-               max_clock_ticks: Optional[int] = MAX_CLOCK_TICKS) -> SynthResult:
+               max_clock_ticks: Optional[int] = MAX_CLOCK_TICKS,
+               max_lasso_search: int = MAX_LASSO_SEARCH) -> SynthResult:
     """Find an accepting lasso of least prefix duration + period, in its shortest form.
 
     ``explain`` looks for the conjunct to blame when there is no run (a search per conjunct);
@@ -170,12 +171,12 @@ def synthesize(wts: WTS, formula: mitl.Formula, *, explain: bool = True, text: O
     }
     text = text if text is not None else mitl.format_formula(formula)
     if lasso is not None:
-        found = least_lasso(product, formula, lasso.cost)
+        found = least_lasso(product, formula, lasso.cost, max_lasso_search)
         extra["statistics"]["wts_lassos"] = {"complete": found.complete, "paths": found.paths,
                                             "candidates": found.candidates, "evaluated": found.evaluated}
         if not found.complete:
             extra["least"] = (f"least among the product's lassos; the search for a shorter WTS lasso stopped "
-                              f"after {found.paths + found.candidates} paths and candidates")
+                              f"after {found.paths + found.candidates} paths and candidates (`max_lasso_search`)")
         if found.lasso is not None:
             log.info("synth: a WTS lasso of %s s beats the product's %s s", found.lasso.cost * unit,
                      lasso.cost * unit)
@@ -260,7 +261,8 @@ def synth_file(wts_path: Union[str, Path], formula: Optional[str] = None, output
                max_formula_size: int = MAX_FORMULA_SIZE,
                max_product_nodes: Optional[int] = MAX_PRODUCT_NODES,
                max_clock_ticks: Optional[int] = MAX_CLOCK_TICKS,
-               max_export_edges: Optional[int] = MAX_EXPORT_EDGES, progress=None) -> Run:
+               max_export_edges: Optional[int] = MAX_EXPORT_EDGES, max_lasso_search: int = MAX_LASSO_SEARCH,
+               progress=None) -> Run:
     """``tubeplan synth``: read the WTS, synthesise, write the run file (and the exports).
 
     ``export_tba`` (``.tck``, ``.dot``, ``.json``) and ``export_product`` (``.tck``, or ``.xml``
@@ -274,7 +276,7 @@ def synth_file(wts_path: Union[str, Path], formula: Optional[str] = None, output
     parsed = mitl.parse(text, max_size=max_formula_size)
     try:
         result = synthesize(wts, parsed, text=text, max_product_nodes=max_product_nodes,
-                            max_clock_ticks=max_clock_ticks)
+                            max_clock_ticks=max_clock_ticks, max_lasso_search=max_lasso_search)
     except ClockRangeError as exc:  # say where the bound was written
         origin = "`formula`" if formula is not None else where(wts, "mission.specification")
         raise ClockRangeError(f"{origin}: {exc}") from None
