@@ -16,7 +16,8 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from tubeplan import mitl
-from tubeplan.automaton import TimedBuchiAutomaton, explore, export_text, formula_constants
+from tubeplan.automaton import TimedBuchiAutomaton, explore, formula_constants
+from tubeplan.exports import tba_text as export_text
 from tubeplan.errors import InputError
 from tubeplan.product import time_unit
 

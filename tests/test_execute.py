@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from tubeplan.closedloop import TransitionResult
-from tubeplan.execute import (Replay, Segment, avoided_propositions, formula_horizon, guarantee, judge_replay,
-                              split_polarities)
+from tubeplan.execute import Replay, Segment, guarantee, judge_replay
+from tubeplan.mitl import avoided_propositions, formula_horizon, split_polarities
 from tubeplan.mission import load_mission_text
 from tubeplan.mitl import parse
 from tubeplan.tube import compute_tube

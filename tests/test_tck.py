@@ -17,7 +17,8 @@ from click.testing import CliRunner
 from lark import Lark
 
 from tubeplan import mitl
-from tubeplan.automaton import TimedBuchiAutomaton, explore, export_text
+from tubeplan.automaton import TimedBuchiAutomaton, explore
+from tubeplan.exports import tba_text as export_text
 from tubeplan.cli import cli
 from tubeplan.formats import dumps, wts_to_dict
 

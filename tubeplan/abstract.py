@@ -50,7 +50,7 @@ import numpy as np
 from tubeplan import __version__
 from tubeplan.closedloop import MissionContext, build_context, pair_obstacles, simulate_dwell, simulate_transition
 from tubeplan.dynamics import HOLD_TOLERANCE, region_clearance
-from tubeplan.errors import InfeasibleError, InputError, TubeplanError
+from tubeplan.errors import ClusterError, InfeasibleError, InputError
 from tubeplan.fhocp import INACTIVE
 from tubeplan.formats import WTS_FORMAT, dumps, ensure_writable, write_text_atomic
 from tubeplan.mission import Mission
@@ -71,7 +71,6 @@ __all__ = [
     "abstract_mission",
     "write_wts",
     "abstract_file",
-    "check_errors_summary",
     "CACHE_VERSION",
     "ClusterError",
     "WorkerContexts",
@@ -90,10 +89,6 @@ MAX_PAIRS = 10_000
 CONNECT_TIMEOUT = 30.0
 #: Seconds without a finished pair after which a Dask run gives up (``--stall-timeout``).
 STALL_TIMEOUT = 600.0
-
-
-class ClusterError(TubeplanError, RuntimeError):
-    """The Dask cluster stopped doing the work: no workers, lost ones, no progress (exit status 2)."""
 
 
 @dataclass(frozen=True)
@@ -888,13 +883,6 @@ def write_wts(document: dict, path) -> None:
     write_text_atomic(path, dumps(document))
 
 
-def check_errors_summary(report) -> str:
-    """Why ``check`` refuses a mission, in one line: the number of errors and the first one."""
-    first = report.errors[0]
-    where = f"{first.path}: " if first.path else ""
-    return f"{len(report.errors)} error(s) make the mission infeasible; first: {where}{first.message}"
-
-
 def abstract_file(mission_path, output="-", *, workers: Optional[int] = None, scheduler: Optional[str] = None,
                   cache_dir=None, pairs: Optional[str] = None, progress: bool = False, max_pairs: int = MAX_PAIRS,
                   connect_timeout: float = CONNECT_TIMEOUT, stall_timeout: float = STALL_TIMEOUT,
@@ -904,7 +892,7 @@ def abstract_file(mission_path, output="-", *, workers: Optional[int] = None, sc
     Raises :class:`~tubeplan.errors.MissionError` for a malformed mission (exit 2) and
     :class:`InfeasibleError` when ``check`` finds errors (exit 1).
     """
-    from tubeplan.check import check_mission
+    from tubeplan.check import check_errors_summary, check_mission
     from tubeplan.mission import load_mission
 
     only = parse_pairs(pairs) if pairs else None

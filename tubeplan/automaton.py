@@ -54,7 +54,7 @@ The automaton is explored lazily: :meth:`TimedBuchiAutomaton.step` gives the edg
 location for a letter and the guard outcome of every obligation; the product computes the
 outcomes from exact integer clock values. :func:`explore` enumerates every letter and every
 consistent guard outcome of the whole reachable automaton; :mod:`tubeplan.exports` follows the
-runs of a WTS instead and writes the result (:func:`export_text`: TChecker ``.tck``, Graphviz
+runs of a WTS instead and writes the result (:func:`tubeplan.exports.tba_text`: TChecker ``.tck``, Graphviz
 ``.dot`` or ``.json``). Constants are in integer ticks of ``time_unit`` seconds.
 """
 from __future__ import annotations
@@ -82,7 +82,6 @@ __all__ = [
     "formula_constants",
     "explore",
     "ExportedAutomaton",
-    "export_text",
 ]
 
 # guard outcome of an obligation's clock with respect to its interval
@@ -641,13 +640,3 @@ def _letters(propositions) -> list:
     """Every subset of ``propositions``, smallest first (the letters an automaton can read)."""
     props = sorted(propositions)
     return [frozenset(c) for r in range(len(props) + 1) for c in itertools.combinations(props, r)]
-
-
-def export_text(exp: ExportedAutomaton, kind: str) -> str:
-    """The explored automaton as TChecker (``tck``), Graphviz (``dot``) or ``json`` text.
-
-    See :func:`tubeplan.exports.tba_text`, which writes it.
-    """
-    from tubeplan.exports import tba_text
-
-    return tba_text(exp, kind)

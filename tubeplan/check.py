@@ -1,4 +1,6 @@
-"""``tubeplan check``: is a well-formed mission feasible for the paper's method? (docs/mission.md, docs/method.md)
+"""The feasibility check of a mission: its tube, tightened sets and every finding (``tubeplan check``).
+
+Whether a well-formed mission is feasible for the paper's method (docs/mission.md, docs/method.md).
 
 :func:`check_mission` computes the tube (Lemma 1) and the tightened sets and reports, as findings of
 severity ``error`` (the method cannot work), ``warning`` (legal but suspicious) or ``info``:
@@ -39,7 +41,8 @@ from tubeplan.interval import entry_name
 from tubeplan.tube import (JacobianBounds, TightenedSets, Tube, TubeAdvice, compute_tube, estimate_bounds, tightened_sets,
                            tube_advice)
 
-__all__ = ["Finding", "Hold", "CheckReport", "check_mission", "check_file", "holding_input", "HOLD_TOLERANCE"]
+__all__ = ["Finding", "Hold", "CheckReport", "check_mission", "check_file", "check_errors_summary", "holding_input",
+           "HOLD_TOLERANCE"]
 
 
 @dataclass(frozen=True)
@@ -471,3 +474,10 @@ def _check_labels(add: _Adder, m: Mission) -> None:
     if unused:
         add.info("labels-unused", f"labels carried by regions but not used by the formula: {', '.join(unused)}",
                  "regions")
+
+
+def check_errors_summary(report) -> str:
+    """Why ``check`` refuses a mission, in one line: the number of errors and the first one."""
+    first = report.errors[0]
+    where = f"{first.path}: " if first.path else ""
+    return f"{len(report.errors)} error(s) make the mission infeasible; first: {where}{first.message}"

@@ -17,6 +17,7 @@ __all__ = [
     "FormatError",
     "InfeasibleError",
     "NoAcceptingRun",
+    "ClusterError",
 ]
 
 
@@ -136,3 +137,7 @@ class InfeasibleError(TubeplanError):
 
 class NoAcceptingRun(InfeasibleError):
     """No run of the WTS satisfies the formula (exit status 1)."""
+
+
+class ClusterError(TubeplanError, RuntimeError):
+    """The Dask cluster stopped doing the work: no workers, lost ones, no progress (exit status 2)."""

@@ -44,8 +44,8 @@ from tubeplan.formats import Run, RunStep, where
 from tubeplan.limits import MAX_REPLAY_SECONDS, MAX_REPLAY_STEPS
 from tubeplan.mission import Mission
 from tubeplan.mitl import (
-    UNBOUNDED, Always, And, Const, Eventually, Formula, Iff, Implies, Interval, Next, Not, Or, Prop, Until, children,
-    conjuncts, format_formula, parse, propositions,
+    UNBOUNDED, Always, And, Const, Eventually, Formula, Iff, Implies, Interval, Next, Not, Or, Prop, Until, avoided_propositions,
+    children, conjuncts, format_formula, formula_horizon, parse, propositions, split_polarities,
 )
 from tubeplan.provenance import check_provenance
 from tubeplan.tolerances import GEOMETRY_TOL, TIME_TOL
@@ -56,9 +56,6 @@ __all__ = [
     "Segment",
     "Replay",
     "Execution",
-    "formula_horizon",
-    "avoided_propositions",
-    "split_polarities",
     "robust_verdict",
     "guarantee",
     "random_disturbance",
@@ -79,86 +76,6 @@ REPORT_FORMAT = "tubeplan-report/1"
 
 # ---------------------------------------------------------------------------------------------
 # what the formula asks of the replay
-
-
-def formula_horizon(f: Formula) -> Fraction:
-    """How far past a position the truth of ``f`` there can depend on finite time bounds.
-
-    The sum of nested finite upper bounds (lower bounds for unbounded intervals): beyond it only
-    unbounded operators look, and those are judged on the repeated cycle.
-    """
-    if isinstance(f, (Prop, Const)):
-        return Fraction(0)
-    if isinstance(f, Not):
-        return formula_horizon(f.arg)
-    if isinstance(f, (And, Or, Implies, Iff)):
-        return max(formula_horizon(f.left), formula_horizon(f.right))
-    reach = f.interval.hi if f.interval.hi is not None else f.interval.lo
-    if isinstance(f, Until):
-        return reach + max(formula_horizon(f.left), formula_horizon(f.right))
-    return reach + formula_horizon(f.arg)
-
-
-def _polarities(f: Formula, positive: bool, out: dict) -> None:
-    if isinstance(f, Prop):
-        out.setdefault(f.name, set()).add(positive)
-    elif isinstance(f, Const):
-        return
-    elif isinstance(f, Not):
-        _polarities(f.arg, not positive, out)
-    elif isinstance(f, Implies):
-        _polarities(f.left, not positive, out)
-        _polarities(f.right, positive, out)
-    elif isinstance(f, Iff):
-        for side in (f.left, f.right):
-            _polarities(side, True, out)
-            _polarities(side, False, out)
-    elif isinstance(f, Until):
-        _polarities(f.left, positive, out)
-        _polarities(f.right, positive, out)
-    elif isinstance(f, (And, Or)):
-        _polarities(f.left, positive, out)
-        _polarities(f.right, positive, out)
-    else:
-        _polarities(f.arg, positive, out)
-
-
-def avoided_propositions(f: Formula) -> frozenset:
-    """Propositions that occur in ``f`` only under negation: regions carrying them are to be avoided."""
-    pol: dict = {}
-    _polarities(f, True, pol)
-    return frozenset(p for p, signs in pol.items() if signs == {False})
-
-
-def split_polarities(f: Formula, lower, upper, positive: bool = True) -> Formula:
-    """``f`` with every proposition ``p`` renamed ``lower(p)`` where it occurs positively, ``upper(p)``
-    where it occurs negatively.
-
-    ``->`` and ``<->`` are first written with ``!``, ``&`` and ``|``, so every occurrence has one
-    polarity. Every operator of the logic is monotone in its arguments, so if ``p+`` implies ``p``
-    and ``p`` implies ``p-`` at every position (``p+ = lower(p)``, ``p- = upper(p)``), a run that
-    satisfies the result satisfies ``f``.
-    """
-    def go(g, pos):
-        if isinstance(g, Prop):
-            return Prop(lower(g.name) if pos else upper(g.name))
-        if isinstance(g, Const):
-            return g
-        if isinstance(g, Not):
-            return Not(go(g.arg, not pos))
-        if isinstance(g, Implies):
-            return Or(Not(go(g.left, not pos)), go(g.right, pos))
-        if isinstance(g, Iff):
-            return And(Or(Not(go(g.left, not pos)), go(g.right, pos)), Or(Not(go(g.right, not pos)), go(g.left, pos)))
-        if isinstance(g, (And, Or)):
-            return type(g)(go(g.left, pos), go(g.right, pos))
-        if isinstance(g, Until):
-            return Until(g.interval, go(g.left, pos), go(g.right, pos))
-        if isinstance(g, (Next, Eventually, Always)):
-            return type(g)(g.interval, go(g.arg, pos))
-        raise TypeError(f"unknown formula node {g!r}")
-
-    return go(f, positive)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -450,7 +367,6 @@ def window_activations(formula: Formula, run: Run) -> list:
 
     ev = _evaluator_for(run)
     lasso = ev.lasso
-    size = lasso.size  # positions 0 .. size-1: the prefix and one turn of the cycle, every distinct one
 
     def t(k: int) -> Fraction:
         return lasso.time(k)

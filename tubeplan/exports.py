@@ -444,7 +444,7 @@ def _uppaal_edges(exp: ExportedAutomaton) -> list:
     index = {lid: i for i, lid in enumerate(exp.locations)}
     out = []
     for src, letter, guard, sources, dst in exp.edges:
-        g = [f"z == 0" if tba.locations[src].initial else f"z >= {exp.min_delay}"]
+        g = ["z == 0" if tba.locations[src].initial else f"z >= {exp.min_delay}"]
         g += [f"c[slot[{c[1:]}]] {op} {v}" for c, op, v in guard]
         update = [f"slot[{i}] = slot[{j}]" for i, j in enumerate(sources) if j is not None and j != i]
         if None in sources:

@@ -1,5 +1,6 @@
-"""One self-contained HTML page of an execution: ``report.html`` of ``tubeplan run`` and of
-``tubeplan execute --html FILE``.
+"""One self-contained HTML page of an execution, with every figure embedded.
+
+It is ``report.html`` of ``tubeplan run`` and of ``tubeplan execute --html FILE``.
 
 The page holds the verdicts and the guarantee, the plan as a table, the formula with the slack of
 each of its timed operators, the tube certificate, the replayed transitions, the abstraction's

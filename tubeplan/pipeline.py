@@ -223,8 +223,8 @@ def _swap_in(staging: Path, out: Path) -> None:
 def _run_stages(mission_path, out: Path, *, final: Path, workers, scheduler, fmt, trials, seed, progress, say,
                 warn, allow_unused: bool, abstract_limits: dict) -> PipelineResult:
     """The stages, writing into ``out`` (the staging folder); ``final`` is where the outputs will be."""
-    from tubeplan.abstract import abstract_mission, check_errors_summary, write_wts
-    from tubeplan.check import check_mission
+    from tubeplan.abstract import abstract_mission, write_wts
+    from tubeplan.check import check_errors_summary, check_mission
     from tubeplan.execute import execute_run
     from tubeplan.mission import load_mission
     from tubeplan.synth import synthesize

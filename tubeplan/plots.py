@@ -22,9 +22,9 @@ from matplotlib.ticker import MaxNLocator
 
 from tubeplan.errors import OutputError
 from tubeplan.evaluator import truth_at
-from tubeplan.execute import Execution, avoided_propositions, window_activations
+from tubeplan.execute import Execution, window_activations
 from tubeplan.formats import open_output
-from tubeplan.mitl import conjuncts, format_formula
+from tubeplan.mitl import avoided_propositions, conjuncts, format_formula
 
 __all__ = [
     "workspace_figure",

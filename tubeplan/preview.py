@@ -1,5 +1,6 @@
-"""The mission preview of ``tubeplan check --plot FILE``: the mission as the method sees it, drawn
-before any NMPC is run.
+"""The mission preview: the mission as the method sees it, drawn before any NMPC is run.
+
+It is the figure of ``tubeplan check --plot FILE``.
 
 It shows the workspace and the tightened workspace, the regions with their labels and grown by
 ``r + e_radius`` (the ball that robot and tube must keep clear of, Assumption 4), the start, and
