@@ -212,40 +212,40 @@ def test_evaluator_agrees_with_oracle_at_later_positions(run, f, i):
 def test_interval_ends_are_exact():
     # p at t = 0.1 + 0.2 (written as decimals, so exactly 0.3)
     run = make_run([("a", "0", []), ("b", "0.1", []), ("c", "0.3", ["p"])], [("d", "1", [])], "1")
-    assert holds("F[0.3,0.3] p", run)
-    assert not holds("F[0,0.3) p", run)
-    assert not holds("F(0.3,inf) p", run)
-    assert holds("X[0.1,0.1] X(0.1,0.2] p", run)
-    assert not holds("X[0.1,0.1] X(0.1,0.2) p", run)
+    assert holds(parse("F[0.3,0.3] p"), run)
+    assert not holds(parse("F[0,0.3) p"), run)
+    assert not holds(parse("F(0.3,inf) p"), run)
+    assert holds(parse("X[0.1,0.1] X(0.1,0.2] p"), run)
+    assert not holds(parse("X[0.1,0.1] X(0.1,0.2) p"), run)
 
 
 def test_unbounded_operators_on_the_cycle():
     # cycle a(p) -> b(q) with period 3: p and q recur forever, never together
     run = make_run([("s", "0", [])], [("a", "1", ["p"]), ("b", "2", ["q"])], "3")
-    assert holds("G F p & G F q", run)
-    assert not holds("F G p", run)
-    assert holds("G (p -> X[1,1] q)", run)
-    assert holds("G (q -> X[2,2] p)", run)
-    assert not holds("G (q -> X[0,1] p)", run)
-    assert holds("G[1,inf) (p | q)", run)
-    assert not holds("G (p | q)", run)  # position 0 carries neither
-    assert holds("F[1000,1000] p", run)  # t = 1 + 333 * 3
-    assert not holds("F[1000.5,1001) (p | q)", run)
-    assert holds("(!p) U[1,1] p", run)
-    assert not holds("(!p) U[1.5,inf) p", run)  # p at t = 1 ends the stretch of !p first
-    assert holds("true U (p & X q)", run)
-    assert truth_at("p", run, 1 + 2 * 1000) and not truth_at("p", run, 2 + 2 * 1000)
+    assert holds(parse("G F p & G F q"), run)
+    assert not holds(parse("F G p"), run)
+    assert holds(parse("G (p -> X[1,1] q)"), run)
+    assert holds(parse("G (q -> X[2,2] p)"), run)
+    assert not holds(parse("G (q -> X[0,1] p)"), run)
+    assert holds(parse("G[1,inf) (p | q)"), run)
+    assert not holds(parse("G (p | q)"), run)  # position 0 carries neither
+    assert holds(parse("F[1000,1000] p"), run)  # t = 1 + 333 * 3
+    assert not holds(parse("F[1000.5,1001) (p | q)"), run)
+    assert holds(parse("(!p) U[1,1] p"), run)
+    assert not holds(parse("(!p) U[1.5,inf) p"), run)  # p at t = 1 ends the stretch of !p first
+    assert holds(parse("true U (p & X q)"), run)
+    assert truth_at(parse("p"), run, 1 + 2 * 1000) and not truth_at(parse("p"), run, 2 + 2 * 1000)
 
 
 def test_until_stops_at_the_first_failure_even_across_the_cycle_end():
     # cycle r, p, {} (period 3): from the p position the left side fails next at the third
     # entry of this repetition, before r comes back in the next one
     run = make_run([], [("a", "0", ["r"]), ("b", "1", ["p"]), ("c", "2", [])], "3")
-    assert not truth_at("p U r", run, 1)
-    assert not truth_at("p U r", run, 4)
-    assert truth_at("(p | !r) U r", run, 1)
-    assert holds("F (p & !(p U r))", run)
-    assert evaluate("G (p -> p U r)", run).position == 1
+    assert not truth_at(parse("p U r"), run, 1)
+    assert not truth_at(parse("p U r"), run, 4)
+    assert truth_at(parse("(p | !r) U r"), run, 1)
+    assert holds(parse("F (p & !(p U r))"), run)
+    assert evaluate(parse("G (p -> p U r)"), run).position == 1
 
 
 # ---------------------------------------------------------------------------------------------
@@ -273,13 +273,13 @@ def paper_run(goal2_time: str = "27.7") -> Run:
 def test_the_papers_run_satisfies_the_papers_formula():
     run = paper_run()
     assert run.position(5)[1] == F("27.7") and run.position(2)[1] == F("11.3")
-    verdict = evaluate(SPEC, run)
+    verdict = evaluate(parse(SPEC), run)
     assert verdict == Verdict(True)
     assert str(verdict) == "satisfied"
 
 
 def test_goal2_late_violates_the_deadline_conjunct():
-    verdict = evaluate(SPEC, paper_run("30.5"))
+    verdict = evaluate(parse(SPEC), paper_run("30.5"))
     assert not verdict.satisfied
     assert verdict.failing == parse("F[20,30] goal2")
     assert str(verdict) == (
@@ -291,7 +291,7 @@ def test_goal2_late_violates_the_deadline_conjunct():
 def test_visiting_an_obstacle_names_the_first_offending_position():
     prefix = PAPER_PREFIX[:3] + [("R2", "15.8", ["obs"])] + PAPER_PREFIX[4:]
     run = make_run(prefix, [("R11", "27.7", ["goal2"]), ("R12", "32.5", [])], "9.6")
-    verdict = evaluate(SPEC, run)
+    verdict = evaluate(parse(SPEC), run)
     assert verdict.failing == parse("G !obs")
     assert (verdict.position, verdict.time, verdict.state) == (3, F("15.8"), "R2")
     assert verdict.explanation == "position 3 (R2, t = 15.8 s) carries obs"
@@ -299,31 +299,31 @@ def test_visiting_an_obstacle_names_the_first_offending_position():
 
 def test_an_obstacle_in_a_later_repetition_of_the_cycle_is_found():
     run = make_run(PAPER_PREFIX, [("R11", "27.7", ["goal2"]), ("R4", "32.5", ["obs"])], "9.6")
-    verdict = evaluate(SPEC, run)
+    verdict = evaluate(parse(SPEC), run)
     assert (verdict.failing, verdict.position, verdict.time) == (parse("G !obs"), 6, F("32.5"))
     # obs again at 32.5 + 9.6 = 42.1 s: just outside [33,42], just inside [33,42.1]
-    assert evaluate("G[33,40] !obs", run).satisfied
-    assert evaluate("G[33,42] !obs", run).satisfied
-    assert evaluate("G[33,42.1] !obs", run).position == 8
+    assert evaluate(parse("G[33,40] !obs"), run).satisfied
+    assert evaluate(parse("G[33,42] !obs"), run).satisfied
+    assert evaluate(parse("G[33,42.1] !obs"), run).position == 8
 
 
 def test_explanations_of_other_operators():
     run = paper_run()
-    assert evaluate("F[0,5] goal1", run).explanation == (
+    assert evaluate(parse("F[0,5] goal1"), run).explanation == (
         "no position within [0,5] s carries goal1; goal1 first holds at position 2 (R5, t = 11.3 s)"
     )
-    assert evaluate("F (goal1 & goal2)", run).explanation == (
+    assert evaluate(parse("F (goal1 & goal2)"), run).explanation == (
         "no position within [0,inf) s satisfies goal1 & goal2; goal1 & goal2 never holds"
     )
-    assert evaluate("goal1", run).explanation == "position 0 (R1, t = 0 s) does not carry goal1"
-    assert evaluate("X[6,7] true", run).explanation == "the first step takes 5.2 s, outside [6,7]"
-    v = evaluate("!goal1 U[0,10] goal1", run)
+    assert evaluate(parse("goal1"), run).explanation == "position 0 (R1, t = 0 s) does not carry goal1"
+    assert evaluate(parse("X[6,7] true"), run).explanation == "the first step takes 5.2 s, outside [6,7]"
+    v = evaluate(parse("!goal1 U[0,10] goal1"), run)
     assert v.explanation == (
         "no position within [0,10] s carries goal1 with !goal1 holding before it; "
         "!goal1 first fails at position 2 (R5, t = 11.3 s)"
     )
     assert v.position == 2
-    assert evaluate("!goal1 U goal1 & G F goal2 & F G !goal2", run).failing == parse("F G !goal2")
+    assert evaluate(parse("!goal1 U goal1 & G F goal2 & F G !goal2"), run).failing == parse("F G !goal2")
 
 
 def test_evaluate_run_needs_a_formula_and_a_run():
@@ -410,4 +410,4 @@ def test_cli_run_file_error_gives_line_and_column(tmp_path):
 def test_run_files_round_trip_through_the_format():
     run = paper_run()
     again = run_from_dict(json.loads(dumps(run_to_dict(run)), parse_float=Fraction, parse_int=Fraction))
-    assert evaluate(SPEC, again) == evaluate(SPEC, run)
+    assert evaluate(parse(SPEC), again) == evaluate(parse(SPEC), run)

@@ -540,13 +540,40 @@ def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = N
                      say: Optional[Callable[[str], None]] = None) -> dict:
     """Simulate every pair of ``mission`` and return the WTS document (a dict ready for ``dumps``).
 
-    ``workers``: local processes (default: the number of CPUs; 1 runs in this process);
-    ``scheduler``: the address of a Dask distributed scheduler (then ``workers`` is ignored), given
-    up with :class:`ClusterError` when it does not answer within ``connect_timeout`` seconds or
-    finishes no pair for ``stall_timeout`` seconds (the finished pairs stay in the cache).
-    More than ``max_pairs`` pairs to simulate (not counting cached ones) raise :class:`InputError`
-    before any simulation. ``say`` receives, once the first pair is simulated, a line with the
-    number of pairs and an estimate of the time they take.
+    Parameters
+    ----------
+    mission : Mission
+        The mission (:func:`tubeplan.load_mission`).
+    tube : Tube
+        Its tube (``check_mission(mission).tube``).
+    workers : int, optional
+        Local processes (default: the number of CPUs; 1 runs in this process).
+    scheduler : str, optional
+        The address of a Dask distributed scheduler (then ``workers`` is ignored).
+    cache_dir : str or pathlib.Path, optional
+        The pair cache: one file per pair, reused when everything that decides it is unchanged.
+    pairs : list of (str, str), optional
+        Only these ordered pairs of region ids.
+    options : AbstractOptions
+        How the closed loops are computed (solver, compile, loop settings).
+    progress : bool
+        Show a progress bar on stderr.
+    on_outcome : callable, optional
+        Called with each pair's outcome as it finishes.
+    max_pairs : int
+        More pairs to simulate than this (cached ones not counted) raise :class:`InputError`
+        before any simulation.
+    connect_timeout, stall_timeout : float
+        Seconds after which a scheduler that does not answer, or a cluster that finishes no
+        pair, ends the run with :class:`ClusterError` (finished pairs stay in the cache).
+    say : callable, optional
+        Receives, once the first pair is simulated, a line with the number of pairs and an
+        estimate of the time they take.
+
+    Returns
+    -------
+    dict
+        The WTS document, ready for :func:`tubeplan.formats.dumps`.
     """
     if workers is not None and workers < 1:
         raise InputError(f"`workers` must be at least 1, got {workers}")

@@ -161,7 +161,19 @@ def _vec(x, digits: int = 4) -> str:
 
 
 def check_mission(mission: Mission) -> CheckReport:
-    """Compute the tube and tightened sets of ``mission`` and every finding about its feasibility."""
+    """Compute the tube and tightened sets of ``mission`` and every finding about its feasibility.
+
+    Parameters
+    ----------
+    mission : Mission
+        A mission read by :func:`tubeplan.load_mission`.
+
+    Returns
+    -------
+    CheckReport
+        The tube, the tightened sets and the findings (``errors``, ``warnings``); ``exit_status``
+        is that of ``tubeplan check`` and ``to_dict()`` its JSON report.
+    """
     sampled = estimate_bounds(mission)
     tube = compute_tube(mission, estimate=sampled)
     sets = tightened_sets(mission, tube)

@@ -260,18 +260,14 @@ def _evaluator_for(run: Run) -> _Evaluator:
     return ev
 
 
-def _formula(f: Union[Formula, str]) -> Formula:
-    return parse(f) if isinstance(f, str) else f
-
-
-def truth_at(formula: Union[Formula, str], run: Run, i: int) -> bool:
+def truth_at(formula: Formula, run: Run, i: int) -> bool:
     """Whether position ``i`` (any ``i >= 0`` of the infinite run) satisfies ``formula``."""
     if i < 0:
         raise ValueError(f"positions start at 0, got {i}")
-    return _evaluator_for(run).at(_formula(formula), i)
+    return _evaluator_for(run).at(formula, i)
 
 
-def holds(formula: Union[Formula, str], run: Run) -> bool:
+def holds(formula: Formula, run: Run) -> bool:
     """Whether the run satisfies ``formula`` (position 0 does)."""
     return truth_at(formula, run, 0)
 
@@ -338,11 +334,36 @@ def _explain(ev: _Evaluator, c: Formula) -> Verdict:
     return located(f"fails at {where(0)}", 0)
 
 
-def evaluate(formula: Union[Formula, str], run: Run) -> Verdict:
-    """Check ``formula`` on ``run``; a violated verdict names the first failing conjunct."""
-    f = _formula(formula)
+def evaluate(formula: Formula, run: Run) -> Verdict:
+    """Check ``formula`` on ``run`` under the pointwise semantics (docs/mitl.md).
+
+    Parameters
+    ----------
+    formula : Formula
+        The MITL formula (:func:`tubeplan.mitl.parse` reads one from text).
+    run : Run
+        A satisfiable lasso run (:func:`tubeplan.synthesize`, or a run file).
+
+    Returns
+    -------
+    Verdict
+        ``satisfied``, and for a violated formula the first failing top-level conjunct, the
+        position where it fails and an explanation in words.
+
+    Examples
+    --------
+    >>> from fractions import Fraction
+    >>> from tubeplan.mitl import parse
+    >>> from tubeplan.run import Run, RunStep
+    >>> run = Run(True, prefix=(RunStep("R1", Fraction(0), frozenset()),),
+    ...           cycle=(RunStep("R3", Fraction(5), frozenset({"goal"})),), period=Fraction(1))
+    >>> evaluate(parse("F[0,6] goal"), run).satisfied
+    True
+    >>> print(evaluate(parse("F[0,4] goal"), run).explanation)
+    no position within [0,4] s carries goal; goal first holds at position 1 (R3, t = 5 s)
+    """
     ev = _evaluator_for(run)
-    for c in conjuncts(f):
+    for c in conjuncts(formula):
         if not ev.at(c, 0):
             return _explain(ev, c)
     return Verdict(True)

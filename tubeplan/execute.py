@@ -848,29 +848,56 @@ def _verdict_dict(formula: Formula, run: Optional[Run], failure: Optional[str]) 
     return out
 
 
-def execute_run(mission: Mission, run: Run, *, formula_text: Optional[str] = None, cycles: Optional[int] = None,
+def execute_run(mission: Mission, run: Run, *, formula: Optional[Formula] = None, cycles: Optional[int] = None,
                 trials: int = 0, seed: int = 0, ctx: Optional[MissionContext] = None, allow_mismatch: bool = False,
                 run_name: str = "the run",
                 progress: Optional[Callable[[int, int], None]] = None) -> Execution:
-    """Replay ``run`` on ``mission`` under its disturbance (and ``trials`` others); judge it.
+    """Replay ``run`` on ``mission`` under its disturbance (and ``trials`` others) and judge it.
 
-    A run planned on another mission (or on this one before an edit) is refused with
-    :class:`InputError`, unless ``allow_mismatch``; the report's ``provenance`` says which.
+    Parameters
+    ----------
+    mission : Mission
+        The mission the run was planned on (:func:`tubeplan.load_mission`).
+    run : Run
+        A satisfiable run, as :func:`tubeplan.synthesize` gives it or a run file holds.
+    formula : Formula, optional
+        The formula to judge; by default the run's own, else the mission's specification.
+    cycles : int, optional
+        How often the cycle is replayed; by default until every finite time bound has passed.
+    trials : int
+        Further replays under other admissible disturbances (worst direction, adversarial, random).
+    seed : int
+        Seed of the random trials.
+    ctx : MissionContext, optional
+        A closed loop already built for ``mission`` (saves building the solver again).
+    allow_mismatch : bool
+        Execute a run planned on another mission, or on this one before an edit; the report's
+        ``provenance`` says so. Otherwise such a run is refused with :class:`InputError`.
+    run_name : str
+        How messages name the run (a file name).
+    progress : callable, optional
+        Called with ``(steps done, steps in all)`` as the replay goes.
+
+    Returns
+    -------
+    Execution
+        The replay, the verdicts, the margins and the report (``to_dict()``).
     """
     if not run.satisfiable:
         raise InputError(f"{where(run, 'satisfiable')}: the run file holds no run (satisfiable: false): "
                          "nothing to execute")
-    text = formula_text or run.formula or mission.specification
-    if formula_text or not run.formula:
-        formula = parse(text)  # --formula has its caret; the mission's specification was parsed on loading
-    else:
-        try:
-            formula = parse(text)
-        except SpecSyntaxError as exc:
-            raise InputError(f"{where(run, 'formula')}: {exc}") from None
+    given = formula is not None
+    if formula is None:
+        if run.formula:
+            try:
+                formula = parse(run.formula)
+            except SpecSyntaxError as exc:
+                raise InputError(f"{where(run, 'formula')}: {exc}") from None
+        else:
+            formula = parse(mission.specification)  # parsed on loading already: cannot fail here
     if cycles is not None:
         origin = "`cycles`"
-    elif formula_text:
+    elif given:
         origin = "`formula`"
     elif run.formula:
         origin = where(run, "formula")

@@ -690,8 +690,25 @@ _TOP_REQUIRED = ("tubeplan", "workspace", "robot", "dynamics", "constraints", "n
 _TOP_OPTIONAL = ("name", "description", "bounds", "tube", "abstraction", "initial_region")
 
 
-def load_mission(path) -> Mission:
-    """Read and validate the mission file at ``path`` (``-`` reads stdin)."""
+def load_mission(path: Union[str, Path]) -> Mission:
+    """Read and validate the mission file at ``path`` (``-`` reads stdin).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The mission file (docs/mission.md); ``-`` reads standard input.
+
+    Returns
+    -------
+    Mission
+        The validated mission, with its formula parsed and its warnings.
+
+    Raises
+    ------
+    MissionError
+        A file that cannot be read or does not follow the format, located by file, key path,
+        line and column.
+    """
     if str(path) == "-":
         file, stem = "<stdin>", "stdin"
         data = sys.stdin.buffer.read() if hasattr(sys.stdin, "buffer") else sys.stdin.read()

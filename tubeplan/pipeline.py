@@ -94,6 +94,7 @@ def execute_file(mission_path, run_path, output="-", *, plots=None, plot_format=
     ``plot_warnings``).
     """
     from tubeplan.execute import execute_run
+    from tubeplan.mitl import parse
     from tubeplan.mission import load_mission
 
     fmt = _plot_format(plot_format)
@@ -114,7 +115,8 @@ def execute_file(mission_path, run_path, output="-", *, plots=None, plot_format=
             wts_from_dict(wts_doc, str(wts))  # a malformed WTS is refused before the replay
     elif wts is not None:
         raise InputError("`wts` is only read for `html`")
-    ex = execute_run(mission, run, formula_text=formula, cycles=cycles, trials=trials, seed=seed,
+    parsed = parse(formula) if formula else None  # a malformed --formula has its caret
+    ex = execute_run(mission, run, formula=parsed, cycles=cycles, trials=trials, seed=seed,
                      progress=progress, allow_mismatch=allow_mismatch,
                      run_name="standard input" if str(run_path) == "-" else str(run_path))
     if plots:

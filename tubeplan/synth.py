@@ -144,11 +144,31 @@ def synthesize(wts: WTS, formula: mitl.Formula, *, explain: bool = True, text: O
                max_lasso_search: int = MAX_LASSO_SEARCH) -> SynthResult:
     """Find an accepting lasso of least prefix duration + period, in its shortest form.
 
-    ``explain`` looks for the conjunct to blame when there is no run (a search per conjunct);
-    ``text`` is the formula as the user wrote it, kept in the run file (default: as printed).
-    A product of more than ``max_product_nodes`` nodes, or a time bound of more than
-    ``max_clock_ticks`` ticks of the time unit (:class:`~tubeplan.automaton.ClockRangeError`), is an
-    :class:`~tubeplan.errors.InputError`; so is a run whose times have no exact JSON number.
+    Parameters
+    ----------
+    wts : WTS
+        The weighted transition system (:func:`tubeplan.abstract_mission`, or a WTS file).
+    formula : Formula
+        The MITL formula (:func:`tubeplan.mitl.parse` reads one from text).
+    explain : bool
+        With no run, look for the conjunct to blame (a search per conjunct).
+    text : str, optional
+        The formula as the user wrote it, kept in the run file (default: as printed).
+    max_product_nodes : int, optional
+        Most nodes of the product; one more is an :class:`~tubeplan.errors.InputError`.
+    max_clock_ticks : int, optional
+        Largest time bound in ticks of the time unit; a larger one is a
+        :class:`~tubeplan.automaton.ClockRangeError`.
+    max_lasso_search : int
+        Most paths and candidates of the search for a WTS lasso shorter than the product's; past
+        it the product's least lasso is kept and the run's ``extra["least"]`` says so.
+
+    Returns
+    -------
+    SynthResult
+        ``run`` (satisfiable, or with the ``reason`` there is none), the automaton, the product
+        and the time unit. A run whose times have no exact JSON number is an
+        :class:`~tubeplan.errors.InputError`.
     """
     started = time.perf_counter()
     limits = _Limits(max_product_nodes, max_clock_ticks)
