@@ -11,7 +11,7 @@ from click.testing import CliRunner
 from tubeplan.abstract import AbstractOptions, abstract_mission, pair_key, plan_pairs
 from tubeplan.cli import cli
 from tubeplan.closedloop import pair_obstacles
-from tubeplan.formats import load_wts
+from tubeplan.formats import dumps, load_wts
 from tubeplan.mission import load_mission, load_mission_text
 from tubeplan.settings import LoopSettings
 from tubeplan.tube import compute_tube
@@ -22,7 +22,7 @@ FAST = AbstractOptions(compile=False)
 
 
 def without_stats(doc: dict) -> dict:
-    doc = json.loads(json.dumps(doc))
+    doc = json.loads(dumps(doc))
     doc.pop("stats", None)
     for t in doc["transitions"]:
         t.pop("stats", None)
@@ -54,9 +54,9 @@ def test_cache_recomputes_only_the_pairs_an_edit_affects(tmp_path):
     m1 = load_mission_text(text, "five")
     tube = compute_tube(m1)
     cache = tmp_path / "cache"
-    first = abstract_mission(m1, tube, workers=1, cache_dir=cache, options=FAST)
+    first = abstract_mission(m1, tube, workers=1, cache_dir=cache, options=FAST).to_dict()
     assert first["stats"]["simulated"] == 20 and len(list(cache.glob("*.json"))) == 20
-    again = abstract_mission(m1, tube, workers=1, cache_dir=cache, options=FAST)
+    again = abstract_mission(m1, tube, workers=1, cache_dir=cache, options=FAST).to_dict()
     assert again["stats"]["simulated"] == 0
     assert without_stats(again) == without_stats(first)
 
@@ -66,10 +66,10 @@ def test_cache_recomputes_only_the_pairs_an_edit_affects(tmp_path):
     affected = {(s, t) for s in ids for t in ids if s != t
                 and ("E" in (s, t) or "E" in pair_obstacles(m1, tube, s, t) or "E" in pair_obstacles(m2, tube, s, t))}
     assert 8 <= len(affected) < 20  # a real subset: E's own 8 pairs and some whose corridor holds it
-    edited = abstract_mission(m2, tube, workers=1, cache_dir=cache, options=FAST)
+    edited = abstract_mission(m2, tube, workers=1, cache_dir=cache, options=FAST).to_dict()
     assert edited["stats"]["simulated"] == len(affected)
     assert edited["stats"]["cached"] == 20 - len(affected)
-    fresh = abstract_mission(m2, tube, workers=1, options=FAST)
+    fresh = abstract_mission(m2, tube, workers=1, options=FAST).to_dict()
     assert without_stats(edited) == without_stats(fresh)
 
 
@@ -85,10 +85,10 @@ def test_interrupted_run_keeps_finished_pairs(tmp_path):
 
     with pytest.raises(KeyboardInterrupt):
         abstract_mission(m, tube, workers=1, cache_dir=tmp_path, options=FAST, on_outcome=stop_after_three,
-                         pairs=[("A", "B"), ("B", "A"), ("A", "C"), ("C", "A"), ("B", "C")])
+                         pairs=[("A", "B"), ("B", "A"), ("A", "C"), ("C", "A"), ("B", "C")]).to_dict()
     assert len(list(tmp_path.glob("*.json"))) == 3
     rest = abstract_mission(m, tube, workers=1, cache_dir=tmp_path, options=FAST,
-                            pairs=[("A", "B"), ("B", "A"), ("A", "C"), ("C", "A"), ("B", "C")])
+                            pairs=[("A", "B"), ("B", "A"), ("A", "C"), ("C", "A"), ("B", "C")]).to_dict()
     assert rest["stats"]["simulated"] == 2 and rest["stats"]["cached"] == 3
 
 
@@ -218,7 +218,7 @@ def test_malformed_scheduler_address_is_an_input_error(tmp_path):
 
 def test_rejected_pairs_carry_reasons(tmp_path):
     m = load_mission(FIXTURES / "paper_given_tube.yaml")
-    doc = abstract_mission(m, compute_tube(m), workers=1, options=FAST, pairs=[("R1", "R3"), ("R14", "R12")])
+    doc = abstract_mission(m, compute_tube(m), workers=1, options=FAST, pairs=[("R1", "R3"), ("R14", "R12")]).to_dict()
     reasons = {(r["source"], r["target"]): r["reason"] for r in doc["rejected"]}
     # docs/method.md: from the paper's start the first FHOCP is infeasible with the paper's tube
     assert reasons[("R1", "R3")].startswith("FHOCP infeasible at t = 0 s"), reasons
@@ -234,9 +234,9 @@ def test_dask_cluster_and_local_processes_give_the_same_wts():
     m = load_mission(FIXTURES / "corridor.yaml")
     tube = compute_tube(m)
     pairs = [("A", "C"), ("C", "D"), ("D", "A"), ("B", "B")]
-    local = abstract_mission(m, tube, workers=2, pairs=pairs, options=FAST)
+    local = abstract_mission(m, tube, workers=2, pairs=pairs, options=FAST).to_dict()
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as lc:
-        remote = abstract_mission(m, tube, scheduler=lc.scheduler_address, pairs=pairs, options=FAST)
+        remote = abstract_mission(m, tube, scheduler=lc.scheduler_address, pairs=pairs, options=FAST).to_dict()
     assert remote["stats"]["scheduler"] == lc.scheduler_address
     assert without_stats(remote) == without_stats(local)
     assert len(local["transitions"]) == 4
@@ -257,8 +257,8 @@ def test_each_solver_gives_the_same_durations(solver):
     m = load_mission(FIXTURES / "five.yaml")
     tube = compute_tube(m)
     pairs = [("A", "E"), ("E", "B"), ("C", "D")]
-    ref = abstract_mission(m, tube, workers=1, pairs=pairs, options=FAST)
-    doc = abstract_mission(m, tube, workers=1, pairs=pairs, options=AbstractOptions(solver=solver, compile=False))
+    ref = abstract_mission(m, tube, workers=1, pairs=pairs, options=FAST).to_dict()
+    doc = abstract_mission(m, tube, workers=1, pairs=pairs, options=AbstractOptions(solver=solver, compile=False)).to_dict()
     assert doc["nmpc"]["solver"] == solver
     assert [(t["source"], t["target"], t["duration"]) for t in doc["transitions"]] == \
         [(t["source"], t["target"], t["duration"]) for t in ref["transitions"]]

@@ -1,6 +1,8 @@
 """The closed loop of one transition: obstacle avoidance, the tube, Algorithm 1, rejections."""
 from __future__ import annotations
 
+from fractions import Fraction
+
 import dataclasses
 import math
 from pathlib import Path
@@ -45,8 +47,8 @@ def test_duration_is_algorithm_1_on_the_sampling_grid(corridor):
     res = simulate_transition(corridor, rest(corridor, "A"), "A", "D")
     assert res.accepted, res.reason
     h, S = corridor.h, corridor.substeps
-    assert res.duration == round(res.steps * h, 10)
-    assert abs(res.duration * 10 - round(res.duration * 10)) < 1e-9
+    # exactly steps x h, h the decimal the mission states (0.1 is 1/10, not the nearest double)
+    assert res.duration == res.steps * Fraction(1, 10) and isinstance(res.duration, Fraction)
     # recompute Algorithm 1 from the recorded nominal states at the sampling times (no reset by default)
     assert not corridor.mission.nmpc.nominal_reset
     eps = corridor.mission.nmpc.terminal_epsilon

@@ -248,7 +248,7 @@ def test_a_cache_path_with_metacharacters_through_the_command_line(tmp_path):
 def five_local():
     m = load_mission(FIVE)
     tube = compute_tube(m)
-    return m, tube, abstract_mission(m, tube, workers=2)
+    return m, tube, abstract_mission(m, tube, workers=2).to_dict()
 
 
 @pytest.mark.slow
@@ -256,7 +256,7 @@ def test_a_dask_worker_with_two_threads_gives_the_wts_of_local_workers(five_loca
     distributed = pytest.importorskip("distributed")
     m, tube, local = five_local
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True, dashboard_address=None) as lc:
-        remote = abstract_mission(m, tube, scheduler=lc.scheduler_address)
+        remote = abstract_mission(m, tube, scheduler=lc.scheduler_address).to_dict()
     assert decided(remote) == decided(local)
     assert len(local["transitions"]) == 20
 
@@ -295,7 +295,7 @@ def test_a_dask_worker_process_with_two_threads_gives_the_wts_of_local_workers(f
     worker = start_group(["dask", "worker", address, "--nthreads", "2", "--nworkers", "1", "--no-dashboard"])
     try:
         wait_for_workers(distributed, address, 1)
-        remote = abstract_mission(m, tube, scheduler=address)
+        remote = abstract_mission(m, tube, scheduler=address).to_dict()
     finally:
         stop_group(worker)
     assert decided(remote) == decided(local)
@@ -342,9 +342,9 @@ def test_workers_that_die_leave_the_finished_pairs_in_the_cache(tmp_path):
         try:
             wait_for_workers(distributed, lc.scheduler_address, 1)
             t0 = time.monotonic()
-            with pytest.raises(TubeplanError, match=r"no pair finished in 3 s \(--stall-timeout\)") as err:
+            with pytest.raises(TubeplanError, match=r"no pair finished in 3 s \(`stall_timeout`\)") as err:
                 abstract_mission(m, tube, scheduler=lc.scheduler_address, cache_dir=tmp_path / "pairs",
-                                 stall_timeout=3, on_outcome=kill_after_two)
+                                 stall_timeout=3, on_outcome=kill_after_two).to_dict()
             took = time.monotonic() - t0
         finally:
             stop_group(worker)
@@ -371,7 +371,7 @@ def test_a_scheduler_that_dies_ends_the_run_and_keeps_the_finished_pairs(tmp_pat
         t0 = time.monotonic()
         with pytest.raises(TubeplanError, match=r"lost the connection to the scheduler; \d+ of 20 pairs finished "
                                                  r"\(kept in the pair cache\)") as err:
-            abstract_mission(m, tube, scheduler=address, cache_dir=tmp_path / "pairs", on_outcome=kill_after_two)
+            abstract_mission(m, tube, scheduler=address, cache_dir=tmp_path / "pairs", on_outcome=kill_after_two).to_dict()
         took = time.monotonic() - t0
     finally:
         stop_group(worker)
@@ -417,7 +417,7 @@ def test_timeouts_must_be_positive(tmp_path):
             assert res.exit_code == 2 and f"Invalid value for '{option}'" in res.stderr, res.output
     m = load_mission(FIVE)
     with pytest.raises(TubeplanError, match="`stall_timeout` must be positive, got -1"):
-        abstract_mission(m, compute_tube(m), scheduler="tcp://127.0.0.1:1", stall_timeout=-1)
+        abstract_mission(m, compute_tube(m), scheduler="tcp://127.0.0.1:1", stall_timeout=-1).to_dict()
     assert not (tmp_path / "w.json").exists() and not (tmp_path / "out").exists()
 
 

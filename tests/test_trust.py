@@ -106,7 +106,7 @@ def cached(tmp_path_factory):
     folder = tmp_path_factory.mktemp("cache")
     mission = load_mission_text(FIVE, "five")
     tube = compute_tube(mission)
-    doc = abstract_mission(mission, tube, workers=1, cache_dir=folder, pairs=[("A", "C")], options=FAST)
+    doc = abstract_mission(mission, tube, workers=1, cache_dir=folder, pairs=[("A", "C")], options=FAST).to_dict()
     (entry,) = folder.glob("*.json")
     return mission, tube, folder, entry, doc
 
@@ -137,19 +137,19 @@ def test_a_tampered_cache_entry_is_recomputed(cached, name, tmp_path, caplog):
         text = entry.read_text()[:40]
     (cache / entry.name).write_text(text)
     with caplog.at_level("WARNING"):
-        doc = abstract_mission(mission, tube, workers=1, cache_dir=cache, pairs=[("A", "C")], options=FAST)
+        doc = abstract_mission(mission, tube, workers=1, cache_dir=cache, pairs=[("A", "C")], options=FAST).to_dict()
     assert doc["stats"]["simulated"] == 1 and doc["stats"]["cache_invalid"] == 1
     assert doc["transitions"][0]["duration"] == first["transitions"][0]["duration"]
     warnings = [r.getMessage() for r in caplog.records if "could not be trusted" in r.getMessage()]
     assert len(warnings) == 1 and entry.name in warnings[0]
     # the recomputed entry replaced the bad one and is trusted next time
-    again = abstract_mission(mission, tube, workers=1, cache_dir=cache, pairs=[("A", "C")], options=FAST)
+    again = abstract_mission(mission, tube, workers=1, cache_dir=cache, pairs=[("A", "C")], options=FAST).to_dict()
     assert again["stats"]["cached"] == 1 and again["stats"]["cache_invalid"] == 0
 
 
 def test_an_intact_cache_entry_is_used(cached):
     mission, tube, folder, _, first = cached
-    doc = abstract_mission(mission, tube, workers=1, cache_dir=folder, pairs=[("A", "C")], options=FAST)
+    doc = abstract_mission(mission, tube, workers=1, cache_dir=folder, pairs=[("A", "C")], options=FAST).to_dict()
     assert doc["stats"]["cached"] == 1 and doc["stats"]["cache_invalid"] == 0
     assert doc["transitions"] == first["transitions"] or doc["transitions"][0]["duration"] == \
         first["transitions"][0]["duration"]

@@ -41,6 +41,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -49,14 +50,16 @@ import numpy as np
 
 from tubeplan import __version__
 from tubeplan.closedloop import MissionContext, build_context, pair_obstacles, simulate_dwell, simulate_transition
+from tubeplan.decimals import decimal_number, format_number
 from tubeplan.dynamics import HOLD_TOLERANCE, region_clearance
 from tubeplan.errors import ClusterError, InfeasibleError, InputError
 from tubeplan.fhocp import INACTIVE
-from tubeplan.formats import WTS_FORMAT, dumps, ensure_writable, write_text_atomic
+from tubeplan.formats import dumps, ensure_writable, sha256_text, write_text_atomic
 from tubeplan.mission import Mission
 from tubeplan.tempfiles import remove_stale, write_atomic
 from tubeplan.provenance import decision_hash
 from tubeplan.settings import LoopSettings
+from tubeplan.wts import WTS, State, Transition
 from tubeplan.tolerances import GEOMETRY_TOL, TIME_TOL, steps_covering, steps_within
 from tubeplan.tube import Tube
 
@@ -130,7 +133,7 @@ class PairOutcome:
     target: str
     accepted: bool
     reason: str
-    duration: Optional[float]
+    duration: Optional[Fraction]
     stats: dict
     key: str
     trajectories: tuple = ()  # per start: list of real positions at the substeps
@@ -140,14 +143,16 @@ class PairOutcome:
 
     def to_cache(self) -> dict:
         entry = {"version": CACHE_VERSION, "key": self.key, "source": self.source, "target": self.target,
-                 "accepted": self.accepted, "reason": self.reason, "duration": self.duration,
+                 "accepted": self.accepted, "reason": self.reason,
+                 "duration": None if self.duration is None else decimal_number(self.duration),
                  "stats": self.stats, "trajectories": [list(map(list, t)) for t in self.trajectories]}
         entry["checksum"] = _checksum(entry)
         return entry
 
     @classmethod
     def from_cache(cls, data: dict) -> "PairOutcome":
-        return cls(data["source"], data["target"], bool(data["accepted"]), data["reason"], data["duration"],
+        duration = None if data["duration"] is None else Fraction(repr(data["duration"]))  # checked: on the grid
+        return cls(data["source"], data["target"], bool(data["accepted"]), data["reason"], duration,
                    dict(data["stats"]), data["key"], tuple(tuple(map(tuple, t)) for t in data["trajectories"]),
                    cached=True)
 
@@ -312,7 +317,8 @@ def _combine(task: PairTask, results: list) -> PairOutcome:
     if several:  # the totals the WTS's own stats add up over pairs
         stats["solves"] = sum(r.solves for _, r in results)
         stats["solver_fallbacks"] = sum(r.fallbacks for _, r in results)
-    stats["duration_by_start"] = {label: r.duration for label, r in results} if several else None
+    stats["duration_by_start"] = {label: None if r.duration is None else decimal_number(r.duration)
+                                  for label, r in results} if several else None
     trajectories = tuple(tuple(tuple(float(x) for x in p) for p in r.real[:, :r.real.shape[1] // 2])
                          for _, r in results)
     solve_ms = tuple(ms for _, r in results for ms in r.solve_ms)
@@ -338,7 +344,7 @@ def _recheck(mission: Mission, task: PairTask, outcome: PairOutcome, h: float, s
             hit = np.nonzero(clear < -GEOMETRY_TOL)[0]
             if hit.size:
                 k = int(math.ceil(hit[0] / substeps))
-                why = (f"touched region {r.id} (outside the FHOCP's obstacle corridor) at t = {round(k * h, 10):g} s "
+                why = (f"touched region {r.id} (outside the FHOCP's obstacle corridor) at t = {format_number(k * Fraction(repr(h)))} s "
                        f"(clearance {float(clear[:k * substeps + 1].min()):.4g})")
                 return dataclasses.replace(outcome, accepted=False, reason=_from_start(task, label, why), duration=None)
     return outcome
@@ -467,8 +473,8 @@ def cache_entry_problem(data, task: PairTask, h: float, max_steps: int, n: int) 
     if data["accepted"]:
         if isinstance(d, bool) or not isinstance(d, (int, float)) or not math.isfinite(d) or d <= 0:
             return f"duration {d!r} is not a finite positive number"
-        steps = d / h
-        if abs(steps - round(steps)) > 1e-6 or round(steps) > max_steps:
+        steps = Fraction(repr(float(d))) / Fraction(repr(h))  # both exact decimals
+        if steps.denominator != 1 or steps > max_steps:
             return f"duration {d!r} is not on the sampling grid within the step limit"
     elif d is not None:
         return "a rejected pair with a duration"
@@ -537,8 +543,8 @@ def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = N
                      options: AbstractOptions = AbstractOptions(), progress: bool = False,
                      on_outcome: Optional[Callable] = None, max_pairs: int = MAX_PAIRS,
                      connect_timeout: float = CONNECT_TIMEOUT, stall_timeout: float = STALL_TIMEOUT,
-                     say: Optional[Callable[[str], None]] = None) -> dict:
-    """Simulate every pair of ``mission`` and return the WTS document (a dict ready for ``dumps``).
+                     say: Optional[Callable[[str], None]] = None) -> WTS:
+    """Simulate every pair of ``mission`` and return the weighted transition system.
 
     Parameters
     ----------
@@ -572,8 +578,9 @@ def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = N
 
     Returns
     -------
-    dict
-        The WTS document, ready for :func:`tubeplan.formats.dumps`.
+    WTS
+        The states (regions), transitions with their durations and per-pair statistics, the
+        rejected pairs with their reasons, and how it was made; ``to_dict()`` is its file's content.
     """
     if workers is not None and workers < 1:
         raise InputError(f"`workers` must be at least 1, got {workers}")
@@ -853,34 +860,31 @@ def _stalled(client, stall_timeout: float, finished: int, total: int, cached: bo
 
 
 # ---------------------------------------------------------------------------------------------
-# the WTS document
+# the WTS
 
 
-def _wts(mission: Mission, tube: Tube, ctx: MissionContext, tasks, refused, outcomes: dict, run_stats: dict) -> dict:
+def _wts(mission: Mission, tube: Tube, ctx: MissionContext, tasks, refused, outcomes: dict, run_stats: dict) -> WTS:
     transitions, rejected = [], []
     for o in list(outcomes.values()) + list(refused):
         if o.accepted:
-            transitions.append({"source": o.source, "target": o.target, "duration": o.duration,
-                                "stats": o.stats})
+            transitions.append(Transition(o.source, o.target, Fraction(o.duration), o.stats))
         else:
             rejected.append({"source": o.source, "target": o.target, "reason": o.reason})
-    transitions.sort(key=lambda t: (t["source"], t["target"]))
+    transitions.sort(key=lambda t: (t.source, t.target))
     rejected.sort(key=lambda t: (t["source"], t["target"]))
     cached = sum(o.cached for o in outcomes.values())
     solve_ms = [ms for o in outcomes.values() for ms in o.solve_ms]
     nm = mission.nmpc
     P_doc = ctx.P_label if nm.P == "auto" else [list(row) for row in nm.P]
-    return {
-        "format": WTS_FORMAT,
-        "mission": {"name": mission.name, "sha256": mission.sha256, "specification": mission.specification,
-                    "decision": decision_hash(mission, tube)},
-        "states": [{"id": r.id, "labels": sorted(r.labels), "center": list(r.center), "radius": r.radius}
-                   for r in mission.regions],
-        "initial": [mission.initial_region],
-        "transitions": transitions,
-        "rejected": rejected,
-        "tube": tube.to_dict(),
-        "nmpc": {
+    return WTS(
+        states=tuple(State(r.id, frozenset(r.labels), tuple(r.center), r.radius) for r in mission.regions),
+        initial=(mission.initial_region,),
+        transitions=tuple(transitions),
+        rejected=tuple(rejected),
+        mission={"name": mission.name, "sha256": mission.sha256, "specification": mission.specification,
+                 "decision": decision_hash(mission, tube)},
+        tube=tube.to_dict(),
+        nmpc={
             "sampling_time": nm.sampling_time, "horizon": nm.horizon, "terminal": nm.terminal,
             "terminal_epsilon": nm.terminal_epsilon,
             "terminal_penalty": ctx.settings.terminal_penalty if nm.terminal == "soft" else None,
@@ -890,30 +894,32 @@ def _wts(mission: Mission, tube: Tube, ctx: MissionContext, tasks, refused, outc
             "obstacle_corridor": ctx.settings.corridor,
             "obstacle_slots": ctx.ocp.n_slots,
         },
-        "abstraction": {
+        abstraction={
             "dwell": mission.abstraction.dwell, "skip_labels": list(mission.abstraction.skip_labels),
             "pairs": len(tasks) + len(refused),
             "start": "rest at the source centre; pairs leaving the initial region also from the robot's initial "
                      "state (both must succeed, the longer duration is kept)",
         },
-        "generator": {"tubeplan": __version__},
-        "stats": dict(run_stats, cache_hits=cached,
+        generator={"tubeplan": __version__},
+        stats=dict(run_stats, cache_hits=cached,
                       solves=len(solve_ms), median_solve_ms=round(float(np.median(solve_ms)), 4) if solve_ms else None,
                       max_solve_ms=round(float(np.max(solve_ms)), 4) if solve_ms else None,
                       solver_fallbacks=sum(int(o.stats.get("solver_fallbacks", 0) or 0) for o in outcomes.values()
                                            if isinstance(o.stats, dict))),
-    }
+    )
 
 
-def write_wts(document: dict, path) -> None:
-    """Write the WTS document atomically (``-``: stdout), deterministic apart from ``stats``."""
-    write_text_atomic(path, dumps(document))
+def write_wts(wts: WTS, path) -> WTS:
+    """Write ``wts`` atomically (``-``: stdout), deterministic apart from ``stats``; return it with its sha256."""
+    text = dumps(wts.to_dict())
+    write_text_atomic(path, text)
+    return dataclasses.replace(wts, sha256=sha256_text(text))
 
 
 def abstract_file(mission_path, output="-", *, workers: Optional[int] = None, scheduler: Optional[str] = None,
                   cache_dir=None, pairs: Optional[str] = None, progress: bool = False, max_pairs: int = MAX_PAIRS,
                   connect_timeout: float = CONNECT_TIMEOUT, stall_timeout: float = STALL_TIMEOUT,
-                  say: Optional[Callable[[str], None]] = None) -> dict:
+                  say: Optional[Callable[[str], None]] = None) -> WTS:
     """``tubeplan abstract``: load and check the mission, simulate its pairs, write the WTS.
 
     Raises :class:`~tubeplan.errors.MissionError` for a malformed mission (exit 2) and
@@ -929,8 +935,7 @@ def abstract_file(mission_path, output="-", *, workers: Optional[int] = None, sc
     if report.errors:
         raise InfeasibleError(f"{mission.source or 'mission'}: {check_errors_summary(report)} "
                               "(run `tubeplan check` for all)")
-    document = abstract_mission(mission, report.tube, workers=workers, scheduler=scheduler, cache_dir=cache_dir,
+    wts = abstract_mission(mission, report.tube, workers=workers, scheduler=scheduler, cache_dir=cache_dir,
                                 pairs=only, progress=progress, max_pairs=max_pairs, connect_timeout=connect_timeout,
                                 stall_timeout=stall_timeout, say=say)
-    write_wts(document, output)
-    return document
+    return write_wts(wts, output)

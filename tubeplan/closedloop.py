@@ -34,6 +34,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+from fractions import Fraction
 from dataclasses import dataclass, field
 from typing import NamedTuple, Optional, Union
 
@@ -42,6 +43,7 @@ import numpy as np
 
 from tubeplan.casadi_calls import BufferedFunction
 from tubeplan.dynamics import ball_inside, holding_input, region_clearance, rk4, workspace_clearance
+from tubeplan.decimals import format_number
 from tubeplan.errors import InfeasibleError, InputError
 from tubeplan.fhocp import FhocpBackend, FhocpResult, OcpData, WarmStart, build_backend, terminal_weight
 from tubeplan.mission import Mission, Region
@@ -126,7 +128,7 @@ class TransitionResult:
     target: str
     accepted: bool
     reason: str
-    duration: Optional[float]
+    duration: Optional[Fraction]
     steps: int
     t: np.ndarray
     real: np.ndarray
@@ -201,6 +203,11 @@ class MissionContext:
     @property
     def h(self) -> float:
         return self.mission.nmpc.sampling_time
+
+    @property
+    def step(self) -> Fraction:
+        """The sampling time as an exact decimal: every time of the loop is a whole number of it."""
+        return self.mission.nmpc.step
 
     @property
     def substeps(self) -> int:
@@ -522,7 +529,7 @@ class PlanTail:
         if res.success:
             return PlanChoice(res, 0, 0, False)
         plan, age, consecutive = state.plan, state.plan_age + 1, state.consecutive + 1
-        at = f"{round(when, 10):g}"
+        at = f"{when:.10g}"
         if plan is None or age >= len(plan.u):
             return PlanChoice(plan, age, consecutive, False, f"FHOCP infeasible at t = {at} s ({res.status}) with no "
                                                              "earlier plan to fall back on")
@@ -652,7 +659,7 @@ class Loop:
         """
         n, tube = self.n, self.ctx.tube
         real = interval.real
-        when = f"at t = {round(k * self.ctx.h, 10):g} s"
+        when = f"at t = {format_number(k * self.ctx.step)} s"
         if not np.all(np.isfinite(real[-1])):
             return f"the simulation diverged {when}"
         if margins.max_tube_ratio > 1.0 + self.ctx.settings.fill_tolerance:
@@ -693,7 +700,7 @@ class Loop:
         accepted, reason = bool(state.accepted), state.reason
         if accepted and not inside_end:
             accepted = False
-            reason = (f"Algorithm 1's test held at t = {round(state.k * h, 10):g} s but the robot's ball is "
+            reason = (f"Algorithm 1's test held at t = {format_number(state.k * self.ctx.step)} s but the robot's ball is "
                       f"not wholly inside {self.target} (distance {np.linalg.norm(end - self.chi_d):.4g} + r "
                       f"{self.ctx.mission.robot.radius:g} > radius {self.region.radius:g})")
         if accepted:
@@ -701,7 +708,7 @@ class Loop:
         log_, mg = state.solving, state.margins
         return TransitionResult(
             source=self.source, target=self.target, accepted=accepted, reason=reason,
-            duration=round(state.k * h, 10) if accepted else None, steps=state.k, t=np.array(ts), real=real,
+            duration=state.k * self.ctx.step if accepted else None, steps=state.k, t=np.array(ts), real=real,
             nominal=nominal, inputs=inputs, nominal_inputs=nominal_inputs, solves=len(log_.solve_ms),
             failures=log_.failures, fallbacks=log_.fallbacks, tail_steps=log_.tail_steps, solve_ms=log_.solve_ms,
             iterations=log_.iterations, max_slack=log_.max_slack, max_e_deviation=mg.max_e_deviation,

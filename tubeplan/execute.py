@@ -128,10 +128,20 @@ class Segment:
     planned_end: Fraction
     start: float
     result: TransitionResult
+    #: the start as the exact decimal it is on the sampling grid (None: ``start`` read as its shortest decimal)
+    exact_start: Optional[Fraction] = None
 
     @property
     def end(self) -> Optional[float]:
-        return None if self.result.duration is None else self.start + self.result.duration
+        return None if self.result.duration is None else self.start + float(self.result.duration)
+
+    @property
+    def exact_end(self) -> Optional[Fraction]:
+        """The end as an exact decimal: the start plus the transition's whole number of sampling times."""
+        if self.result.duration is None:
+            return None
+        start = self.exact_start if self.exact_start is not None else Fraction(repr(float(self.start)))
+        return start + Fraction(self.result.duration)
 
 
 @dataclass(frozen=True)
@@ -161,6 +171,18 @@ class Replay:
         if not ts:
             return np.zeros(0), np.zeros((0, 0)), np.zeros((0, 0)), np.zeros((0, 0))
         return np.concatenate(ts), np.concatenate(reals), np.concatenate(noms), np.concatenate(ins)
+
+    def exact_times(self) -> list:
+        """The times of :meth:`trajectory`'s samples as exact decimals (segments that ended, each on its grid)."""
+        out = []
+        for i, seg in enumerate(self.segments):
+            count = len(seg.result.t)
+            if seg.result.duration is None or count < 2:
+                return out
+            start = seg.exact_end - Fraction(seg.result.duration)
+            every = Fraction(seg.result.duration) / (count - 1)
+            out.extend(start + j * every for j in range(0 if i == 0 else 1, count))
+        return out
 
 
 def _planned_steps(run: Run, repetitions: int) -> list:
@@ -217,32 +239,32 @@ def replay_run(ctx: MissionContext, run: Run, formula: Formula, *, cycles: Optio
                                  f"of mission {m.name!r}")
     z = np.array(list(m.robot.initial_position) + list(m.robot.initial_velocity), float)
     zbar = None  # without nominal_reset the nominal runs on across transitions
-    t = 0.0
+    t = Fraction(0)  # exact: a sum of whole numbers of sampling times
     segments = []
     failure = None
     total = len(steps) - 1
     for i in range(total):
         (src, p0), (dst, p1) = steps[i], steps[i + 1]
         if src == dst:
-            result = simulate_dwell(ctx, z, src, float(p1 - p0), t0=t, disturbance=disturbance, nominal_start=zbar)
+            result = simulate_dwell(ctx, z, src, float(p1 - p0), t0=float(t), disturbance=disturbance, nominal_start=zbar)
         else:
-            result = simulate_transition(ctx, z, src, dst, t0=t, disturbance=disturbance, nominal_start=zbar)
-        segments.append(Segment(src, dst, p0, p1, t, result))
+            result = simulate_transition(ctx, z, src, dst, t0=float(t), disturbance=disturbance, nominal_start=zbar)
+        segments.append(Segment(src, dst, p0, p1, float(t), result, t))
         if progress:
             progress(i + 1, total)
         if not result.accepted:
-            failure = f"{src} -> {dst} starting at {t:.1f} s: {result.reason}"
+            failure = f"{src} -> {dst} starting at {float(t):.1f} s: {result.reason}"
             break
-        t = round(t + result.duration, 10)
+        t = t + result.duration
         z = result.real[-1].copy()
         zbar = result.nominal[-1].copy()
     prefix_steps = len(run.prefix)
     return Replay(tuple(segments), prefix_steps, len(run.cycle), reps, failure)
 
 
-def _exact(x: float) -> Fraction:
-    """A time on the sampling or integration grid as the short decimal it is."""
-    return Fraction(repr(round(float(x), 9)))
+def _exact(x) -> Fraction:
+    """A time as an exact decimal: exact times stay as they are, a float is read as its shortest decimal."""
+    return x if isinstance(x, Fraction) else Fraction(repr(float(x)))
 
 
 def _lasso(positions: list, cycle_start: int) -> Run:
@@ -260,9 +282,9 @@ def realised_run(replay: Replay, mission: Mission) -> Optional[Run]:
     if not replay.complete or not replay.segments:
         return None
     labels = {r.id: r.labels for r in mission.regions}
-    positions = [(replay.segments[0].source, 0.0, labels[replay.segments[0].source])]
+    positions = [(replay.segments[0].source, Fraction(0), labels[replay.segments[0].source])]
     for seg in replay.segments:
-        positions.append((seg.target, seg.end, labels[seg.target]))
+        positions.append((seg.target, seg.exact_end, labels[seg.target]))
     cycle_start = replay.prefix_steps + (replay.repetitions - 1) * replay.cycle_len
     return _lasso(positions, cycle_start)
 
@@ -290,9 +312,11 @@ def trajectory_run(replay: Replay, mission: Mission, formula: Formula) -> Option
         carriers = [j for j, g in enumerate(mission.regions) if p in g.labels]
         holds[:, k] = (touch if p in avoid else inside)[:, carriers].any(axis=1)
     cycle_start_seg = replay.prefix_steps + (replay.repetitions - 1) * replay.cycle_len
-    cycle_t0 = replay.segments[cycle_start_seg].start
-    cycle_index = int(np.searchsorted(t, cycle_t0 - TIME_TOL))  # the first sample at or after the cycle's start
-    positions = [("x", t[i], {props[k] for k in np.flatnonzero(holds[i])}) for i in range(len(t))]
+    seg = replay.segments[cycle_start_seg]
+    cycle_t0 = seg.exact_end - Fraction(seg.result.duration)
+    times = replay.exact_times()
+    cycle_index = next(i for i, x in enumerate(times) if x >= cycle_t0)  # the first sample at or after it
+    positions = [("x", times[i], {props[k] for k in np.flatnonzero(holds[i])}) for i in range(len(t))]
     return _lasso(positions, cycle_index)
 
 
@@ -1025,7 +1049,7 @@ def _segment_dict(s: Segment) -> dict:
             "planned": [float(s.planned_start), float(s.planned_end)],
             "start": _round(s.start), "end": _round(s.end),
             "planned_duration": float(s.planned_end - s.planned_start),
-            "duration": r.duration, "accepted": r.accepted, "reason": r.reason,
+            "duration": None if r.duration is None else float(r.duration), "accepted": r.accepted, "reason": r.reason,
             "max_e_deviation": _round(r.max_e_deviation), "max_v_deviation": _round(r.max_v_deviation),
             "min_obstacle_clearance": _round(r.min_obstacle_clearance),
             "ended_inside_target": r.ended_inside_target}

@@ -23,7 +23,7 @@ from tubeplan.limits import MAX_NESTING
 from tubeplan.run import Run, RunStep
 from tubeplan.streams import STDOUT, write_stdout
 from tubeplan.tempfiles import temporary_path
-from tubeplan.wts import WTS, State, Transition
+from tubeplan.wts import WTS, WTS_FORMAT, State, Transition
 
 __all__ = [
     "WTS_FORMAT",
@@ -43,7 +43,6 @@ __all__ = [
     "sha256_text",
 ]
 
-WTS_FORMAT = "tubeplan-wts/1"
 RUN_FORMAT = "tubeplan-run/1"
 
 
@@ -361,6 +360,9 @@ def wts_from_dict(data: Any, name: str = "<wts>", sha256: Optional[str] = None,
         mission=_plain(data.get("mission")) if isinstance(data.get("mission"), dict) else None,
         tube=_plain(data.get("tube")) if isinstance(data.get("tube"), dict) else None,
         generator=_plain(data.get("generator")) if isinstance(data.get("generator"), dict) else None,
+        nmpc=_plain(data.get("nmpc")) if isinstance(data.get("nmpc"), dict) else None,
+        abstraction=_plain(data.get("abstraction")) if isinstance(data.get("abstraction"), dict) else None,
+        stats=_plain(data.get("stats")) if isinstance(data.get("stats"), dict) else None,
         sha256=sha256,
         source=name if text is not None else None,
         text=text,
@@ -455,23 +457,8 @@ def dumps(data) -> str:
 
 
 def wts_to_dict(w: WTS) -> dict:
-    out = {
-        "format": WTS_FORMAT,
-        "states": [
-            {k: v for k, v in (("id", s.id), ("labels", sorted(s.labels)), ("center", list(s.center) if s.center else None), ("radius", s.radius)) if v is not None}
-            for s in w.states
-        ],
-        "initial": list(w.initial),
-        "transitions": [
-            {"source": t.source, "target": t.target, "duration": decimal_number(t.duration), **({"stats": t.stats} if t.stats else {})}
-            for t in w.transitions
-        ],
-        "rejected": list(w.rejected),
-    }
-    for key in ("mission", "tube", "generator"):
-        if getattr(w, key) is not None:
-            out[key] = getattr(w, key)
-    return out
+    """The content of the WTS file of ``w`` (:meth:`tubeplan.wts.WTS.to_dict`)."""
+    return w.to_dict()
 
 
 def run_to_dict(r: Run) -> dict:

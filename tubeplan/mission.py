@@ -52,6 +52,7 @@ import math
 import re
 import sys
 from dataclasses import dataclass, field
+from fractions import Fraction
 from pathlib import Path
 from typing import Optional, Union
 
@@ -194,9 +195,14 @@ class NmpcSettings:
     solver: str = "auto"
 
     @property
+    def step(self) -> Fraction:
+        """The sampling time ``h`` as the exact decimal written in the mission file (``0.1`` is 1/10)."""
+        return Fraction(repr(self.sampling_time))
+
+    @property
     def steps(self) -> int:
-        """The number of sampling intervals in one horizon, ``T / h``."""
-        return int(round(self.horizon / self.sampling_time))
+        """The number of sampling intervals in one horizon, ``T / h`` (a whole number, checked on loading)."""
+        return int(Fraction(repr(self.horizon)) / self.step)
 
     @property
     def lambda_min_P(self) -> float:
@@ -893,10 +899,10 @@ def _nmpc(v: _Validator, value, n: int, regions, robot_radius: float) -> NmpcSet
               ("Q", "R", "P", "terminal_epsilon", "nominal_reset", "max_transition_time", "terminal", "solver"))
     h = v.number(value["sampling_time"], "nmpc.sampling_time", positive=True)
     horizon = v.number(value["horizon"], "nmpc.horizon", positive=True)
-    steps = horizon / h
-    if steps < 1 - 1e-9 or abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
+    steps = Fraction(repr(horizon)) / Fraction(repr(h))  # both exact decimals, as written
+    if steps < 1 or steps.denominator != 1:
         raise v.r.error("nmpc.horizon", f"must be a whole number (at least 1) of sampling times "
-                        f"{_show(h)}, got {_show(horizon)} = {steps:.6g} sampling times")
+                        f"{_show(h)}, got {_show(horizon)} = {float(steps):.6g} sampling times")
     if round(steps) > MAX_HORIZON_STEPS:
         raise v.r.error("nmpc.horizon", f"the horizon {_show(horizon)} s is {round(steps)} sampling times of "
                         f"{_show(h)} s; at most {MAX_HORIZON_STEPS} (the FHOCP has variables for every step)")

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Callable, Optional
 
 from tubeplan.errors import InputError, OutputError, printable
-from tubeplan.formats import dumps, ensure_writable, load_run, load_wts, run_to_dict, write_text_atomic
+from tubeplan.formats import dumps, ensure_writable, load_run, run_to_dict, write_text_atomic
 
 __all__ = ["execute_file", "run_mission", "PipelineResult", "PLOT_FORMATS", "LOCK_NAME"]
 
@@ -248,16 +248,15 @@ def _run_stages(mission_path, out: Path, *, final: Path, workers, scheduler, fmt
     say(f"check: ok ({len(report.warnings)} warning(s)) in {seconds['check']:.1f} s")
 
     t0 = time.perf_counter()
-    document = abstract_mission(mission, report.tube, workers=workers, scheduler=scheduler,
+    wts = abstract_mission(mission, report.tube, workers=workers, scheduler=scheduler,
                                 cache_dir=final / "cache", progress=progress, say=say, **abstract_limits)
-    write_wts(document, out / "wts.json")
+    wts = write_wts(wts, out / "wts.json")  # with the sha256 of the file, which the run file records
     seconds["abstract"] = time.perf_counter() - t0
-    st = document["stats"]
-    say(f"abstract: {len(document['transitions'])} transitions, {len(document['rejected'])} rejected "
+    st = wts.stats
+    say(f"abstract: {len(wts.transitions)} transitions, {len(wts.rejected)} rejected "
         f"({st['simulated']} simulated, {st['cached']} from cache) in {seconds['abstract']:.1f} s")
 
     t0 = time.perf_counter()
-    wts = load_wts(out / "wts.json")
     result = synthesize(wts, mission.formula())
     write_text_atomic(out / "run.json", dumps(run_to_dict(result.run)))
     seconds["synth"] = time.perf_counter() - t0
@@ -267,8 +266,7 @@ def _run_stages(mission_path, out: Path, *, final: Path, workers, scheduler, fmt
         f"in {seconds['synth']:.1f} s")
 
     t0 = time.perf_counter()
-    run = load_run(out / "run.json")
-    ex = execute_run(mission, run, trials=trials, seed=seed)
+    ex = execute_run(mission, result.run, trials=trials, seed=seed)
     seconds["execute"] = time.perf_counter() - t0
     ex.report["plots"] = []
     ex.report["stages_seconds"] = {k: round(v, 3) for k, v in seconds.items()}
@@ -282,7 +280,7 @@ def _run_stages(mission_path, out: Path, *, final: Path, workers, scheduler, fmt
         entry["path"] = staged[-1]["path"]
     seconds["plots"] = time.perf_counter() - t0
     ex.report["stages_seconds"] = {k: round(v, 3) for k, v in seconds.items()}
-    _html(ex, out / "report.html", final / "report.html", warn, entries=staged, wts=document)
+    _html(ex, out / "report.html", final / "report.html", warn, entries=staged, wts=wts.to_dict())
     write_text_atomic(out / "report.json", dumps(ex.report))
     drawn = len(ex.report["plots"])
     say(printable(f"execute: {'satisfied' if ex.satisfied else 'violated'} in {seconds['execute']:.1f} s; "

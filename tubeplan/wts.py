@@ -9,7 +9,11 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Optional
 
-__all__ = ["State", "Transition", "WTS"]
+from tubeplan.decimals import decimal_number
+
+__all__ = ["WTS_FORMAT", "State", "Transition", "WTS"]
+
+WTS_FORMAT = "tubeplan-wts/1"
 
 
 @dataclass(frozen=True)
@@ -39,6 +43,10 @@ class WTS:
     mission: Optional[dict] = field(default=None, compare=False, hash=False)
     tube: Optional[dict] = field(default=None, compare=False, hash=False)
     generator: Optional[dict] = field(default=None, compare=False, hash=False)
+    #: how ``abstract`` made it: the FHOCP's settings, the abstraction's, and run statistics
+    nmpc: Optional[dict] = field(default=None, compare=False, hash=False)
+    abstraction: Optional[dict] = field(default=None, compare=False, hash=False)
+    stats: Optional[dict] = field(default=None, compare=False, hash=False)
     sha256: Optional[str] = field(default=None, compare=False, hash=False)
     #: the file name and JSON text the WTS was read from, to locate later findings (see :func:`where`)
     source: Optional[str] = field(default=None, compare=False, hash=False, repr=False)
@@ -59,3 +67,26 @@ class WTS:
     @property
     def specification(self) -> Optional[str]:
         return (self.mission or {}).get("specification")
+
+    def to_dict(self) -> dict:
+        """The WTS file's content (docs/formats.md), ready for :func:`tubeplan.formats.dumps`."""
+        out = {
+            "format": WTS_FORMAT,
+            "states": [
+                {k: v for k, v in (("id", s.id), ("labels", sorted(s.labels)),
+                                   ("center", list(s.center) if s.center else None), ("radius", s.radius))
+                 if v is not None}
+                for s in self.states
+            ],
+            "initial": list(self.initial),
+            "transitions": [
+                {"source": t.source, "target": t.target, "duration": decimal_number(t.duration),
+                 **({"stats": t.stats} if t.stats else {})}
+                for t in self.transitions
+            ],
+            "rejected": [dict(r) for r in self.rejected],
+        }
+        for key in ("mission", "tube", "nmpc", "abstraction", "generator", "stats"):
+            if getattr(self, key) is not None:
+                out[key] = getattr(self, key)
+        return out
