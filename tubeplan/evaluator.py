@@ -30,10 +30,8 @@ All times are :class:`fractions.Fraction`, so interval ends are decided exactly.
 """
 from __future__ import annotations
 
-from collections import OrderedDict
 from dataclasses import dataclass
 from fractions import Fraction
-import weakref
 from bisect import bisect_left, bisect_right
 from math import floor
 from typing import Optional, Union
@@ -236,27 +234,15 @@ class _Evaluator:
         raise TypeError(f"not an MITL formula: {f!r}")
 
 
-_RECENT: "OrderedDict[int, tuple]" = OrderedDict()  # id(run) -> (weak reference, evaluator)
-
-
 def _evaluator_for(run: Run) -> _Evaluator:
     """One evaluator per run object, so that repeated queries on a run share their tables.
 
-    Keyed by identity (a run can hold thousands of positions; hashing it per query would cost
-    more than the query), for the last four runs; the weak reference tells a live run from a
-    new one that reuses a dead run's id.
+    It lives in the run's own memo (a run can hold thousands of positions; keying a shared cache
+    by the run's content would cost more than the query), so it goes when the run goes.
     """
-    hit = _RECENT.get(id(run))
-    if hit is not None and hit[0]() is run:
-        _RECENT.move_to_end(id(run))
-        return hit[1]
-    ev = _Evaluator(run)
-    try:
-        _RECENT[id(run)] = (weakref.ref(run), ev)
-    except TypeError:  # not weakly referenceable: do not cache
-        return ev
-    while len(_RECENT) > 4:
-        _RECENT.popitem(last=False)
+    ev = run.memo.get("evaluator")
+    if ev is None:
+        ev = run.memo["evaluator"] = _Evaluator(run)
     return ev
 
 

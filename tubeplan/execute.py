@@ -277,10 +277,17 @@ def _lasso(positions: list, cycle_start: int) -> Run:
     return Run(True, prefix, cycle, period)
 
 
-def realised_run(replay: Replay, mission: Mission) -> Optional[Run]:
-    """The timed run of the real execution: arrival times by Algorithm 1, last cycle repetition as cycle."""
+def _no_run(replay: Replay) -> Run:
+    return Run(False, reason=replay.failure or "nothing was replayed")
+
+
+def realised_run(replay: Replay, mission: Mission) -> Run:
+    """The timed run of the real execution: arrival times by Algorithm 1, last cycle repetition as cycle.
+
+    A replay that stopped early gives no run (``satisfiable`` false, with the reason).
+    """
     if not replay.complete or not replay.segments:
-        return None
+        return _no_run(replay)
     labels = {r.id: r.labels for r in mission.regions}
     positions = [(replay.segments[0].source, Fraction(0), labels[replay.segments[0].source])]
     for seg in replay.segments:
@@ -298,10 +305,13 @@ def _inside_and_touch(mission: Mission, chi: np.ndarray) -> tuple:
     return ball_inside(chi, centers, radii, r), clearance < 0, clearance
 
 
-def trajectory_run(replay: Replay, mission: Mission, formula: Formula) -> Optional[Run]:
-    """The densely sampled real trajectory as a lasso timed run (see the module docstring)."""
+def trajectory_run(replay: Replay, mission: Mission, formula: Formula) -> Run:
+    """The densely sampled real trajectory as a lasso timed run (see the module docstring).
+
+    A replay that stopped early gives no run (``satisfiable`` false, with the reason).
+    """
     if not replay.complete or not replay.segments:
-        return None
+        return _no_run(replay)
     t, real, _, _ = replay.trajectory()
     n = mission.n
     inside, touch, _ = _inside_and_touch(mission, real[:, :n])
@@ -770,8 +780,9 @@ def judge_replay(replay: Replay, mission: Mission, tube, formula: Formula) -> Ju
 
     Works on the trajectories alone, so it applies as well to a trajectory built by hand.
     """
-    realised = realised_run(replay, mission)
+    timed = realised_run(replay, mission)
     dense = trajectory_run(replay, mission, formula)
+    realised = timed if timed.satisfiable else None
     deviations = _deviations(replay, mission.n)
     verdicts = {
         "timed_run": _verdict_dict(formula, realised, replay.failure),
@@ -862,7 +873,7 @@ def _window_line(w: dict) -> str:
 
 
 def _verdict_dict(formula: Formula, run: Optional[Run], failure: Optional[str]) -> dict:
-    if run is None:
+    if run is None or not run.satisfiable:
         return {"satisfied": False, "explanation": failure or "the replay did not complete"}
     v = evaluate(formula, run)
     out = {"satisfied": bool(v.satisfied)}

@@ -33,6 +33,8 @@ class Run:
     #: the file name and JSON text the run was read from, to locate later findings (see :func:`where`)
     source: Optional[str] = field(default=None, compare=False, hash=False, repr=False)
     text: Optional[str] = field(default=None, compare=False, hash=False, repr=False)
+    #: memo of computations on this run (the evaluator's tables), kept with the run and gone with it
+    memo: dict = field(default_factory=dict, init=False, compare=False, hash=False, repr=False)
 
     def position(self, i: int) -> tuple:
         """The ``i``-th position of the infinite run as ``(state, time, labels)``."""

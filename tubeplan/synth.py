@@ -30,15 +30,19 @@ __all__ = ["SynthResult", "synthesize", "synth_file", "write_exports", "query_pa
 log = logging.getLogger(__name__)
 
 
-@dataclass
+@dataclass(frozen=True)
 class SynthResult:
-    """A run (satisfiable or not) with the automaton and product it came from."""
+    """A run (satisfiable, or saying why there is none) with the automaton and product it came from."""
 
     run: Run
     automaton: TimedBuchiAutomaton
     product: Product
     unit: Fraction
     lasso: Optional[Lasso]
+
+    def to_dict(self) -> dict:
+        """The run file's content (docs/formats.md)."""
+        return run_to_dict(self.run)
 
 
 def _size(f: mitl.Formula) -> int:
@@ -51,12 +55,21 @@ class _Limits:
     clock_ticks: Optional[int] = MAX_CLOCK_TICKS
 
 
-def _search(wts: WTS, formula: mitl.Formula, limits: _Limits = _Limits()) -> tuple:
+@dataclass(frozen=True)
+class _Search:
+    """The automaton, the product and its least lasso (None: the product has no accepting run)."""
+
+    tba: TimedBuchiAutomaton
+    product: Product
+    unit: Fraction
+    lasso: Optional[Lasso]
+
+
+def _search(wts: WTS, formula: mitl.Formula, limits: _Limits = _Limits()) -> _Search:
     unit = time_unit(list(formula_constants(formula)) + [t.duration for t in wts.transitions])
     tba = TimedBuchiAutomaton(formula, unit, max_ticks=limits.clock_ticks)
     product = Product(wts, tba, unit, max_nodes=limits.product_nodes)
-    lasso = product.search()
-    return tba, product, unit, lasso
+    return _Search(tba, product, unit, product.search())
 
 
 def _window(interval: mitl.Interval) -> str:
@@ -93,13 +106,13 @@ def _explain(f: mitl.Formula) -> str:
 def _reason(wts: WTS, formula: mitl.Formula, limits: _Limits) -> str:
     if not wts.initial:
         return "the WTS has no initial state"
-    if _search(wts, mitl.Const(True), limits)[3] is None:
+    if _search(wts, mitl.Const(True), limits).lasso is None:
         return "the WTS has no infinite run: every path ends in a state without outgoing transitions"
     parts = mitl.conjuncts(formula)
     if len(parts) == 1:
         return f"{mitl.format_formula(formula)}: {_explain(formula)}"
     for part in sorted(parts, key=_size):
-        if _search(wts, part, limits)[3] is None:
+        if _search(wts, part, limits).lasso is None:
             return f"{mitl.format_formula(part)}: {_explain(part)}"
     return "no run of the WTS satisfies all conjuncts together, though each one alone is satisfiable"
 
@@ -172,7 +185,8 @@ def synthesize(wts: WTS, formula: mitl.Formula, *, explain: bool = True, text: O
     """
     started = time.perf_counter()
     limits = _Limits(max_product_nodes, max_clock_ticks)
-    tba, product, unit, lasso = _search(wts, formula, limits)
+    found = _search(wts, formula, limits)
+    tba, product, unit, lasso = found.tba, found.product, found.unit, found.lasso
     elapsed = time.perf_counter() - started
     log.info("synth: automaton %d locations, product %d nodes and %d edges in %d rounds, %.3f s",
              len(tba.locations), product.nodes, product.edges, product.rounds, elapsed)
