@@ -26,6 +26,7 @@ workspace, did not arrive) ends the replay with a violated verdict and its reaso
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -801,9 +802,13 @@ def judge_replay(replay: Replay, mission: Mission, tube, formula: Formula) -> Ju
 # the whole execute stage
 
 
-@dataclass
+@dataclass(frozen=True)
 class Execution:
-    """The outcome of ``execute``: the report (a JSON-ready dict), the replay, whether satisfied."""
+    """The outcome of ``execute``: the report (a JSON-ready dict), the replay, whether satisfied.
+
+    Frozen: what later stages add to the report (the figures drawn, the HTML page, the stages'
+    times) gives a new Execution (:meth:`with_report`).
+    """
 
     report: dict
     replay: Replay
@@ -812,6 +817,14 @@ class Execution:
     realised: Optional[Run]
     satisfied: bool
     trials: list = field(default_factory=list)
+
+    def with_report(self, **entries) -> "Execution":
+        """The same execution with ``entries`` added to (or replacing keys of) its report."""
+        return dataclasses.replace(self, report={**self.report, **entries})
+
+    def to_dict(self) -> dict:
+        """The report file's content (docs/formats.md)."""
+        return dict(self.report)
 
     def summary(self) -> str:
         """A short human summary (what the CLI prints on stderr)."""

@@ -48,39 +48,42 @@ def _plot_format(fmt: str) -> str:
     return fmt
 
 
-def _figures(ex, folder, fmt: str, warn: Callable[[str], None]) -> None:
-    """Draw the figures into ``folder``: their paths in ``report["plots"]``, and what failed in
-    ``report["plot_warnings"]`` (and through ``warn``), since no figure is worth the report."""
+def _figures(ex, folder, fmt: str, warn: Callable[[str], None]):
+    """Draw the figures into ``folder``; the execution with their paths in ``plots`` and ``figures``
+    of its report, and what failed in ``plot_warnings`` (and through ``warn``): no figure is worth
+    the report."""
     from tubeplan.plots import figure_entry, save_figures
 
-    failures = []
+    failures: list = []
 
     def failed(message: str) -> None:
         failures.append(message)
         warn(message)
 
     paths = save_figures(ex, folder, fmt, on_error=failed)
-    ex.report["plots"] = [str(p) for p in paths]
-    ex.report["figures"] = [figure_entry(ex, Path(p).stem, p) for p in paths]
-    if failures:
-        ex.report["plot_warnings"] = failures
+    ex = ex.with_report(plots=[str(p) for p in paths], figures=[figure_entry(ex, Path(p).stem, p) for p in paths])
+    return ex.with_report(plot_warnings=failures) if failures else ex
 
 
-def _html(ex, path, shown, warn: Callable[[str], None], *, entries=None, wts=None) -> None:
-    """Write ``report.html`` to ``path`` (``shown``: the path the report names); a page that cannot
-    be written is a warning (``warn``, and the report's ``plot_warnings``), like a figure."""
+def _html(ex, path, shown, warn: Callable[[str], None], *, entries=None, wts=None):
+    """Write ``report.html`` to ``path`` (``shown``: the path the report names); the execution with
+    ``html`` in its report, or with a warning in ``plot_warnings`` (and through ``warn``) when the
+    page cannot be written, like a figure."""
     from tubeplan.htmlreport import write_html
 
+    failures = list(ex.report.get("plot_warnings") or [])
+
     def failed(message: str) -> None:
-        ex.report.setdefault("plot_warnings", []).append(message)
+        failures.append(message)
         warn(message)
 
-    ex.report["html"] = str(shown)
+    page = ex.with_report(html=str(shown))
     try:
-        write_html(ex, path, entries=entries, wts=wts, warn=failed)
+        write_html(page, path, entries=entries, wts=wts, warn=failed)
     except OutputError as exc:
-        ex.report.pop("html", None)
+        page = ex
         failed(f"report.html not written: {exc}")
+    return page.with_report(plot_warnings=failures) if failures else page
 
 
 def execute_file(mission_path, run_path, output="-", *, plots=None, plot_format="png", cycles=None,
@@ -120,10 +123,10 @@ def execute_file(mission_path, run_path, output="-", *, plots=None, plot_format=
                      progress=progress, allow_mismatch=allow_mismatch,
                      run_name="standard input" if str(run_path) == "-" else str(run_path))
     if plots:
-        _figures(ex, plots, fmt, warn)
+        ex = _figures(ex, plots, fmt, warn)
     if html is not None:
-        _html(ex, html, html, warn, entries=ex.report.get("figures"), wts=wts_doc)
-    write_text_atomic(output, dumps(ex.report))
+        ex = _html(ex, html, html, warn, entries=ex.report.get("figures"), wts=wts_doc)
+    write_text_atomic(output, dumps(ex.to_dict()))
     return ex
 
 
@@ -268,20 +271,19 @@ def _run_stages(mission_path, out: Path, *, final: Path, workers, scheduler, fmt
     t0 = time.perf_counter()
     ex = execute_run(mission, result.run, trials=trials, seed=seed)
     seconds["execute"] = time.perf_counter() - t0
-    ex.report["plots"] = []
-    ex.report["stages_seconds"] = {k: round(v, 3) for k, v in seconds.items()}
-    write_text_atomic(out / "report.json", dumps(ex.report))  # first: whatever befalls the figures
+    ex = ex.with_report(plots=[], stages_seconds={k: round(v, 3) for k, v in seconds.items()})
+    write_text_atomic(out / "report.json", dumps(ex.to_dict()))  # first: whatever befalls the figures
     t0 = time.perf_counter()
-    _figures(ex, out / "plots", fmt, warn)
-    ex.report["plots"] = [str(final / Path(p).relative_to(out)) for p in ex.report["plots"]]
-    staged = []  # where the page reads each figure now, and the path it names
-    for entry in ex.report["figures"]:
-        staged.append(dict(entry, file=entry["path"], path=str(final / Path(entry["path"]).relative_to(out))))
-        entry["path"] = staged[-1]["path"]
+    ex = _figures(ex, out / "plots", fmt, warn)
+    # where the page reads each figure now (in the staging folder), and the path the report names
+    staged = [dict(entry, file=entry["path"], path=str(final / Path(entry["path"]).relative_to(out)))
+              for entry in ex.report["figures"]]
     seconds["plots"] = time.perf_counter() - t0
-    ex.report["stages_seconds"] = {k: round(v, 3) for k, v in seconds.items()}
-    _html(ex, out / "report.html", final / "report.html", warn, entries=staged, wts=wts.to_dict())
-    write_text_atomic(out / "report.json", dumps(ex.report))
+    ex = ex.with_report(plots=[str(final / Path(p).relative_to(out)) for p in ex.report["plots"]],
+                        figures=[{k: v for k, v in entry.items() if k != "file"} for entry in staged],
+                        stages_seconds={k: round(v, 3) for k, v in seconds.items()})
+    ex = _html(ex, out / "report.html", final / "report.html", warn, entries=staged, wts=wts.to_dict())
+    write_text_atomic(out / "report.json", dumps(ex.to_dict()))
     drawn = len(ex.report["plots"])
     say(printable(f"execute: {'satisfied' if ex.satisfied else 'violated'} in {seconds['execute']:.1f} s; "
                   f"{drawn} figure(s) in {final / 'plots'}"
