@@ -245,7 +245,7 @@ def pair_key(mission: Mission, tube: Tube, task: PairTask, options: AbstractOpti
 
     ids = set(task.obstacles)
     content = {
-        "cache": CACHE_VERSION, "tubeplan": __version__, "casadi": ca.__version__,
+        "cache": CACHE_VERSION, "tubeplan": __version__, "casadi": ca.__version__,  # type: ignore[attr-defined]  # missing from casadi's type information
         "dynamics": dataclasses.asdict(mission.dynamics),
         "workspace": dataclasses.asdict(mission.workspace), "robot_radius": mission.robot.radius,
         "velocity": dataclasses.asdict(mission.velocity), "input": dataclasses.asdict(mission.input),
@@ -425,7 +425,10 @@ def _worker_init(parent: int, mission: Mission, tube: Tube, settings: LoopSettin
 
 
 def _worker_run(task: PairTask) -> PairOutcome:
-    return run_pair(_CONTEXTS.get(*_CONTEXTS.prepared), task)
+    prepared = _CONTEXTS.prepared
+    if prepared is None:
+        raise RuntimeError("a worker process ran a pair before its initializer")
+    return run_pair(_CONTEXTS.get(*prepared), task)
 
 
 def _dask_run(mission: Mission, tube: Tube, settings: LoopSettings, task: PairTask) -> PairOutcome:
@@ -715,6 +718,8 @@ class _Estimate:
         if self.said or outcome.cached:
             return
         self.said = True
+        if self.say is None:
+            return
         slots = max(self.slots, 1)
         seconds = outcome.wall_s * self.todo / slots
         line = (f"abstract: {self.todo} pairs to simulate ({self.cached} from cache); about {_duration(seconds)} "

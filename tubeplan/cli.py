@@ -362,7 +362,7 @@ def abstract_command(settings, mission, output, workers, scheduler, cache_dir, p
     wts = abstract_file(mission, output, workers=workers, scheduler=scheduler, cache_dir=cache_dir,
                         pairs=pairs, progress=settings.show_progress, max_pairs=max_pairs,
                         connect_timeout=connect_timeout, stall_timeout=stall_timeout, say=settings.info)
-    st = wts.stats
+    st = wts.stats or {}
     settings.info(f"{len(wts.transitions)} transitions, {len(wts.rejected)} rejected "
                   f"({st['simulated']} simulated, {st['cached']} cached) in {st['wall_s']:.1f} s")
 

@@ -85,7 +85,8 @@ class Verdict:
     def __str__(self) -> str:
         if self.satisfied:
             return "satisfied"
-        return f"violated: {format_formula(self.failing)}: {self.explanation}"
+        failing = format_formula(self.failing) if self.failing is not None else "the formula"
+        return f"violated: {failing}: {self.explanation}"
 
 
 class _Series:
@@ -93,18 +94,19 @@ class _Series:
 
     def __init__(self, table: tuple, P: int, L: int):
         self.table, self.P, self.L = table, P, L
-        nxt = [None] * (P + 1)
+        nxt: list[Optional[int]] = [None] * (P + 1)
         for n in range(P - 1, -1, -1):
             nxt[n] = n if table[n] else nxt[n + 1]
         self.next_in_prefix = nxt
         # distance from each cycle index to the next index (cyclically, itself included) that is true
-        dist = [None] * L
+        dist: list[Optional[int]] = [None] * L
         for _ in range(2):
             for j in range(L - 1, -1, -1):
+                ahead = dist[(j + 1) % L]
                 if table[P + j]:
                     dist[j] = 0
-                elif dist[(j + 1) % L] is not None:
-                    dist[j] = dist[(j + 1) % L] + 1
+                elif ahead is not None:
+                    dist[j] = ahead + 1
         self.distance = dist
 
     def next_true(self, a: int) -> Optional[int]:
@@ -273,7 +275,9 @@ def _explain(ev: _Evaluator, c: Formula) -> Verdict:
     """Why conjunct ``c`` fails at position 0, and the position that shows it."""
     lasso = ev.lasso
 
-    def where(k: int) -> str:
+    def where(k: Optional[int]) -> str:
+        if k is None:  # callers ask only where a failing position exists
+            return "no position"
         return f"position {k} ({lasso.state(k)}, t = {_time_text(lasso.time(k))} s)"
 
     def located(text: str, k: Optional[int]) -> Verdict:

@@ -175,7 +175,7 @@ class Replay:
 
     def exact_times(self) -> list:
         """The times of :meth:`trajectory`'s samples as exact decimals (segments that ended, each on its grid)."""
-        out = []
+        out: list[Fraction] = []
         for i, seg in enumerate(self.segments):
             count = len(seg.result.t)
             if seg.result.duration is None or count < 2:
@@ -256,7 +256,9 @@ def replay_run(ctx: MissionContext, run: Run, formula: Formula, *, cycles: Optio
         if not result.accepted:
             failure = f"{src} -> {dst} starting at {float(t):.1f} s: {result.reason}"
             break
-        t = t + result.duration
+        duration = result.duration
+        assert duration is not None  # an accepted step has its duration
+        t = t + duration
         z = result.real[-1].copy()
         zbar = result.nominal[-1].copy()
     prefix_steps = len(run.prefix)
@@ -458,6 +460,7 @@ def window_activations(formula: Formula, run: Run) -> list:
             visit(g.left, [k for k in positions if not at(g.right, k)], path + (0,), conjunct, depth)
             visit(g.right, [k for k in positions if at(g.left, k)], path + (1,), conjunct, depth)
             return
+        assert isinstance(g, (Next, Eventually, Always, Until))  # the boolean connectives returned above
         iv = g.interval
         below: dict = {}  # child index -> positions where it is opened
         for i in positions:
@@ -482,7 +485,7 @@ def window_activations(formula: Formula, run: Run) -> list:
                 # an until that fails because its left side fails first: where it failed
                 broke = k is None and stop is not None and (iv.hi is None or t(stop) - t(i) <= iv.hi)
                 act = Activation(i, float(t(i)), window, k is not None, met_at=None if k is None else float(t(k)),
-                                 violated_at=float(t(stop)) if broke else None,
+                                 violated_at=float(t(stop)) if broke and stop is not None else None,
                                  slack_after_start=after, slack_before_end=before, slack=slack)
                 if isinstance(g, Eventually):
                     if k is not None:
@@ -708,7 +711,7 @@ def robust_verdict(replay: Replay, mission: Mission, tube, formula: Formula) -> 
     def upper(p):
         return f"{p}{tag}hi"
 
-    labels = [set() for _ in range(len(t))]
+    labels: list[set] = [set() for _ in range(len(t))]
     for p in props:
         carriers = [j for j, g in enumerate(mission.regions) if p in g.labels]
         d = dist[:, carriers]
@@ -717,10 +720,10 @@ def robust_verdict(replay: Replay, mission: Mission, tube, formula: Formula) -> 
         else:  # holds while the ball lies inside a carrier
             lower_holds, upper_holds = (ball_inside(nominal[:, :n], centers[carriers], radii[carriers], r + s).any(axis=1)
                                         for s in (e, -e))
-        for i in np.flatnonzero(lower_holds):
-            labels[i].add(lower(p))
-        for i in np.flatnonzero(upper_holds):
-            labels[i].add(upper(p))
+        for k in np.flatnonzero(lower_holds):
+            labels[int(k)].add(lower(p))
+        for k in np.flatnonzero(upper_holds):
+            labels[int(k)].add(upper(p))
     cycle_start_seg = replay.prefix_steps + (replay.repetitions - 1) * replay.cycle_len
     cycle_index = int(np.searchsorted(t, replay.segments[cycle_start_seg].start - TIME_TOL))
     run = _lasso([("x", t[i], labels[i]) for i in range(len(t))], cycle_index)
@@ -889,7 +892,7 @@ def _verdict_dict(formula: Formula, run: Optional[Run], failure: Optional[str]) 
     if run is None or not run.satisfiable:
         return {"satisfied": False, "explanation": failure or "the replay did not complete"}
     v = evaluate(formula, run)
-    out = {"satisfied": bool(v.satisfied)}
+    out: dict = {"satisfied": bool(v.satisfied)}
     if not v.satisfied:
         out["failing"] = format_formula(v.failing) if v.failing is not None else None
         out["explanation"] = v.explanation
@@ -1046,7 +1049,7 @@ def _trial_summary(rows: list, seed: int, tube) -> dict:
     c = [r["least_avoided_clearance"] for r in rows if r["least_avoided_clearance"] is not None]
     slack = [min(w["slack_after_start"], w["slack_before_end"] if w["slack_before_end"] is not None else math.inf)
              for r in rows for w in r["windows"] if w["met_at"] is not None]
-    kinds = {}
+    kinds: dict = {}
     for r in rows:
         k = kinds.setdefault(r["kind"], {"count": 0, "satisfied": 0, "worst_tube_ratio": None})
         k["count"] += 1

@@ -255,7 +255,7 @@ def _run_stages(mission_path, out: Path, *, final: Path, workers, scheduler, fmt
                                 cache_dir=final / "cache", progress=progress, say=say, **abstract_limits)
     wts = write_wts(wts, out / "wts.json")  # with the sha256 of the file, which the run file records
     seconds["abstract"] = time.perf_counter() - t0
-    st = wts.stats
+    st = wts.stats or {}
     say(f"abstract: {len(wts.transitions)} transitions, {len(wts.rejected)} rejected "
         f"({st['simulated']} simulated, {st['cached']} from cache) in {seconds['abstract']:.1f} s")
 

@@ -88,7 +88,7 @@ class Product:
         index = {sid: i for i, sid in enumerate(self.states)}
         props = self.tba.propositions
         self.letters = [frozenset(s.labels) & props for s in self.wts.states]
-        self.succ = [[] for _ in self.states]
+        self.succ: list[list[tuple[int, int]]] = [[] for _ in self.states]
         for t in self.wts.transitions:
             ticks = Fraction(t.duration) / self.unit
             if ticks.denominator != 1 or ticks <= 0:

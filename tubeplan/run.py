@@ -26,7 +26,7 @@ class Run:
     satisfiable: bool
     prefix: tuple = ()
     cycle: tuple = ()
-    period: Optional[Fraction] = None
+    period: Fraction = Fraction(0)  # 0 when there is no run
     formula: Optional[str] = None
     reason: Optional[str] = None
     extra: dict = field(default_factory=dict, compare=False, hash=False)
