@@ -59,30 +59,20 @@ def _run(lasso: Lasso, unit: Fraction, labels: dict) -> Run:
 
 def least_lasso(product: Product, formula, bound: int, budget: int = DEFAULT_BUDGET) -> LassoSearch:
     """A WTS lasso cheaper than ``bound`` ticks that satisfies ``formula``, the cheapest of all, or None."""
-    wts, tba = product.wts, product.tba
+    wts = product.wts
     index = {sid: i for i, sid in enumerate(product.states)}
     labels = {s.id: s.labels for s in wts.states}
-    expansions: dict = {}
 
     def step(nodes: frozenset, target: int, ticks: int) -> frozenset:
-        out = set()
-        for nid in nodes:
-            succ = expansions.get(nid)
-            if succ is None:
-                succ = expansions[nid] = product._expand(nid)
-            for tid, d in succ:
-                if d == ticks and product._keys[tid][0] == target:
-                    out.add(tid)
-        return frozenset(out)
+        return frozenset(tid for nid in nodes for tid, d in product.successors(nid)
+                         if d == ticks and product.state_index(tid) == target)
 
     counter = itertools.count()
     heap: list = []
     # entries: (cost, kind, tiebreak, path, nodes, cycle start); kind 0 = candidate, 1 = path
     for sid in wts.initial:
         s = index[sid]
-        zeros = lambda lid: tuple(0 for _ in tba.locations[lid].slots)
-        nodes = frozenset(product._node((s, e.target, zeros(e.target)))
-                          for e in tba.step(tba.initial, product.letters[s], ()))
+        nodes = product.initial_nodes(s)
         if nodes:
             heapq.heappush(heap, (0, 1, next(counter), ((s, 0),), nodes, None))
     # A prefix that reaches the same WTS state with the same product nodes as a cheaper one is

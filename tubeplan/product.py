@@ -106,6 +106,7 @@ class Product:
         self._caps: dict = {}
         self._pending: dict = {}  # unsettled node -> [(settled source, weight)]
         self.adj: dict = {}  # settled node -> [(target, weight)]
+        self._expanded: dict = {}  # other nodes whose successors were asked for
         for sid in self.wts.initial:
             s = index[sid]
             for edge in self.tba.step(self.tba.initial, self.letters[s], ()):
@@ -127,6 +128,25 @@ class Product:
             self.pred.append(None)
             self._settled.append(False)
         return nid
+
+    def initial_nodes(self, state: int) -> frozenset:
+        """The nodes after reading the first position of a run that starts in WTS state index ``state``."""
+        zeros = lambda lid: tuple(0 for _ in self.tba.locations[lid].slots)
+        return frozenset(self._node((state, e.target, zeros(e.target)))
+                         for e in self.tba.step(self.tba.initial, self.letters[state], ()))
+
+    def successors(self, nid: int) -> list:
+        """``[(node, ticks)]``: the nodes one WTS transition after ``nid``, each built once."""
+        out = self.adj.get(nid)  # settled nodes keep their expansion
+        if out is None:
+            out = self._expanded.get(nid)
+            if out is None:
+                out = self._expanded[nid] = self._expand(nid)
+        return out
+
+    def state_index(self, nid: int) -> int:
+        """The index (in :attr:`states`) of the WTS state of node ``nid``."""
+        return self._keys[nid][0]
 
     def state_of(self, nid: int) -> str:
         return self.states[self._keys[nid][0]]
