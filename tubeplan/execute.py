@@ -27,6 +27,7 @@ workspace, did not arrive) ends the replay with a violated verdict and its reaso
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -160,7 +161,11 @@ class Replay:
         return self.failure is None
 
     def trajectory(self) -> tuple:
-        """``(t, real, nominal, inputs)`` of the whole replay, segments concatenated."""
+        """``(t, real, nominal, inputs)`` of the whole replay, segments concatenated (once per replay)."""
+        return self._trajectory
+
+    @functools.cached_property
+    def _trajectory(self) -> tuple:
         ts, reals, noms, ins = [], [], [], []
         for i, seg in enumerate(self.segments):
             r = seg.result
@@ -171,7 +176,10 @@ class Replay:
             ins.append(r.inputs)
         if not ts:
             return np.zeros(0), np.zeros((0, 0)), np.zeros((0, 0)), np.zeros((0, 0))
-        return np.concatenate(ts), np.concatenate(reals), np.concatenate(noms), np.concatenate(ins)
+        out = np.concatenate(ts), np.concatenate(reals), np.concatenate(noms), np.concatenate(ins)
+        for a in out:
+            a.setflags(write=False)  # shared by every caller
+        return out
 
     def exact_times(self) -> list:
         """The times of :meth:`trajectory`'s samples as exact decimals (segments that ended, each on its grid)."""
