@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tubeplan.mission import Bounds, TubeSettings, load_mission
+from tubeplan.mission import AUTO, Bounds, TubeSettings, load_mission
 from tubeplan.tube import (
     best_rho_for_k,
     compute_tube,
@@ -119,7 +119,7 @@ def test_given_tube_is_taken_as_stated_and_not_certified(paper):
 
 
 def test_rho_auto_for_a_given_k_balances_the_alphas(paper):
-    tube = compute_tube(with_tube(paper, mode="lemma", k=20.0, rho="auto"))
+    tube = compute_tube(with_tube(paper, mode="lemma", k=20.0, rho=AUTO))
     assert tube.certificate == "lemma1" and tube.k == 20.0
     assert tube.alpha1 == pytest.approx(tube.alpha2, abs=1e-9)
     # no other admissible rho does better for this k
@@ -132,7 +132,7 @@ def test_rho_auto_for_a_given_k_balances_the_alphas(paper):
 
 
 def test_k_auto_for_a_given_rho(paper):
-    tube = compute_tube(with_tube(paper, mode="lemma", k="auto", rho=1.5))
+    tube = compute_tube(with_tube(paper, mode="lemma", k=AUTO, rho=1.5))
     assert tube.certificate == "lemma1" and tube.rho == 1.5
     assert tube.alpha2 == pytest.approx(tube.alpha1)
     assert tube.k == pytest.approx(4 * 2.5 + 1.25 + 1 / 6)

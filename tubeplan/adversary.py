@@ -20,7 +20,7 @@ measured by replaying the plan under the disturbance, never taken from the optim
 from __future__ import annotations
 
 import math
-from typing import Optional
+from typing import Optional, Union
 
 import casadi as ca
 import numpy as np
@@ -101,14 +101,15 @@ def optimised(ctx: MissionContext, grid_t: np.ndarray, nominal: np.ndarray, nomi
     step = ca.Function("adv_step", [z, ub, dk, t0], [Z[:, -1]])
     D = ca.MX.sym("D", n, count)
     state = ca.DM(np.concatenate([nominal[begin], nominal[begin]]))
-    zz = state
+    zz: Union[ca.DM, ca.MX] = state
     for k in range(count):
         zz = step(zz, ca.DM(nominal_inputs[begin + k]), D[:, k], float(grid_t[begin + k]))
     delta = zz[:2 * n] - zz[2 * n:]
     objective = -ca.bilin(ca.DM(P), delta, delta)
     norms = ca.sum1(D ** 2).T
-    options = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False, "ipopt.max_iter": 200,
-               "ipopt.tol": 1e-8}
+    options: dict[str, Union[bool, int, float, str]] = {"ipopt.print_level": 0, "ipopt.sb": "yes",
+                                                        "print_time": False, "ipopt.max_iter": 200,
+                                                        "ipopt.tol": 1e-8}
     solver = ca.nlpsol("adversary", "ipopt", {"x": ca.vec(D), "f": objective, "g": norms}, options)
     best: Optional[tuple] = None
     for _ in range(starts):

@@ -63,7 +63,7 @@ import itertools
 from collections import deque
 from dataclasses import dataclass, field
 from fractions import Fraction
-from typing import Optional
+from typing import Any, Optional
 
 from tubeplan import mitl
 from tubeplan.errors import InputError
@@ -114,6 +114,24 @@ class Node:
             return AT_END
         return PAST
 
+    @property
+    def first(self) -> int:
+        """``left``: the (first) operand of an ``and``, ``or``, ``U``, ``R``, ``X`` or ``WX`` node."""
+        assert self.left is not None, f"a {self.kind} node has no operand"
+        return self.left
+
+    @property
+    def second(self) -> int:
+        """``right``: the second operand of an ``and``, ``or``, ``U`` or ``R`` node."""
+        assert self.right is not None, f"a {self.kind} node has no second operand"
+        return self.right
+
+    @property
+    def proposition(self) -> str:
+        """``name``: the proposition of a ``prop`` or ``nprop`` node."""
+        assert self.name is not None, f"a {self.kind} node has no proposition"
+        return self.name
+
     def guard(self, clock, outcome: int) -> list:
         """The clock constraints ``[(clock, op, constant)]`` that give ``outcome``."""
         lo_op = ">=" if self.lo_closed else ">"
@@ -128,6 +146,7 @@ class Node:
 
     def outcomes(self) -> tuple:
         """The outcomes a clock can have for this interval."""
+        out: tuple[int, ...]
         if self.hi is None:
             out = (BELOW, INSIDE)
         else:
@@ -141,7 +160,7 @@ def _half_bounds(constraints) -> dict:
     Constants are integers, so a set of constraints on one clock is satisfiable over the reals
     exactly when it is on the grid of half ticks (an open interval between integers holds k + 1/2).
     """
-    bounds = {}
+    bounds: dict[Any, tuple[int, Optional[int]]] = {}
     for clock, op, k in constraints:
         lo, hi = bounds.get(clock, (0, None))
         if op in (">", ">=", "=="):
@@ -329,6 +348,7 @@ class TimedBuchiAutomaton:
             return hit
         n = self.nodes[nid]
         k = n.kind
+        out: tuple
         if k == "true":
             out = (frozenset(),)
         elif k == "false":
@@ -338,9 +358,9 @@ class TimedBuchiAutomaton:
         elif k == "nprop":
             out = () if n.name in letter else (frozenset(),)
         elif k == "and":
-            out = _conj(self._now(n.left, letter), self._now(n.right, letter))
+            out = _conj(self._now(n.first, letter), self._now(n.second, letter))
         elif k == "or":
-            out = _minimal(self._now(n.left, letter) + self._now(n.right, letter))
+            out = _minimal(self._now(n.first, letter) + self._now(n.second, letter))
         elif k in ("X", "WX"):
             out = (frozenset([(nid, NEW)]),)
         else:
@@ -353,22 +373,22 @@ class TimedBuchiAutomaton:
         n = self.nodes[nid]
         inside = outcome in (INSIDE, AT_END)
         if n.kind == "X":
-            return self._now(n.left, letter) if inside else ()
+            return self._now(n.first, letter) if inside else ()
         if n.kind == "WX":
-            return self._now(n.left, letter) if inside else (frozenset(),)
+            return self._now(n.first, letter) if inside else (frozenset(),)
         carry_slot = CLOCKLESS if (n.hi is None and inside) else slot
         carry = (frozenset([(nid, carry_slot)]),)
         if n.kind == "U":
             if outcome == PAST:
                 return ()
-            now = self._now(n.right, letter) if inside else ()
-            later = _conj(self._now(n.left, letter), carry) if outcome != AT_END else ()
+            now = self._now(n.second, letter) if inside else ()
+            later = _conj(self._now(n.first, letter), carry) if outcome != AT_END else ()
             return _minimal(now + later)
         # R
         if outcome == PAST:
             return (frozenset(),)
-        now = self._now(n.right, letter) if inside else (frozenset(),)
-        later = (frozenset(),) if outcome == AT_END else _minimal(self._now(n.left, letter) + carry)
+        now = self._now(n.second, letter) if inside else (frozenset(),)
+        later = (frozenset(),) if outcome == AT_END else _minimal(self._now(n.first, letter) + carry)
         return _conj(now, later)
 
     # -- locations and edges --------------------------------------------------------------
@@ -462,16 +482,16 @@ class TimedBuchiAutomaton:
         if n.kind in ("true", "false"):
             return n.kind
         if n.kind == "prop":
-            return n.name
+            return n.proposition
         if n.kind == "nprop":
-            return "!" + n.name
+            return "!" + n.proposition
         if n.kind in ("and", "or"):
             op = " & " if n.kind == "and" else " | "
-            return f"({self.describe(n.left)}{op}{self.describe(n.right)})"
+            return f"({self.describe(n.first)}{op}{self.describe(n.second)})"
         iv = self.interval_text(n)
         if n.kind in ("X", "WX"):
-            return f"{n.kind}{iv} {self.describe(n.left)}"
-        return f"({self.describe(n.left)} {n.kind}{iv} {self.describe(n.right)})"
+            return f"{n.kind}{iv} {self.describe(n.first)}"
+        return f"({self.describe(n.first)} {n.kind}{iv} {self.describe(n.second)})"
 
     def interval_text(self, n: Node) -> str:
         u = self.time_unit
@@ -500,7 +520,7 @@ def _dec(x: Fraction) -> str:
 def _minimal(dnf: tuple) -> tuple:
     """Drop duplicate alternatives and those that contain another one."""
     uniq = sorted(set(dnf), key=len)
-    out = []
+    out: list[frozenset] = []
     for alt in uniq:
         if not any(o <= alt for o in out):
             out.append(alt)
@@ -622,10 +642,10 @@ def explore(tba: TimedBuchiAutomaton, min_delay: int = 1, limit: int = 200_000,
             guard = [c for _, g in choice for c in g]
             if not _consistent(guard, order, min_delay):
                 continue
-            guard = _simplify(guard)
+            simple = _simplify(guard)
             for letter in letters:
                 for edge in tba.step(lid, letter, combo):
-                    out.edges.append((lid, letter, guard, edge.sources, edge.target))
+                    out.edges.append((lid, letter, simple, edge.sources, edge.target))
                     if len(out.edges) > limit:
                         raise InputError(f"the automaton has more than {limit} edges: too large to export")
                     max_clock = max(max_clock, len(edge.sources) - 1)

@@ -55,9 +55,9 @@ class BufferedFunction:
         self.inputs = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
         self.outputs = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
         for i, a in enumerate(self.inputs):
-            self._buf.set_arg(i, memoryview(a))
+            self._buf.set_arg(i, a.data)  # type: ignore[call-arg]  # casadi's stub wants the size, which its wrapper takes from the buffer
         for i, a in enumerate(self.outputs):
-            self._buf.set_res(i, memoryview(a))
+            self._buf.set_res(i, a.data)  # type: ignore[call-arg]  # casadi's stub wants the size, which its wrapper takes from the buffer
         self.index_in = {name: i for i, name in enumerate(fn.name_in())}
         self.index_out = {name: i for i, name in enumerate(fn.name_out())}
 

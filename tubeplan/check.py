@@ -36,7 +36,7 @@ from tubeplan import mitl
 from tubeplan.errors import MissionError, printable
 from tubeplan.dynamics import HOLD_TOLERANCE, holding_input
 from tubeplan.decimals import finite_or_none
-from tubeplan.mission import Box, Mission
+from tubeplan.mission import AUTO, Box, Mission
 from tubeplan.interval import entry_name
 from tubeplan.tube import (JacobianBounds, TightenedSets, Tube, TubeAdvice, compute_tube, estimate_bounds, tightened_sets,
                            tube_advice)
@@ -311,7 +311,7 @@ def _check_sets(add: _Adder, m: Mission, tube: Tube, sets: TightenedSets) -> Non
         half = [(hi - lo) / 2 for lo, hi in zip(m.input.lower, m.input.upper)]
         if tube.certificate == "lmi" or tube.mode == "lmi":
             how = (f"the LMI tube tightens the inputs by {', '.join(f'{t:.4g}' for t in tube.tightening)}")
-        elif tube.mode == "lemma" and (m.tube.mode != "lemma" or (m.tube.k == "auto" and m.tube.rho == "auto")):
+        elif tube.mode == "lemma" and (m.tube.mode != "lemma" or (m.tube.k is AUTO and m.tube.rho is AUTO)):
             how = (f"the least tightening Lemma 1 allows (k = {tube.k:.4g}, rho = {tube.rho:.4g}) is k (e_radius + "
                    f"v_radius) = {tube.k:.4g} x ({e:.4g} + {v:.4g}) = {tube.input_tightening:.4g}")
         else:
@@ -351,7 +351,7 @@ def _report_advice(add: _Adder, m: Mission, advice: TubeAdvice) -> None:
         parts.append(f"the LMI method certifies a tube that fits (every input's tightening below its bound, the "
                      f"radii within their room) for disturbance_bound < {advice.largest_disturbance:.4g} with the "
                      f"stated inputs (d~ = {d:g} now; the tube is proportional to d~)")
-    if advice.input_scale is not None:
+    if advice.input_scale is not None and advice.input_bounds is not None:
         lo, hi = advice.input_bounds
         parts.append(f"for d~ = {d:g} the input box would have to grow {advice.input_scale:.3g} times, to "
                      f"{_vec(lo)} .. {_vec(hi)}")

@@ -11,7 +11,7 @@ from __future__ import annotations
 import functools
 import itertools
 import math
-from typing import Callable
+from typing import Callable, Union
 
 import casadi as ca
 import numpy as np
@@ -110,7 +110,7 @@ def _hold_solver(dynamics: Dynamics):
     u = ca.SX.sym("u", n)
     chi = ca.SX.sym("chi", n)
     acc = dynamics.f_function()(chi, ca.DM.zeros(n), u)
-    options = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False, "ipopt.tol": 1e-14,
+    options: dict[str, Union[bool, int, float, str]] = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False, "ipopt.tol": 1e-14,
                "ipopt.max_iter": 200}
     solver = ca.nlpsol("hold", "ipopt", {"x": u, "p": chi, "f": ca.sumsqr(acc)}, options)
     return solver, ca.Function("hold_acc", [chi, u], [acc])
@@ -155,6 +155,7 @@ def holding_input(mission: Mission, point, box: Box) -> tuple[float, tuple, tupl
             best = (residual, tuple(float(x) for x in u), tuple(float(x) for x in a))
         if residual < HOLD_TOLERANCE * 1e-3:
             break
+    assert best is not None  # there is at least one start, the centre
     return best
 
 

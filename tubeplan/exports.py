@@ -125,7 +125,7 @@ def explore_wts(tba: TimedBuchiAutomaton, wts: WTS, unit: Fraction, *,
     index = {sid: i for i, sid in enumerate(states)}
     props = tba.propositions
     letters = [frozenset(s.labels) & props for s in wts.states]
-    succ = [[] for _ in states]
+    succ: list[list[tuple[int, int]]] = [[] for _ in states]
     for t in wts.transitions:
         ticks = Fraction(t.duration) / unit
         if ticks.denominator != 1 or ticks <= 0:
@@ -376,7 +376,7 @@ def _wts_edges(exp: ExportedAutomaton, wts: WTS) -> tuple:
     tba = exp.tba
     index = {s.id: i for i, s in enumerate(wts.states)}
     letters = [frozenset(s.labels) & tba.propositions for s in wts.states]
-    edges = [(None, index[sid], 0) for sid in wts.initial]
+    edges: list[tuple[Optional[int], int, int]] = [(None, index[sid], 0) for sid in wts.initial]
     for t in wts.transitions:
         ticks = Fraction(t.duration) / tba.time_unit
         edges.append((index[t.source], index[t.target], int(ticks)))

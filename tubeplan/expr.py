@@ -23,7 +23,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
-from typing import Mapping, Union
+from typing import Any, Callable, Mapping, Union, cast
 
 import casadi
 import lark
@@ -50,7 +50,7 @@ __all__ = [
 ]
 
 #: Function name -> (arity, CasADi implementation).
-FUNCTIONS = {
+FUNCTIONS: dict[str, tuple[int, Callable[..., Any]]] = {
     "exp": (1, casadi.exp),
     "log": (1, casadi.log),
     "sqrt": (1, casadi.sqrt),
@@ -118,6 +118,16 @@ def _col(meta) -> int:
     return getattr(meta, "column", 0) or 0
 
 
+def _binop(op: str) -> Callable[[Any, Any, list], BinOp]:
+    """The transformer method building a :class:`BinOp` of ``op`` (its operands are the first and last child)."""
+
+    def method(self, meta, children: list) -> BinOp:
+        left, right = children[0], children[-1]
+        return BinOp(op, left, right, _col(meta))
+
+    return method
+
+
 @lark.v_args(meta=True)
 class _ToTree(lark.Transformer):
     """Builds the frozen tree, keeping the 1-based column of every node for error messages."""
@@ -132,18 +142,11 @@ class _ToTree(lark.Transformer):
         fname, *args = children
         return Call(str(fname), tuple(a for a in args if a is not None), _col(meta))
 
-    def _bin(op):  # noqa: N805 - a factory used in the class body
-        def method(self, meta, children):
-            left, right = children[0], children[-1]
-            return BinOp(op, left, right, _col(meta))
-
-        return method
-
-    add = _bin("+")
-    sub = _bin("-")
-    mul = _bin("*")
-    div = _bin("/")
-    pow = _bin("^")
+    add = _binop("+")
+    sub = _binop("-")
+    mul = _binop("*")
+    div = _binop("/")
+    pow = _binop("^")
 
     def neg(self, meta, children):
         return Neg(children[0], _col(meta))
@@ -179,7 +182,8 @@ def parse_expr(text: str, max_depth: int = MAX_NESTING) -> Expr:
     try:
         tree = _parser().parse(text)
     except lark.UnexpectedCharacters as exc:
-        raise SpecSyntaxError(f"unexpected character {text[exc.pos_in_stream]!r}", text=text,
+        pos = cast(int, exc.pos_in_stream)  # lark types it by its base class's None; it is set here
+        raise SpecSyntaxError(f"unexpected character {text[pos]!r}", text=text,
                               column=exc.column, what="expression") from None
     except lark.UnexpectedEOF:
         raise SpecSyntaxError("unexpected end of the expression", text=text, column=len(text) + 1,

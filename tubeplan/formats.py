@@ -15,7 +15,7 @@ import sys
 from contextlib import contextmanager
 from fractions import Fraction
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Callable, NoReturn, Optional
 
 from tubeplan.errors import FormatError, OutputError
 from tubeplan.decimals import decimal_number
@@ -147,6 +147,18 @@ _WS = re.compile(r"[ \t\n\r]*")
 _SCALAR = re.compile(r"-?(?:0|[1-9][0-9]*)(?:\.[0-9]+)?(?:[eE][-+]?[0-9]+)?|true|false|null|NaN|-?Infinity")
 
 
+#: ``scanstring(text, i)``: the JSON string whose opening quote is at ``i - 1``, and the offset past its
+#: closing quote (the reader's own; typeshed's stub of ``json.decoder`` leaves it out)
+_scanstring: Callable[[str, int], tuple[str, int]] = getattr(json.decoder, "scanstring")  # noqa: B009
+
+
+def _match_end(pattern: re.Pattern[str], text: str, i: int) -> int:
+    """Where the match of ``pattern`` at ``i`` ends (the document is valid JSON there: it matches)."""
+    match = pattern.match(text, i)
+    assert match is not None, f"not valid JSON at offset {i}"
+    return match.end()
+
+
 def _refused(literal: str) -> bool:
     """Whether the reader refuses the scalar ``literal`` (see :func:`_exact_number`)."""
     if literal in ("NaN", "Infinity", "-Infinity"):
@@ -176,24 +188,24 @@ def _value_offsets(text: str, stop=None) -> dict:
     With ``stop`` (a test of a scalar's text), raises :class:`_Stop` at the first scalar it accepts,
     in reading order: the document need only be valid up to there.
     """
-    out = {}
+    out: dict[str, int] = {}
 
-    def skip(i):
-        return _WS.match(text, i).end()
+    def skip(i: int) -> int:
+        return _match_end(_WS, text, i)
 
-    def value(i, path):
+    def value(i: int, path: str) -> int:
         i = out[path] = skip(i)
         if text[i] == '"':
-            return json.decoder.scanstring(text, i + 1)[1]
+            return _scanstring(text, i + 1)[1]
         if text[i] not in "[{":
-            end = _SCALAR.match(text, i).end()
+            end = _match_end(_SCALAR, text, i)
             if stop is not None and stop(text[i:end]):
                 raise _Stop(path, i)
             return end
         close, i, k = "]" if text[i] == "[" else "}", skip(i + 1), 0
         while text[i] != close:
             if close == "}":
-                key, i = json.decoder.scanstring(text, i + 1)
+                key, i = _scanstring(text, i + 1)
                 i = value(skip(i) + 1, f"{path}.{key}" if path else key)  # past the colon
             else:
                 i = value(i, f"{path}[{k}]")
@@ -235,7 +247,7 @@ class _Checker:
         line, column = _line_column(self.text, offsets[path])
         return f"{self.name}:{line}:{column}"
 
-    def fail(self, path: str, message: str):
+    def fail(self, path: str, message: str) -> NoReturn:
         where = self._where(path)
         raise FormatError(f"{where}: {path}: {message}" if path else f"{where}: {message}")
 
@@ -284,7 +296,8 @@ def _kind(value) -> str:
         return "a number"
     if value is None:
         return "null"
-    return {dict: "an object", list: "a list", str: "a string"}.get(type(value), type(value).__name__)
+    kinds: dict[type, str] = {dict: "an object", list: "a list", str: "a string"}
+    return kinds.get(type(value), type(value).__name__)
 
 
 def _plain(value):

@@ -87,6 +87,7 @@ from dataclasses import dataclass, field
 from typing import Mapping, NamedTuple, Optional, Union
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from tubeplan.expr import CONSTANTS, BinOp, Call, Expr, Name, Neg, Num, free_names, parse_expr
 
@@ -246,13 +247,13 @@ class Interval:
 
     lo: np.ndarray
     hi: np.ndarray
-    undefined: Optional[np.ndarray] = None
+    undefined: np.ndarray
 
-    def __post_init__(self):
-        lo = np.array(self.lo, dtype=float)
-        hi = np.array(self.hi, dtype=float)
-        undefined = np.zeros((), dtype=bool) if self.undefined is None else np.array(self.undefined,
-                                                                                     dtype=bool)
+    def __init__(self, lo: ArrayLike, hi: ArrayLike, undefined: Optional[ArrayLike] = None) -> None:
+        """``undefined`` None: defined everywhere; the arguments broadcast against each other."""
+        lo = np.array(lo, dtype=float)
+        hi = np.array(hi, dtype=float)
+        undefined = np.zeros((), dtype=bool) if undefined is None else np.array(undefined, dtype=bool)
         lo, hi, undefined = np.broadcast_arrays(lo, hi, undefined)
         undefined = np.array(undefined | np.isnan(lo) | np.isnan(hi))
         lo = np.array(np.where(undefined, -_INF, lo))
@@ -656,12 +657,14 @@ def _chain(terms, message: str):
 
     ``terms`` are ``(coef, coef_deps, coef_why, child)``. Returns ``grad, gdeps, grad_why``.
     """
-    names = []
+    names: list[str] = []
     for _, _, _, child in terms:
         names.extend(n for n in child.grad if n not in names)
     grad, gdeps, whys = {}, {}, {}
     for name in names:
-        total, deps, reasons = None, set(), []
+        total: Optional[Interval] = None
+        deps: set[str] = set()
+        reasons: list[Optional[str]] = []
         for coef, coef_deps, coef_why, child in terms:
             g = child.grad.get(name)
             if g is None:
@@ -673,6 +676,7 @@ def _chain(terms, message: str):
             if coef is not None:
                 deps |= coef_deps
                 reasons.append(coef_why)
+        assert total is not None  # the name comes from some term's gradient
         grad[name], gdeps[name] = total, frozenset(deps)
         if not total.all_finite:
             whys[name] = _first(reasons, message)
@@ -976,7 +980,7 @@ def enclose(expression: Union[str, Expr], box: Mapping[str, tuple],
         env, boxes = _subdivided(box, used, budget)
         main = _ad(tree, env)
         value = main.value.hull()
-        reasons = {}
+        reasons: dict[Optional[str], str] = {}
         if not value.all_finite:
             reasons[None] = _with_count(main.why or "unbounded", main.value)
         undefined = bool(np.any(main.value.undefined))
@@ -989,7 +993,7 @@ def enclose(expression: Union[str, Expr], box: Mapping[str, tuple],
         whys = {n: _with_count(main.grad_why.get(n) or "unbounded", g)
                 for n, g in main.grad.items() if not hulls[n].all_finite}
         full = frozenset(n for n in used if _splittable(box, n))
-        passes = {}
+        passes: dict[frozenset[str], list[str]] = {}
         for name, deps in main.gdeps.items():
             deps = frozenset(d for d in deps if d in full)
             if deps and deps != full:

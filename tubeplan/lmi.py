@@ -275,7 +275,10 @@ class _Problem:
 
     def _certify(self, rate: float) -> Optional[tuple]:
         n, E = self.n, self.E
-        W = (self.W.value + self.W.value.T) / 2.0
+        W_value = self.W.value
+        if W_value is None:
+            return None
+        W = (W_value + W_value.T) / 2.0
         if not np.all(np.isfinite(W)) or np.linalg.eigvalsh(W).min() <= 0:
             return None
         K = self.Y.value @ np.linalg.inv(W)
@@ -309,6 +312,7 @@ class _Problem:
         """The S-procedure condition rebuilt from the final ``W = M^-1`` and a rescaled multiplier."""
         W = np.linalg.inv(M)
         Y = K @ W
+        assert self.S is not None, "the norm-bounded form has its multipliers"
         S = np.maximum(np.asarray(self.S.value, float), 0.0) * mu
         S0 = self.A0 @ W + self.B0 @ Y
         GW = self.G1 @ W + self.G2 @ Y

@@ -46,6 +46,7 @@ processes; CasADi functions of the dynamics are built on demand and cached per p
 from __future__ import annotations
 
 import difflib
+import enum
 import functools
 import hashlib
 import math
@@ -54,7 +55,7 @@ import sys
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
-from typing import Optional, Union
+from typing import Final, Optional, Union
 
 import casadi
 import numpy as np
@@ -72,6 +73,9 @@ __all__ = [
     "Dynamics",
     "NmpcSettings",
     "TubeSettings",
+    "Auto",
+    "AUTO",
+    "Matrix",
     "Bounds",
     "Abstraction",
     "Mission",
@@ -86,6 +90,32 @@ DEFAULT_MAX_TRANSITION_TIME = 30.0
 SOLVERS = ("auto", "ipopt", "fatrop")
 
 Vector = tuple  # tuple[float, ...]
+#: A matrix as a tuple of rows.
+Matrix = tuple[tuple[float, ...], ...]
+
+
+class Auto(str, enum.Enum):
+    """The value ``auto`` of a setting the planner chooses itself (tube ``k``/``rho``, ``nmpc.P``).
+
+    Its one member :data:`AUTO` stands in the setting's place (test it with ``is AUTO``). It is the
+    string ``"auto"`` as well: it compares, hashes, prints and serialises to JSON as that string, so
+    reports, hashes and outputs show ``auto`` exactly as the mission file writes it.
+    """
+
+    AUTO = "auto"
+
+    def __str__(self) -> str:
+        return str.__str__(self)
+
+    def __format__(self, spec: str) -> str:
+        return format(str.__str__(self), spec)
+
+    def __hash__(self) -> int:
+        return str.__hash__(self)
+
+
+#: The setting is ``auto``: see :class:`Auto`.
+AUTO: Final = Auto.AUTO
 
 
 # ------------------------------------------------------------------------------------------------
@@ -185,14 +215,20 @@ class NmpcSettings:
 
     sampling_time: float
     horizon: float
-    Q: tuple
-    R: tuple
-    P: Union[tuple, str]
+    Q: Matrix
+    R: Matrix
+    #: the terminal weight, or :data:`AUTO` (``P: auto``) for the LQR cost-to-go at each target
+    P: Union[Matrix, Auto]
     terminal_epsilon: float
     nominal_reset: bool = False
     max_transition_time: float = DEFAULT_MAX_TRANSITION_TIME
     terminal: str = "soft"
     solver: str = "auto"
+
+    def __post_init__(self) -> None:
+        # the string "auto" (as the mission file writes it) is the sentinel
+        if isinstance(self.P, str) and self.P == "auto":
+            object.__setattr__(self, "P", AUTO)
 
     @property
     def step(self) -> Fraction:
@@ -210,24 +246,31 @@ class NmpcSettings:
         return _lambda_min(self.P)
 
 
-def _lambda_min(P) -> float:
-    return 1.0 if P == "auto" else float(np.linalg.eigvalsh(np.array(P)).min())
+def _lambda_min(P: Union[Matrix, Auto]) -> float:
+    return 1.0 if P is AUTO else float(np.linalg.eigvalsh(np.array(P)).min())
 
 
 @dataclass(frozen=True)
 class TubeSettings:
     """How the tube is found: ``auto``, ``lmi``, ``lemma`` (Lemma 1) or ``given`` (radii as stated).
 
-    ``k``/``rho`` are numbers or ``'auto'`` for ``lemma``; ``given`` states ``k``, ``e_radius`` and
-    ``v_radius``; ``max_gain`` (``auto`` and ``lmi``) bounds the spectral norm of the LMI gain.
+    ``k``/``rho`` are numbers or :data:`AUTO` for ``lemma``; ``given`` states ``k``, ``e_radius`` and
+    ``v_radius`` (``rho`` is None); ``max_gain`` (``auto`` and ``lmi``) bounds the spectral norm of the
+    LMI gain.
     """
 
     mode: str = "auto"
-    k: Union[float, str] = "auto"
-    rho: Union[float, str, None] = "auto"
+    k: Union[float, Auto] = AUTO
+    rho: Union[float, Auto, None] = AUTO
     e_radius: Optional[float] = None
     v_radius: Optional[float] = None
     max_gain: Optional[float] = None
+
+    def __post_init__(self) -> None:
+        # the string "auto" (as the mission file writes it) is the sentinel
+        for name in ("k", "rho"):
+            if isinstance(getattr(self, name), str) and getattr(self, name) == "auto":
+                object.__setattr__(self, name, AUTO)
 
 
 @dataclass(frozen=True)
@@ -620,10 +663,17 @@ class _Validator:
                                    f"must exceed lower[{i}] = {_show(lo)}, got {_show(hi)}")
         return Box(lower, upper)
 
-    def matrix(self, value, path: str, size: int, *, allow_auto=False):
-        """A diagonal (list of ``size`` numbers) or a full matrix (``size`` rows), symmetric positive definite."""
-        if allow_auto and value == "auto":
-            return "auto"
+    def matrix_or_auto(self, value, path: str, size: int) -> Union[Matrix, Auto]:
+        """``auto`` (:data:`AUTO`) or a :meth:`matrix`."""
+        if value == "auto":
+            return AUTO
+        return self.matrix(value, path, size, allow_auto=True)
+
+    def matrix(self, value, path: str, size: int, *, allow_auto: bool = False) -> Matrix:
+        """A diagonal (list of ``size`` numbers) or a full matrix (``size`` rows), symmetric positive definite.
+
+        ``allow_auto``: the value may also be ``auto`` (see :meth:`matrix_or_auto`), as its error says.
+        """
         if not isinstance(value, list) or not value:
             raise self.r.error(path, f"must be a list of {size} diagonal entries or {size} rows of {size}"
                                f"{' or auto' if allow_auto else ''}, got {_kind(value)} {_show(value)}")
@@ -726,14 +776,18 @@ def load_mission(path: Union[str, Path]) -> Mission:
             raise MissionError("no such file", file=file) from None
         except OSError as exc:
             raise MissionError(f"cannot read: {exc.strerror}", file=file) from None
+    return load_mission_text(data if isinstance(data, str) else _utf8(data, file), stem, file=file)
+
+
+def _utf8(data: bytes, file: str) -> str:
+    """``data`` decoded as UTF-8; a :class:`MissionError` at the first byte that is not."""
     try:
-        text = data if isinstance(data, str) else data.decode("utf-8")
+        return data.decode("utf-8")
     except UnicodeDecodeError as exc:
         line = data.count(b"\n", 0, exc.start) + 1
         column = len(data[data.rfind(b"\n", 0, exc.start) + 1:exc.start].decode("utf-8", "replace")) + 1
         raise MissionError(f"not UTF-8 text ({exc.reason} at byte {exc.start})", file=file, line=line,
                            column=column) from None
-    return load_mission_text(text, stem, file=file)
 
 
 def load_mission_text(text: str, name: str = "mission", file: Optional[str] = None) -> Mission:
@@ -824,9 +878,9 @@ def _tube(v: _Validator, value) -> TubeSettings:
             raise v.r.error(f"tube.{key}", f"is used only by mode: {' and '.join(takers)}, not by mode: {mode}",
                             key=True)
 
-    def number_or_auto(key):
+    def number_or_auto(key: str) -> Union[float, Auto]:
         x = value.get(key, "auto")
-        return "auto" if x == "auto" else v.number(x, f"tube.{key}", positive=True)
+        return AUTO if x == "auto" else v.number(x, f"tube.{key}", positive=True)
 
     if mode in ("auto", "lmi"):
         gain = value.get("max_gain")
@@ -890,7 +944,7 @@ def _vec(x) -> str:
     return "(" + ", ".join(f"{c:g}" for c in x) + ")"
 
 
-def _eye(m: int) -> tuple:
+def _eye(m: int) -> Matrix:
     return tuple(tuple(1.0 if i == j else 0.0 for j in range(m)) for i in range(m))
 
 
@@ -908,7 +962,7 @@ def _nmpc(v: _Validator, value, n: int, regions, robot_radius: float) -> NmpcSet
                         f"{_show(h)} s; at most {MAX_HORIZON_STEPS} (the FHOCP has variables for every step)")
     Q = v.matrix(value["Q"], "nmpc.Q", 2 * n) if "Q" in value else _eye(2 * n)
     R = v.matrix(value["R"], "nmpc.R", n) if "R" in value else _eye(n)
-    P = v.matrix(value["P"], "nmpc.P", 2 * n, allow_auto=True) if "P" in value else _eye(2 * n)
+    P = v.matrix_or_auto(value["P"], "nmpc.P", 2 * n) if "P" in value else _eye(2 * n)
     if value.get("terminal_epsilon") is not None:
         eps = v.number(value["terminal_epsilon"], "nmpc.terminal_epsilon", positive=True)
     else:

@@ -29,7 +29,7 @@ import functools
 import re
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import Optional
+from typing import Optional, cast
 
 from lark import Lark, Transformer, Tree, v_args
 from lark.exceptions import LarkError, UnexpectedCharacters, UnexpectedInput, UnexpectedToken, VisitError
@@ -357,8 +357,9 @@ def _line_of(text: str, line: int) -> str:
 def _syntax_error(text: str, exc) -> SpecSyntaxError:
     """A plain-worded :class:`SpecSyntaxError` from lark's UnexpectedInput."""
     if isinstance(exc, UnexpectedCharacters):
-        char = text[exc.pos_in_stream]
-        before = _tokens_before(text, exc.pos_in_stream)
+        pos = cast(int, exc.pos_in_stream)  # lark types it by its base class's None; it is set here
+        char = text[pos]
+        before = _tokens_before(text, pos)
         if char == "-" and before and before[-1] in ("[", "(", ","):
             message = "interval bounds must be non-negative numbers"
         elif char in "<-":
@@ -520,14 +521,14 @@ def _format(f: Formula) -> tuple[str, int]:
         return f.name, _ATOM
     if isinstance(f, Not):
         return "!" + child(f.arg, _UNARY), _UNARY
-    if type(f) in _UNARY_SYMBOL:
+    if isinstance(f, (Next, Eventually, Always)):
         head = _UNARY_SYMBOL[type(f)] + format_interval(f.interval)
         return f"{head} {child(f.arg, _UNARY)}", _UNARY
     if isinstance(f, Until):
         # the left operand of U is a unary formula; U is right-associative
         op = " U" + format_interval(f.interval) + " "
         return child(f.left, _UNARY) + op + child(f.right, _UNTIL), _UNTIL
-    if type(f) in _BINARY:
+    if isinstance(f, (And, Or, Implies, Iff)):
         op, strength = _BINARY[type(f)]
         if type(f) in _RIGHT_ASSOC:
             return child(f.left, strength + 1) + op + child(f.right, strength), strength
@@ -562,6 +563,8 @@ def formula_horizon(f: Formula) -> Fraction:
         return formula_horizon(f.arg)
     if isinstance(f, (And, Or, Implies, Iff)):
         return max(formula_horizon(f.left), formula_horizon(f.right))
+    if not isinstance(f, (Until, Next, Eventually, Always)):
+        raise TypeError(f"not an MITL formula: {f!r}")
     reach = f.interval.hi if f.interval.hi is not None else f.interval.lo
     if isinstance(f, Until):
         return reach + max(formula_horizon(f.left), formula_horizon(f.right))
@@ -588,8 +591,10 @@ def _polarities(f: Formula, positive: bool, out: dict) -> None:
     elif isinstance(f, (And, Or)):
         _polarities(f.left, positive, out)
         _polarities(f.right, positive, out)
-    else:
+    elif isinstance(f, (Next, Eventually, Always)):
         _polarities(f.arg, positive, out)
+    else:
+        raise TypeError(f"not an MITL formula: {f!r}")
 
 
 def avoided_propositions(f: Formula) -> frozenset:

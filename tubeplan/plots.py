@@ -14,6 +14,7 @@ from typing import Optional
 
 import numpy as np
 from matplotlib import patheffects
+from matplotlib.artist import Artist
 from matplotlib.collections import PatchCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -122,8 +123,8 @@ def workspace_figure(ex: Execution) -> Figure:
     _draw_regions(ax, ex)
     t, real, nominal, _ = ex.replay.trajectory()
     e = ex.context.tube.e_radius
-    handles = [Patch(fc=SAFE, ec=SAFE, alpha=0.3, label="region"),
-               Patch(fc=AVOID, ec=AVOID, alpha=0.3, label="region to avoid")]
+    handles: list[Artist] = [Patch(fc=SAFE, ec=SAFE, alpha=0.3, label="region"),
+                             Patch(fc=AVOID, ec=AVOID, alpha=0.3, label="region to avoid")]
     if len(t):
         band = _tube_band(nominal[:, :2], e)
         if band is not None:
@@ -185,7 +186,7 @@ def _step_name(seg) -> str:
 
 def _step_groups(ex: Execution) -> list:
     """``(start, stop, name)`` of the replayed steps, consecutive stays in one region merged."""
-    groups = []
+    groups: list[tuple[float, float, str, Optional[str], int]] = []  # (start, stop, name, stayed in, stays)
     for seg in ex.replay.segments:
         stop = seg.end if seg.end is not None else (float(seg.result.t[-1]) if len(seg.result.t) else seg.start)
         stay = seg.source == seg.target
@@ -403,7 +404,7 @@ def timeline_occurrences(ex: Execution) -> list:
     for k, c in enumerate(conjuncts(ex.formula)):
         for path, node in timed_operators(c, ("conjunct", k)):
             top = path == ("conjunct", k)
-            acts = ()
+            acts: tuple[Activation, ...] = ()
             if top:  # opened at 0; nested ones: where is not known
                 iv = node.interval
                 acts = (Activation(0, 0.0, (float(iv.lo), None if iv.hi is None else float(iv.hi)), False),)
@@ -506,8 +507,8 @@ def timeline_figure(ex: Execution) -> Figure:
     ax.grid(axis="x", alpha=0.3)
     verdict = "satisfied" if ex.satisfied else "violated"
     ax.set_title(_text(f"{m.name}: {format_formula(ex.formula)}  ({verdict})"), fontsize=9)
-    handles = [Patch(fc=SAFE, alpha=0.6, label="transition (→ target)"),
-               Patch(fc=SAFE, alpha=0.2, label="stay in a region")]
+    handles: list[Artist] = [Patch(fc=SAFE, alpha=0.6, label="transition (→ target)"),
+                             Patch(fc=SAFE, alpha=0.2, label="stay in a region")]
     if any(region is not None and m.region(region).labels & avoid for *_, region, _ in _step_blocks(ex)):
         handles.append(Patch(fc=AVOID, alpha=0.6, label="step into a region to avoid"))
     handles += [Patch(fc=OPERATOR_COLOURS[op], alpha=0.45, label=f"{op} window ({OPERATOR_WORDS[op]})")
@@ -531,7 +532,7 @@ def _positions(run) -> list:
 
 def _step_blocks(ex: Execution) -> list:
     """``(start, stop, name, target, moved)`` of each completed step, consecutive stays merged."""
-    blocks = []
+    blocks: list[tuple[float, float, None, str, bool, int]] = []
     for s in ex.replay.segments:
         if s.end is None:
             continue

@@ -15,12 +15,15 @@ from __future__ import annotations
 import itertools
 import math
 from pathlib import Path
+from typing import Optional, TypedDict
 
 import casadi
 import numpy as np
 from matplotlib import patheffects
+from matplotlib.artist import Artist
 from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
+from matplotlib.layout_engine import ConstrainedLayoutEngine
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Rectangle
 
@@ -106,13 +109,25 @@ def holdability_grid(mission: Mission, box: Box, size: int = 101) -> tuple:
     return xs, ys, least_residuals(m, pts, box).reshape(X.shape)
 
 
-def _problems(report: CheckReport) -> dict:
+class _Problems(TypedDict):
+    """What is wrong, by region index (see :func:`_problems`)."""
+
+    not_held: list[int]
+    #: (i, j, gap between regions i and j, the gap the robot and its tube need)
+    close_pairs: list[tuple[int, int, float, float]]
+    outside: list[int]
+    too_small: list[int]
+    #: whether the robot can be held at rest at its start (None: not checked)
+    start_held: Optional[bool]
+
+
+def _problems(report: CheckReport) -> _Problems:
     """What is wrong, per region index and overall, found from the report and the geometry."""
     m, tube = report.mission, report.tube
     r, e = m.robot.radius, report.tube.e_radius
     holds = {h.name: h for h in report.holds}
-    out = {"not_held": [], "close_pairs": [], "outside": [], "too_small": [],
-           "start_held": holds["start"].holdable if "start" in holds else None}
+    out: _Problems = {"not_held": [], "close_pairs": [], "outside": [], "too_small": [],
+                      "start_held": holds["start"].holdable if "start" in holds else None}
     for i, g in enumerate(m.regions):
         h = holds.get(f"region {printable(g.id)}")
         if h is not None and not h.holdable:
@@ -153,7 +168,7 @@ def preview_figure(report: CheckReport, grid: int = 101) -> Figure:
     held = res < HOLD_TOLERANCE * 100
     shown = np.where(held | ~np.isfinite(res), np.nan, res)
     positive = shown[np.isfinite(shown)]
-    handles = []
+    handles: list[Artist] = []
     if positive.size:
         vmin = max(float(positive.min()), 1e-4)
         mesh = ax.pcolormesh(xs, ys, shown, cmap="Oranges", norm=LogNorm(vmin=vmin, vmax=max(float(positive.max()),
@@ -192,8 +207,9 @@ def preview_figure(report: CheckReport, grid: int = 101) -> Figure:
         name = g.id + (f"\n{{{','.join(extra)}}}" if extra else "")
         ax.text(g.center[0], g.center[1], _text(name), ha="center", va="center", fontsize=7.5, color="0.05",
                 zorder=8, path_effects=HALO)
-        why = [w for w, key in (("not holdable", "not_held"), ("centre outside tightened ws", "outside"),
-                                ("too small", "too_small")) if i in problems[key]]
+        why = [w for w, failing in (("not holdable", problems["not_held"]),
+                                    ("centre outside tightened ws", problems["outside"]),
+                                    ("too small", problems["too_small"])) if i in failing]
         if why:
             ax.text(g.center[0], g.center[1] - g.radius - grow - 0.05, "✕ " + ", ".join(why), ha="center",
                     va="top", fontsize=6.5, color=BAD, zorder=8, path_effects=HALO)
@@ -225,11 +241,13 @@ def preview_figure(report: CheckReport, grid: int = 101) -> Figure:
     lines = _summary_lines(report, problems, which)
     if lines:
         fig.text(0.01, 0.005, _text("\n".join(lines)), fontsize=7.5, va="bottom", ha="left", color="0.1")
-        fig.get_layout_engine().set(rect=(0, 0.03 + 0.022 * len(lines), 1, 0.97 - 0.022 * len(lines)))
+        engine = fig.get_layout_engine()
+        assert isinstance(engine, ConstrainedLayoutEngine)  # the figure is made with layout="constrained"
+        engine.set(rect=(0, 0.03 + 0.022 * len(lines), 1, 0.97 - 0.022 * len(lines)))
     return fig
 
 
-def _summary_lines(report: CheckReport, problems: dict, which: str) -> list:
+def _summary_lines(report: CheckReport, problems: _Problems, which: str) -> list:
     m = report.mission
     ids = [g.id for g in m.regions]
     lines = []
@@ -251,7 +269,8 @@ def _summary_lines(report: CheckReport, problems: dict, which: str) -> list:
     return lines
 
 
-def _line_preview(report, box, which, problems, verdict, grid) -> Figure:
+def _line_preview(report: CheckReport, box: Box, which: str, problems: _Problems, verdict: str,
+                  grid: int) -> Figure:
     """The preview of a one-coordinate robot: the drift at rest along the line, regions as intervals."""
     m = report.mission
     fig = Figure(figsize=(10, 4.2), layout="constrained")

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import sys
+from typing import Union
 
 from tubeplan.errors import OutputError
 
@@ -16,13 +17,13 @@ STDOUT = "standard output"
 STDERR = "standard error"
 
 
-def _reason(exc: BaseException) -> str:
+def _reason(exc: Union[OSError, ValueError]) -> str:
     if isinstance(exc, ValueError):  # "I/O operation on closed file"
         return "it is closed"
     return exc.strerror or str(exc)
 
 
-def stream_error(stream, name: str, exc: BaseException) -> OutputError:
+def stream_error(stream, name: str, exc: Union[OSError, ValueError]) -> OutputError:
     """The :class:`OutputError` for a failed write to the standard ``stream`` called ``name``.
 
     The stream's descriptor is pointed at the null device: the text left in its buffer would

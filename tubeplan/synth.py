@@ -14,7 +14,7 @@ import time
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
-from typing import Optional, Union
+from typing import Any, Optional, Union
 
 from tubeplan import mitl
 from tubeplan.automaton import ClockRangeError, TimedBuchiAutomaton, formula_constants
@@ -190,7 +190,7 @@ def synthesize(wts: WTS, formula: mitl.Formula, *, explain: bool = True, text: O
     elapsed = time.perf_counter() - started
     log.info("synth: automaton %d locations, product %d nodes and %d edges in %d rounds, %.3f s",
              len(tba.locations), product.nodes, product.edges, product.rounds, elapsed)
-    extra = {
+    extra: dict[str, Any] = {
         "wts": {"sha256": wts.sha256} if wts.sha256 else {},
         **({"mission": {"name": wts.mission.get("name"), "decision": wts.mission["decision"]}}
            if isinstance(wts.mission, dict) and isinstance(wts.mission.get("decision"), str) else {}),
@@ -205,16 +205,16 @@ def synthesize(wts: WTS, formula: mitl.Formula, *, explain: bool = True, text: O
     }
     text = text if text is not None else mitl.format_formula(formula)
     if lasso is not None:
-        found = least_lasso(product, formula, lasso.cost, max_lasso_search)
-        extra["statistics"]["wts_lassos"] = {"complete": found.complete, "paths": found.paths,
-                                            "candidates": found.candidates, "evaluated": found.evaluated}
-        if not found.complete:
+        least = least_lasso(product, formula, lasso.cost, max_lasso_search)
+        extra["statistics"]["wts_lassos"] = {"complete": least.complete, "paths": least.paths,
+                                            "candidates": least.candidates, "evaluated": least.evaluated}
+        if not least.complete:
             extra["least"] = (f"least among the product's lassos; the search for a shorter WTS lasso stopped "
-                              f"after {found.paths + found.candidates} paths and candidates (`max_lasso_search`)")
-        if found.lasso is not None:
-            log.info("synth: a WTS lasso of %s s beats the product's %s s", found.lasso.cost * unit,
+                              f"after {least.paths + least.candidates} paths and candidates (`max_lasso_search`)")
+        if least.lasso is not None:
+            log.info("synth: a WTS lasso of %s s beats the product's %s s", least.lasso.cost * unit,
                      lasso.cost * unit)
-            lasso = found.lasso
+            lasso = least.lasso
     if lasso is None:
         reason = _reason(wts, formula, limits) if explain else "no accepting run"
         extra["statistics"]["total_seconds"] = round(time.perf_counter() - started, 6)

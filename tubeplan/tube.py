@@ -42,7 +42,7 @@ import functools
 import itertools
 import math
 from dataclasses import dataclass
-from typing import Optional
+from typing import Optional, Union
 
 import casadi
 import numpy as np
@@ -50,7 +50,7 @@ import numpy as np
 from tubeplan.decimals import finite_or_none
 from tubeplan.interval import Enclosure, entry_name, jacobian_enclosure
 from tubeplan.lmi import LmiResult, synthesize
-from tubeplan.mission import Box, Mission
+from tubeplan.mission import AUTO, Auto, Box, Mission
 
 __all__ = [
     "Tube",
@@ -160,6 +160,7 @@ class Tube:
         delta = np.atleast_2d(np.asarray(delta, float))
         n = delta.shape[1] // 2
         if self.metric is not None:
+            assert self.level is not None, "an LMI tube has its level c"
             M = np.asarray(self.metric, float)
             return np.einsum("ij,jk,ik->i", delta, M, delta) / self.level ** 2
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -170,6 +171,7 @@ class Tube:
     def push_metric(self) -> np.ndarray:
         """The quadratic form whose growth an adversary maximises: ``M / c^2``, or the radii's box."""
         if self.metric is not None:
+            assert self.level is not None, "an LMI tube has its level c"
             return np.asarray(self.metric, float) / self.level ** 2
         n = len(self.tightening)
         return np.diag([1 / self.e_radius ** 2] * n + [1 / self.v_radius ** 2] * n)
@@ -497,6 +499,8 @@ def compute_tube(mission: Mission, estimate: Optional[JacobianBounds] = None) ->
 def _given_tube(mission: Mission) -> Tube:
     st = mission.tube
     n = mission.n
+    if st.k is AUTO or st.e_radius is None or st.v_radius is None:
+        raise ValueError("mode: given states k, e_radius and v_radius")
     return Tube("given", scalar_gain(st.k, n), st.e_radius, st.v_radius,
                 (st.k * (st.e_radius + st.v_radius),) * n, mission.dynamics.disturbance_bound,
                 certificate=None, k=st.k,
@@ -522,9 +526,9 @@ def lmi_tube(mission: Mission) -> Tube:
     half = (np.array(mission.input.upper, float) - np.array(mission.input.lower, float)) / 2
     e_room, v_room = tube_room(mission)
     result = _synthesize(enc, tuple(half), d, mission.tube.max_gain, e_room, v_room)
-    if not result.success:
-        return failed(result.reason, result)
     cert = result.certificate
+    if not result.success or cert is None:
+        return failed(result.reason, result)
     premises = (
         Premise("every Jacobian of f over workspace x velocity box x input box lies in the interval box",
                 True, f"interval arithmetic with outward rounding on {enc.boxes} sub-boxes"),
@@ -605,9 +609,13 @@ def lemma_tube(mission: Mission, estimate: Optional[JacobianBounds] = None) -> T
     J, J_est = bound("J_lower", stated_J, J_enc, use_enc_J, estimate.J_lower if estimate else math.nan, ">=")
     flags = dict(L_estimated=L_est, J_estimated=J_est, samples=samples if (L_est or J_est) else 0,
                  enclosure=enc, premises=tuple(premises))
-    k, rho = settings.k if settings.mode == "lemma" else "auto", settings.rho if settings.mode == "lemma" else "auto"
+    k: Union[float, Auto] = settings.k if settings.mode == "lemma" else AUTO
+    rho: Union[float, Auto] = AUTO
+    if settings.mode == "lemma" and settings.rho is not None:
+        rho = settings.rho
 
-    def tube(k, rho, alpha1, alpha2, e, v, certificate):
+    def tube(k: float, rho: Optional[float], alpha1: Optional[float], alpha2: Optional[float], e: float, v: float,
+             certificate: Optional[str]) -> Tube:
         return Tube("lemma", scalar_gain(k, n) if math.isfinite(k) else tuple((math.nan,) * (2 * n) for _ in range(n)),
                     e, v, (k * (e + v) if math.isfinite(e) else math.inf,) * n, d, certificate=certificate,
                     k=float(k), rho=None if rho is None else float(rho), L=L, J_lower=J, alpha1=alpha1,
@@ -617,20 +625,21 @@ def lemma_tube(mission: Mission, estimate: Optional[JacobianBounds] = None) -> T
         why = (f"J_lower = {J:.6g} is not positive (Assumption 3 fails)" if not J > 0
                else "L is not finite")
         problem(f"Lemma 1 cannot be applied: {why}")
-        return tube(k if k != "auto" else math.nan, rho if rho != "auto" else math.nan, None, None,
+        return tube(math.nan if k is AUTO else k, math.nan if rho is AUTO else rho, None, None,
                     math.inf, math.inf, None)
 
-    if k == "auto" and rho == "auto":
-        k, rho = optimal_gains(L, J)
-        notes.append(f"k = {k:.6g}, rho = {rho:.6g} chosen to minimise the input tightening k (e_radius + v_radius)")
-    elif k == "auto":
-        if rho > L / 2:
+    if k is AUTO:
+        if rho is AUTO:
+            k, rho = optimal_gains(L, J)
+            notes.append(f"k = {k:.6g}, rho = {rho:.6g} chosen to minimise the input tightening k "
+                         "(e_radius + v_radius)")
+        elif rho > L / 2:
             k = best_k_for_rho(L, J, rho)
             notes.append(f"k = {k:.6g} chosen for rho = {rho:.6g} to minimise the input tightening")
         else:
             k = lemma1_k_min(L, J, rho) + 1.0
             notes.append(f"k = {k:.6g} set 1 above ((1 + 2 rho) L + 5/4)/J; rho is not admissible")
-    elif rho == "auto":
+    elif rho is AUTO:
         found = best_rho_for_k(L, J, k)
         if found is None:
             rho = L / 2 if L > 0 else 1.0
