@@ -3,8 +3,9 @@
 
 For the 12-region grid mission (132 ordered pairs) it runs, each as its own process:
 
-- the yardstick ``python /work/shared/bench/naive_nmpc.py MISSION`` (one process; nominal closed loop
-  only, prints one JSON line with ``median_solve_ms`` and ``wall_s``);
+- the yardstick ``python naive_nmpc.py MISSION`` (one process; nominal closed loop only, prints one
+  JSON line with ``median_solve_ms`` and ``wall_s``), by default from ``../shared/bench/`` next to
+  this repository (``--yardstick PATH`` names another);
 - ``tubeplan abstract MISSION --workers W`` (everything: loading, ``check``, building the solver,
   real closed loops with the disturbance, tube checks, writing the WTS), with the compiled solver
   already in the disk cache (the one-off compile is measured separately, with an empty cache),
@@ -30,7 +31,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 MISSIONS = HERE / "missions"
-YARDSTICK = Path("/work/shared/bench/naive_nmpc.py")
+#: The yardstick's default place: ``<repository>/../shared/bench/naive_nmpc.py``.
+YARDSTICK = HERE.parent.parent / "shared" / "bench" / "naive_nmpc.py"
 PAGE = os.sysconf("SC_PAGE_SIZE")
 
 
@@ -155,11 +157,15 @@ def measure_all(a, tmp: Path) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--yardstick", type=Path, default=YARDSTICK)
+    ap.add_argument("--yardstick", type=Path, default=YARDSTICK,
+                    help="The plain Opti + IPOPT implementation to compare with (default: %(default)s).")
     ap.add_argument("--no-scaling", action="store_true", help="Skip the 4/8/16-region runs.")
     ap.add_argument("--repeat", type=int, default=3, help="Warm tubeplan runs; the median one counts.")
     ap.add_argument("--json", type=Path, default=None, help="Also write the figures as JSON here.")
     a = ap.parse_args()
+    if not a.yardstick.is_file():
+        ap.error(f"the yardstick {a.yardstick} does not exist; give its path with --yardstick PATH "
+                 "(a plain CasADi Opti + IPOPT implementation of the FHOCP that reads a mission file)")
     tmp = Path(tempfile.mkdtemp(prefix="tubeplan-bench-"))
     try:  # the folder holds a compiled solver cache and every WTS written: remove it afterwards
         report = measure_all(a, tmp)

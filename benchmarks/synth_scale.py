@@ -16,8 +16,8 @@ import tracemalloc
 from fractions import Fraction as Fr
 
 from tubeplan import mitl
-from tubeplan.wts import WTS, State, Transition
 from tubeplan.synth import synthesize
+from tubeplan.wts import WTS, State, Transition
 
 
 def grid_wts(n, labels, seed, lo=Fr(2), hi=Fr(7), degree=4, self_loops=False):

@@ -12,16 +12,15 @@ from fractions import Fraction
 
 import networkx as nx
 import pytest
+from helpers import all_lassos, check_holds, formula_strategy, paper_formula, wts_strategy
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from tubeplan import mitl
 from tubeplan.automaton import TimedBuchiAutomaton, explore, formula_constants
-from tubeplan.exports import tba_text as export_text
 from tubeplan.errors import InputError
+from tubeplan.exports import tba_text as export_text
 from tubeplan.product import time_unit
-
-from helpers import all_lassos, check_holds, formula_strategy, paper_formula, wts_strategy
 
 Fr = Fraction
 GUARD = re.compile(r"^(x\d+|z)(<=|>=|==|<|>)(\d+)$")

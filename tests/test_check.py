@@ -6,11 +6,10 @@ import math
 
 import numpy as np
 import pytest
+from helpers import FIXTURES, GOOD, PAPER, run_check
 
 from tubeplan.check import check_mission, holding_input
 from tubeplan.mission import load_mission
-
-from helpers import FIXTURES, GOOD, PAPER, run_check
 
 
 @pytest.fixture(scope="module")

@@ -1,10 +1,9 @@
 """The closed loop of one transition: obstacle avoidance, the tube, Algorithm 1, rejections."""
 from __future__ import annotations
 
-from fractions import Fraction
-
 import dataclasses
 import math
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +45,7 @@ def test_goes_around_an_obstacle_on_the_straight_line(corridor):
 def test_duration_is_algorithm_1_on_the_sampling_grid(corridor):
     res = simulate_transition(corridor, rest(corridor, "A"), "A", "D")
     assert res.accepted, res.reason
-    h, S = corridor.h, corridor.substeps
+    S = corridor.substeps
     # exactly steps x h, h the decimal the mission states (0.1 is 1/10, not the nearest double)
     assert res.duration == res.steps * Fraction(1, 10) and isinstance(res.duration, Fraction)
     # recompute Algorithm 1 from the recorded nominal states at the sampling times (no reset by default)

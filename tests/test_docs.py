@@ -8,10 +8,9 @@ import sys
 from pathlib import Path
 
 import yaml
+from helpers import FIXTURES, GOOD
 
 from tubeplan import mitl
-
-from helpers import FIXTURES, GOOD
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"

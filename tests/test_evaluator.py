@@ -13,7 +13,6 @@ from tubeplan.cli import cli
 from tubeplan.errors import InputError
 from tubeplan.evaluator import Verdict, evaluate, evaluate_run, holds, truth_at
 from tubeplan.formats import dumps, run_from_dict, run_to_dict
-from tubeplan.run import Run, RunStep
 from tubeplan.mitl import (
     Always,
     And,
@@ -31,6 +30,7 @@ from tubeplan.mitl import (
     format_formula,
     parse,
 )
+from tubeplan.run import Run, RunStep
 
 F = Fraction
 SPEC = "G[0,inf) !obs & F[6,12] goal1 & F[20,30] goal2"

@@ -6,9 +6,8 @@ import pytest
 
 from tubeplan.closedloop import TransitionResult
 from tubeplan.execute import Replay, Segment, guarantee, judge_replay
-from tubeplan.mitl import avoided_propositions, formula_horizon, split_polarities
 from tubeplan.mission import load_mission_text
-from tubeplan.mitl import parse
+from tubeplan.mitl import avoided_propositions, formula_horizon, parse, split_polarities
 from tubeplan.tube import compute_tube
 
 MISSION = """

@@ -22,19 +22,25 @@ from pathlib import Path
 import networkx as nx
 import pytest
 from click.testing import CliRunner
+from helpers import formula_strategy, paper_formula, paper_wts, wts_of, wts_strategy
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
+from test_tck import DECLARATIONS, attributes, check_tck
 
 from tubeplan import mitl
 from tubeplan.cli import cli
 from tubeplan.errors import InputError
-from tubeplan.exports import (event_name, explore_wts, letter_of_event, product_tck, product_uppaal, tba_text,
-                              uppaal_query)
+from tubeplan.exports import (
+    event_name,
+    explore_wts,
+    letter_of_event,
+    product_tck,
+    product_uppaal,
+    tba_text,
+    uppaal_query,
+)
 from tubeplan.formats import dumps, wts_to_dict
 from tubeplan.synth import synthesize
-
-from helpers import formula_strategy, paper_formula, paper_wts, wts_of, wts_strategy
-from test_tck import DECLARATIONS, attributes, check_tck
 
 Fr = Fraction
 SLOW_FORMULA = "F(!a|a) & G(F[4,inf)(b U(3.5,4.5] b)) & G F(F[3.5,5.5](b<->a))"
@@ -306,7 +312,7 @@ def test_every_acceptance_label_is_declared_when_no_location_is_accepting(formul
         assert set(labels) <= declared
         assert summary["labels"]["unreachable"]
         assert "no reachable location carries" in text
-        assert f"edge:tba:l0:unreachable" not in text and ":unreachable:" not in text
+        assert "edge:tba:l0:unreachable" not in text and ":unreachable:" not in text
     assert not tck_accepts(product_tck(exp, wts), liveness_labels(product_tck(exp, wts)))
 
 

@@ -1,14 +1,27 @@
 """The FHOCP (18): known answers (LQR near an equilibrium), terminal-set modes, backends and their composition."""
 from __future__ import annotations
 
+import dataclasses
+
 import casadi as ca
 import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from tubeplan.fhocp import (Fallback, FatropBackend, FhocpBackend, FhocpNlp, FhocpResult, IpoptBackend, OcpData,
-                            build_backend, discrete_lqr, terminal_weight)
+from tubeplan.fhocp import (
+    INACTIVE,
+    Fallback,
+    FatropBackend,
+    FhocpBackend,
+    FhocpNlp,
+    FhocpResult,
+    IpoptBackend,
+    OcpData,
+    build_backend,
+    discrete_lqr,
+    terminal_weight,
+)
 from tubeplan.settings import SolverOptions
 
 H = 0.1
@@ -42,8 +55,10 @@ def lqr_oracle(Q, R, h, n=2):
     return P, K
 
 
-def data(f, n=2, N=20, Q=None, R=None, centers=np.zeros((0, 2)), radii=np.zeros(0), epsilon=1.0,
-         terminal="soft", box=50.0, ubox=50.0):
+def data(f, n=2, N=20, Q=None, R=None, centers=None, radii=None, epsilon=1.0, terminal="soft", box=50.0,
+         ubox=50.0):
+    centers = np.zeros((0, 2)) if centers is None else centers
+    radii = np.zeros(0) if radii is None else radii
     return OcpData(n=n, f=f, h=H, N=N, Q=np.eye(2 * n) if Q is None else Q, R=np.eye(n) if R is None else R,
                    position_bounds=([-box] * n, [box] * n), velocity_bounds=([-box] * n, [box] * n),
                    input_bounds=([-ubox] * n, [ubox] * n), centers=centers, radii=radii, margin=0.1,
@@ -210,3 +225,88 @@ def test_transcription_is_stage_wise():
     assert len(nlp.lbg) == sum(sizes)
     assert np.all(nlp.lbg[:nx * 2] == 0) and np.all(nlp.ubg[:nx * 2] == 0)
     assert nlp.ubg[-1] == pytest.approx(d.epsilon ** 2) and nlp.lbg[-1] == -np.inf
+
+
+def test_ipopt_behind_fatrop_stops_at_the_fallback_iteration_limit():
+    d = data(double_integrator(), N=5)
+    options = SolverOptions(compile=False)
+    both = build_backend(d, options)
+    assert isinstance(both, Fallback) and both.secondary.fallback
+    assert both.secondary.options.ipopt_options(both.secondary.fallback)["max_iter"] == options.fallback_max_iter
+    alone = build_backend(d, SolverOptions(backend="ipopt", compile=False))
+    assert not alone.fallback and alone.options.ipopt_options()["max_iter"] == dict(options.ipopt)["max_iter"]
+    # a limit above IPOPT's own leaves IPOPT's
+    assert SolverOptions(fallback_max_iter=10_000).ipopt_options(fallback=True)["max_iter"] == 200
+
+
+def test_parameters_of_the_same_obstacles_are_the_same_numbers():
+    d = data(double_integrator(), N=4, centers=np.array([[1.0, 0.0], [0.0, 2.0], [3.0, 3.0]]),
+             radii=np.array([0.5, 0.25, 1.0]))
+    nlp = FhocpNlp(d)
+    args = ([0.1, 0.2, 0.0, 0.0], [1.0, 1.0], [0.0, 0.0], np.eye(4))
+    first = nlp.params(*args, np.array([0, 2]))
+    again = nlp.params(*args, np.array([True, False, True]))  # the same regions as a mask
+    np.testing.assert_array_equal(first, again)
+    other = nlp.params(*args, np.array([1]))
+    tail = other[-3 * 3:]  # centres of 3 slots, then their squared radii
+    np.testing.assert_array_equal(tail[:6], [0.0, 2.0, 0.0, 0.0, 0.0, 0.0])
+    np.testing.assert_allclose(tail[6:], [(0.25 + d.margin) ** 2, -INACTIVE, -INACTIVE])
+    first[:] = 0  # the caller owns what it gets: the cached part is not shared
+    np.testing.assert_array_equal(nlp.params(*args, np.array([0, 2])), again)
+    with pytest.raises(ValueError, match="constraint slots"):
+        FhocpNlp(dataclasses.replace(d, slots=1)).params(*args, np.array([0, 2]))
+
+
+class _StalledCompile:
+    """A compile child that runs until told, then fails."""
+
+    def __init__(self, *args):
+        self.done = False
+
+    def finish(self, wait):
+        return self.done or wait
+
+    def check(self):
+        raise RuntimeError("stopped")
+
+    def kill(self):
+        pass
+
+
+def test_a_compile_under_way_elsewhere_is_not_waited_for(tmp_path, monkeypatch):
+    """While one backend holds the problem's lock, another solves uncompiled; both give up when it fails."""
+    from tubeplan import fhocp
+
+    monkeypatch.setattr(fhocp, "_CompileChild", _StalledCompile)
+    monkeypatch.setattr(fhocp, "COMPILE_POLL", 0.0)
+    monkeypatch.setattr(fhocp, "_have_compiler", lambda: True)
+    nlp = FhocpNlp(data(double_integrator(), N=4))
+    compiling = FatropBackend(nlp, SolverOptions(), cache_dir=tmp_path, background=True)
+    waiting = FatropBackend(nlp, SolverOptions(), cache_dir=tmp_path)  # does not block on the lock
+    x0 = np.array([0.3, -0.2, 0.0, 0.0])
+    for backend in (compiling, waiting):
+        assert not backend.compiled
+        assert backend.solve(x0, [0.0, 0.0], [0, 0], np.eye(4), []).success
+        assert backend._pending is not None  # still under way
+    assert compiling.finish_compile() is False  # the compile failed: uncompiled from now on
+    assert waiting.finish_compile() is False  # the lock is free and no solver came
+    assert compiling._pending is None and waiting._pending is None
+    assert waiting.solve(x0, [0.0, 0.0], [0, 0], np.eye(4), []).success
+    assert not list(tmp_path.rglob("fhocp-fatrop-*/"))  # the failed compile left no folder
+
+
+def test_a_background_compile_switches_to_the_same_solver(tmp_path):
+    d = data(double_integrator(), N=4)
+    nlp = FhocpNlp(d)
+    plain = FatropBackend(nlp, SolverOptions(compile=False))
+    backend = FatropBackend(nlp, SolverOptions(), cache_dir=tmp_path, background=True)
+    x0 = np.array([0.3, -0.2, 0.1, 0.0])
+    before = backend.solve(x0, [0.0, 0.0], [0, 0], np.eye(4), [])
+    assert backend.finish_compile() and backend.compiled
+    after = backend.solve(x0, [0.0, 0.0], [0, 0], np.eye(4), [])
+    reference = plain.solve(x0, [0.0, 0.0], [0, 0], np.eye(4), [])
+    np.testing.assert_array_equal(before.x, reference.x)  # the same arithmetic, compiled or not
+    np.testing.assert_array_equal(after.x, reference.x)
+    assert FatropBackend(nlp, SolverOptions(), cache_dir=tmp_path).compiled  # in the cache for the next one
+    assert sorted(p.name for p in next(tmp_path.rglob("fhocp-fatrop-*/")).iterdir()) == ["libfhocp.so",
+                                                                                          "solver.casadi"]

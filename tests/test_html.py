@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-
 from test_plots import hand_built_execution
+
 from tubeplan import plots
 from tubeplan.cli import cli
 from tubeplan.execute import _segment_dict

@@ -14,15 +14,13 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from helpers import GOOD, paper_wts, paper_wts_file
 
-from tubeplan import limits
+from tubeplan import limits, mitl
 from tubeplan.cli import cli
 from tubeplan.formats import dumps, wts_to_dict
 from tubeplan.mission import load_mission, load_mission_text
-from tubeplan import mitl
 from tubeplan.mitl import parse
-
-from helpers import GOOD, paper_wts, paper_wts_file
 
 ROOT = Path(__file__).resolve().parent.parent
 PATROL = ROOT / "missions" / "patrol.yaml"

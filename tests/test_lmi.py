@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import PAPER
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -14,8 +15,6 @@ from tubeplan.closedloop import build_context
 from tubeplan.lmi import closed_loop_matrices, synthesize, vertex_residual
 from tubeplan.mission import TubeSettings, load_mission, load_mission_text
 from tubeplan.tube import compute_tube, mission_enclosure
-
-from helpers import PAPER
 
 
 def double_integrator(n=1):

@@ -244,3 +244,30 @@ def test_the_loop_follows_the_settings_it_is_given():
     res = simulate_transition(ctx, rest(ctx, "A"), "A", "C")
     assert res.accepted, res.reason
     assert len(res.t) == 4 * res.steps + 1 and res.inputs.shape == (4 * res.steps, 2)
+
+
+@pytest.mark.parametrize("mission", ["corridor.yaml", "five.yaml"])  # a given tube and an LMI tube
+def test_the_checks_of_an_interval_are_the_norms_and_clearances_they_stand_for(mission):
+    from tubeplan.closedloop import Interval, Margins
+    from tubeplan.dynamics import workspace_clearance
+
+    ctx = build_context(load_mission(FIXTURES / mission), compile=False)
+    ids = [r.id for r in ctx.mission.regions]
+    loop = Loop(ctx, ids[0], ids[1], Arrival(0.1, 10, 1.0))
+    rng = np.random.default_rng(7)
+    n, r = ctx.mission.n, ctx.mission.robot.radius
+    start = Margins(0.001, 0.002, 0.01, 5.0, 5.0)
+    for _ in range(20):
+        real = rng.normal(size=(ctx.substeps + 1, 2 * n))
+        nominal = real + rng.normal(scale=rng.choice([1e-3, 1.0]), size=real.shape)
+        interval = Interval(0.0, real, nominal, np.zeros((ctx.substeps, n)), np.zeros(n))
+        margins, gaps = loop.measure(interval, start)
+        clear = region_clearance(real[:, :n], loop.other_centers, loop.other_radii, r)
+        np.testing.assert_array_equal(gaps, clear)
+        assert margins == Margins(
+            max(start.max_e_deviation, float(np.max(np.linalg.norm(real[:, :n] - nominal[:, :n], axis=1)))),
+            max(start.max_v_deviation, float(np.max(np.linalg.norm(real[:, n:] - nominal[:, n:], axis=1)))),
+            max(start.max_tube_ratio, float(np.max(ctx.tube.ratio(real - nominal)))),
+            min(start.min_obstacle_clearance, float(clear.min())),
+            min(start.min_workspace_clearance,
+                float(workspace_clearance(real[:, :n], *loop.ws, r).min())))  # exactly, not approximately

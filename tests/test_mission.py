@@ -9,6 +9,7 @@ import casadi
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from helpers import FIXTURES, GOOD, PAPER, run_check
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
@@ -16,9 +17,6 @@ from tubeplan.cli import cli
 from tubeplan.errors import MissionError, SpecSyntaxError
 from tubeplan.expr import compile_expr, parse_expr
 from tubeplan.mission import load_mission, load_mission_text
-
-from helpers import FIXTURES, GOOD, PAPER, run_check
-
 
 # name, key path, line, column, words the message must contain (all exit status 2)
 MALFORMED = [

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
 from helpers import PAPER
+
 from tubeplan.check import check_mission
 from tubeplan.cli import cli
 from tubeplan.mission import load_mission

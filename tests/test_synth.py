@@ -12,19 +12,28 @@ from pathlib import Path
 import networkx as nx
 import pytest
 from click.testing import CliRunner
+from helpers import (
+    all_lassos,
+    check_holds,
+    formula_strategy,
+    paper_formula,
+    paper_wts,
+    paper_wts_file,
+    pinwheel,
+    wts_of,
+    wts_strategy,
+)
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from tubeplan import mitl
-from tubeplan.cli import cli
 from tubeplan.automaton import TimedBuchiAutomaton, formula_constants
+from tubeplan.cli import cli
 from tubeplan.formats import dumps, load_run, wts_to_dict
-from tubeplan.run import Run
-from tubeplan.wts import WTS, State, Transition
 from tubeplan.product import Lasso, Product, shortest_form, time_unit
+from tubeplan.run import Run
 from tubeplan.synth import synthesize
-
-from helpers import all_lassos, check_holds, formula_strategy, paper_formula, paper_wts, paper_wts_file, pinwheel, wts_of, wts_strategy
+from tubeplan.wts import WTS, State, Transition
 
 Fr = Fraction
 

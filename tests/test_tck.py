@@ -14,15 +14,14 @@ from fractions import Fraction
 
 import pytest
 from click.testing import CliRunner
+from helpers import paper_formula, paper_wts, pinwheel
 from lark import Lark
 
 from tubeplan import mitl
 from tubeplan.automaton import TimedBuchiAutomaton, explore
-from tubeplan.exports import tba_text as export_text
 from tubeplan.cli import cli
+from tubeplan.exports import tba_text as export_text
 from tubeplan.formats import dumps, wts_to_dict
-
-from helpers import paper_formula, paper_wts, pinwheel
 
 DECLARATIONS = Lark(r"""
     start: (decl? _NL)* decl?

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import GOOD, PAPER
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -21,8 +22,6 @@ from tubeplan.tube import (
     optimal_gains,
     tightened_sets,
 )
-
-from helpers import GOOD, PAPER
 
 
 @pytest.fixture(scope="module")

@@ -4,8 +4,8 @@ The public API follows the pipeline, one function per stage, each taking the pre
 
     mission = tubeplan.load_mission("missions/paper-feasible.yaml")
     report = tubeplan.check_mission(mission)                       # tube, tightened sets, findings
-    document = tubeplan.abstract_mission(mission, report.tube)     # the WTS
-    result = tubeplan.synthesize(wts, mission.formula())           # a run, or why there is none (wts: formats.wts_from_dict(document))
+    wts = tubeplan.abstract_mission(mission, report.tube)          # the WTS
+    result = tubeplan.synthesize(wts, mission.formula())           # a run, or why there is none
     execution = tubeplan.execute_run(mission, result.run)          # replay and verdicts
     verdict = tubeplan.evaluate(mission.formula(), result.run)     # the formula on a run
 

@@ -56,12 +56,12 @@ from tubeplan.errors import ClusterError, InfeasibleError, InputError
 from tubeplan.fhocp import INACTIVE
 from tubeplan.formats import dumps, ensure_writable, sha256_text, write_text_atomic
 from tubeplan.mission import Mission
-from tubeplan.tempfiles import remove_stale, write_atomic
 from tubeplan.provenance import decision_hash
 from tubeplan.settings import LoopSettings
-from tubeplan.wts import WTS, State, Transition
+from tubeplan.tempfiles import remove_stale, write_atomic
 from tubeplan.tolerances import GEOMETRY_TOL, TIME_TOL, steps_covering, steps_within
 from tubeplan.tube import Tube
+from tubeplan.wts import WTS, State, Transition
 
 __all__ = [
     "PairTask",
@@ -344,7 +344,8 @@ def _recheck(mission: Mission, task: PairTask, outcome: PairOutcome, h: float, s
             hit = np.nonzero(clear < -GEOMETRY_TOL)[0]
             if hit.size:
                 k = int(math.ceil(hit[0] / substeps))
-                why = (f"touched region {r.id} (outside the FHOCP's obstacle corridor) at t = {format_number(k * Fraction(repr(h)))} s "
+                when = format_number(k * Fraction(repr(h)))
+                why = (f"touched region {r.id} (outside the FHOCP's obstacle corridor) at t = {when} s "
                        f"(clearance {float(clear[:k * substeps + 1].min()):.4g})")
                 return dataclasses.replace(outcome, accepted=False, reason=_from_start(task, label, why), duration=None)
     return outcome
@@ -599,7 +600,7 @@ def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = N
                              "`pairs` or raise `max_pairs`")
     t_start = time.perf_counter()
     settings = options.settings()
-    ctx = build_context(mission, tube, settings=settings)
+    ctx = build_context(mission, tube, settings=settings, background_compile=True)  # compiles while pairs run
     holdable = {rid: res < HOLD_TOLERANCE for rid, (_, res) in ctx.hold.items()}
     tasks, refused = plan_pairs(mission, tube, holdable, options, pairs)
     cache = _Cache(cache_dir)
@@ -656,10 +657,12 @@ def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = N
     finally:
         if bar is not None:
             bar.close()
+    ctx.finish_compile()  # the compiled solver is in the cache for the next run
     wall = time.perf_counter() - t_start
     return _wts(mission, tube, ctx, tasks, refused, outcomes, {
         "wall_s": round(wall, 3), "pairs": len(tasks), "simulated": len(todo),
-        "cached": len(tasks) - len(todo), "cache_invalid": len(cache.invalid), "workers": None if scheduler else n_workers,
+        "cached": len(tasks) - len(todo), "cache_invalid": len(cache.invalid),
+        "workers": None if scheduler else n_workers,
         "scheduler": scheduler, "compiled_solver": ctx.solver.compiled,
     })
 

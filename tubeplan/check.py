@@ -33,13 +33,21 @@ from typing import Optional
 import numpy as np
 
 from tubeplan import mitl
-from tubeplan.errors import MissionError, printable
-from tubeplan.dynamics import HOLD_TOLERANCE, holding_input
 from tubeplan.decimals import finite_or_none
-from tubeplan.mission import AUTO, Box, Mission
+from tubeplan.dynamics import HOLD_TOLERANCE, holding_input
+from tubeplan.errors import MissionError, printable
 from tubeplan.interval import entry_name
-from tubeplan.tube import (JacobianBounds, TightenedSets, Tube, TubeAdvice, compute_tube, estimate_bounds, tightened_sets,
-                           tube_advice)
+from tubeplan.mission import AUTO, Box, Mission
+from tubeplan.tube import (
+    JacobianBounds,
+    TightenedSets,
+    Tube,
+    TubeAdvice,
+    compute_tube,
+    estimate_bounds,
+    tightened_sets,
+    tube_advice,
+)
 
 __all__ = ["Finding", "Hold", "CheckReport", "check_mission", "check_file", "check_errors_summary", "holding_input",
            "HOLD_TOLERANCE"]
@@ -379,10 +387,10 @@ def _check_geometry(add: _Adder, m: Mission, tube: Tube) -> None:
         gap = math.dist(a.center, b.center) - a.radius - b.radius
         if gap <= need:
             bad.append((gap, i, j, a, b))
-    for gap, i, j, a, b in bad:
+    for gap, _, j, a, b in bad:
         add.error("assumption-4", f"regions {printable(a.id)} and {printable(b.id)} are too close for the robot "
-                  f"with its tube to pass between them: gap {gap:.4g} <= 2 r + 2 e_radius = {need:.4g} (Assumption 4, read as "
-                  "distance between centres minus both radii)", f"regions[{j}]")
+                  f"with its tube to pass between them: gap {gap:.4g} <= 2 r + 2 e_radius = {need:.4g} "
+                  "(Assumption 4, read as distance between centres minus both radii)", f"regions[{j}]")
     if not bad:
         add.info("assumption-4", f"Assumption 4 holds: every gap between two regions exceeds 2 r + 2 e_radius = "
                  f"{need:.4g}", "regions")

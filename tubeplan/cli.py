@@ -430,7 +430,8 @@ def execute_command(settings, mission, run, output, plots, plot_format, cycles, 
 @click.option("--workers", type=int, default=None, help="Local worker processes for abstract.")
 @click.option("--scheduler", default=None, metavar="ADDRESS", help="Dask scheduler for abstract.")
 @click.option("--plot-format", default="png", show_default=True, help="png, svg or pdf.")
-@click.option("--trials", type=int, default=0, show_default=True, help="Trials under adversarial and random disturbances in execute.")
+@click.option("--trials", type=int, default=0, show_default=True,
+              help="Trials under adversarial and random disturbances in execute.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of the Monte Carlo disturbances.")
 @click.option("--allow-unused-propositions", is_flag=True,

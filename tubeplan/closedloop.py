@@ -34,16 +34,16 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from fractions import Fraction
 from dataclasses import dataclass, field
+from fractions import Fraction
 from typing import NamedTuple, Optional, Union
 
 import casadi as ca
 import numpy as np
 
 from tubeplan.casadi_calls import BufferedFunction
-from tubeplan.dynamics import ball_inside, holding_input, region_clearance, rk4, workspace_clearance
 from tubeplan.decimals import format_number
+from tubeplan.dynamics import ball_inside, holding_input, region_clearance, rk4, workspace_clearance
 from tubeplan.errors import InfeasibleError, InputError
 from tubeplan.fhocp import FhocpBackend, FhocpResult, OcpData, WarmStart, build_backend, terminal_weight
 from tubeplan.mission import Mission, Region
@@ -121,7 +121,8 @@ class TransitionResult:
     ``t`` has one entry per substep; ``real`` and ``nominal`` are ``(len(t), 2n)`` arrays of
     ``(chi, v)``; ``inputs`` is ``(len(t) - 1, n)``, the input applied to the real system over each
     substep. At a sampling time ``nominal`` holds the nominal state reached at the end of the
-    previous interval, before the reset of (18b). ``duration`` is the transition time on the sampling grid (``None`` if rejected).
+    previous interval, before the reset of (18b). ``duration`` is the transition time on the sampling grid
+    (``None`` if rejected).
     """
 
     source: str
@@ -212,6 +213,11 @@ class MissionContext:
     @property
     def substeps(self) -> int:
         return self.settings.substeps
+
+    def finish_compile(self) -> bool:
+        """Wait for the solver's compile under way, if any, and use it; whether the solver is compiled."""
+        finish = getattr(self.solver, "finish_compile", None)
+        return finish() if finish is not None else bool(self.solver.compiled)
 
     def terminal_radius(self, target: str) -> float:
         """``eps / sqrt(lambda_min(P))``: the radius of Algorithm 1's test."""
@@ -314,7 +320,8 @@ def interval_expressions(ctx: MissionContext, z, ub, t0, dist) -> tuple:
 
 
 def build_context(mission: Mission, tube: Optional[Tube] = None, *, settings: Optional[LoopSettings] = None,
-                  solver: Optional[str] = None, compile: Optional[bool] = None) -> MissionContext:
+                  solver: Optional[str] = None, compile: Optional[bool] = None,
+                  background_compile: bool = False) -> MissionContext:
     """Build the FHOCP backend, holding inputs and terminal weights of ``mission`` once.
 
     Parameters
@@ -327,6 +334,10 @@ def build_context(mission: Mission, tube: Optional[Tube] = None, *, settings: Op
         ``nmpc.solver``.
     solver, compile : optional
         Shorthands that override ``settings.solver.backend`` and ``settings.solver.compile``.
+    background_compile : bool
+        When the compiled solver is not in the cache yet, compile it while the loops solve
+        uncompiled (:class:`~tubeplan.fhocp.FatropBackend`); :meth:`MissionContext.finish_compile`
+        waits for it. The results are the same either way.
 
     Returns
     -------
@@ -382,7 +393,8 @@ def build_context(mission: Mission, tube: Optional[Tube] = None, *, settings: Op
         label = "given"
         for r in mission.regions:
             P[r.id] = np.array(nm.P, float)
-    return MissionContext(mission, tube, ocp, build_backend(ocp, settings.solver), settings, hold, P, label)
+    backend = build_backend(ocp, settings.solver, background=background_compile)
+    return MissionContext(mission, tube, ocp, backend, settings, hold, P, label)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -481,8 +493,8 @@ class Arrival:
     max_time: float
 
     def reached(self, k: int, zbar: np.ndarray, chi_d: np.ndarray, n: int) -> bool:
-        return (k > 0 and np.linalg.norm(zbar[:n] - chi_d) <= self.radius + GEOMETRY_TOL
-                and np.linalg.norm(zbar[n:]) <= self.radius + GEOMETRY_TOL)
+        return bool(k > 0 and np.linalg.norm(zbar[:n] - chi_d) <= self.radius + GEOMETRY_TOL
+                    and np.linalg.norm(zbar[n:]) <= self.radius + GEOMETRY_TOL)
 
     def overdue(self, k: int) -> Optional[str]:
         if k < self.max_steps:
@@ -583,6 +595,14 @@ class Loop:
         self.other_radii = np.array([g.radius for g in self.others], float)
         self.ws = (np.array(m.workspace.lower, float), np.array(m.workspace.upper, float))
         self.vel = (np.array(m.velocity.lower, float), np.array(m.velocity.upper, float))
+        # the checks of every substep, prepared once: one pass of a few array operations per interval
+        self._vel_lo, self._vel_hi = self.vel[0] - GEOMETRY_TOL, self.vel[1] + GEOMETRY_TOL
+        tube = ctx.tube
+        self._metric: Optional[np.ndarray] = None  # the LMI tube's M, with its level c as c^2
+        self._level2 = 1.0
+        if tube.metric is not None and tube.level is not None:
+            self._metric, self._level2 = np.asarray(tube.metric, float), float(tube.level) ** 2
+        self._ratio_limit = 1.0 + ctx.settings.fill_tolerance
 
     # -- the state ----------------------------------------------------------------------------
     def start(self, start_state, nominal_start=None) -> LoopState:
@@ -622,7 +642,9 @@ class Loop:
         solving = state.solving.record(res, choice.tail)
         if choice.reason is not None:
             return dataclasses.replace(state, solving=solving, accepted=False, reason=choice.reason)
-        u_bar = choice.plan.u[choice.age]
+        plan = choice.plan
+        assert plan is not None  # a choice without a reason to stop has a plan to follow
+        u_bar = plan.u[choice.age]
         out = self.interval(z=np.concatenate([state.z, zbar]), u_bar=u_bar, t0=t_k)
         Z = out["Z"].reshape(-1, 4 * n)  # column-major (4n x S+1) -> rows are substeps
         interval = Interval(t_k, Z[:, :2 * n].copy(), Z[:, 2 * n:].copy(), out["U"].reshape(-1, n).copy(), u_bar)
@@ -630,26 +652,34 @@ class Loop:
         k = state.k + 1
         z, zbar_next = interval.real[-1].copy(), interval.nominal[-1].copy()
         reason = self.certify(interval, margins, gaps, k)
-        warm = None if reason is not None else ctx.solver.shift(choice.plan, z if reset else zbar_next)
-        return LoopState(k, z, zbar_next, choice.plan, choice.age, choice.consecutive, warm, solving, margins,
+        warm = None if reason is not None else ctx.solver.shift(plan, z if reset else zbar_next)
+        return LoopState(k, z, zbar_next, plan, choice.age, choice.consecutive, warm, solving, margins,
                          state.intervals + (interval,), None if reason is None else False, reason or "")
 
     # -- the certificate ------------------------------------------------------------------------
     def measure(self, interval: Interval, margins: Margins) -> tuple:
         """``margins`` extended by ``interval``, and the interval's clearances to the other regions."""
         n, r = self.n, self.ctx.mission.robot.radius
-        real, nom = interval.real, interval.nominal
-        gaps = region_clearance(real[:, :n], self.other_centers, self.other_radii, r)
+        real = interval.real
+        chi = real[:, :n]
+        delta = real - interval.nominal
+        square = delta * delta
+        # max |.| over the substeps as sqrt(max |.|^2): the same numbers as the norms, fewer passes
+        e_dev = math.sqrt(float(square[:, :n].sum(axis=1).max()))
+        v_dev = math.sqrt(float(square[:, n:].sum(axis=1).max()))
+        if self._metric is not None:
+            ratio = float(np.einsum("ij,jk,ik->i", delta, self._metric, delta).max()) / self._level2
+        else:
+            ratio = float(np.max(self.ctx.tube.ratio(delta)))
+        gaps = region_clearance(chi, self.other_centers, self.other_radii, r)
         clear_obs = margins.min_obstacle_clearance
         if self.others:
             clear_obs = min(clear_obs, float(gaps.min()))
-        return Margins(
-            max(margins.max_e_deviation, float(np.max(np.linalg.norm(real[:, :n] - nom[:, :n], axis=1)))),
-            max(margins.max_v_deviation, float(np.max(np.linalg.norm(real[:, n:] - nom[:, n:], axis=1)))),
-            max(margins.max_tube_ratio, float(np.max(self.ctx.tube.ratio(real - nom)))),
-            clear_obs,
-            min(margins.min_workspace_clearance,
-                float(workspace_clearance(real[:, :n], self.ws[0], self.ws[1], r).min()))), gaps
+        lo, hi = self.ws
+        clear_ws = float(np.minimum(chi - lo, hi - chi).min()) - r
+        return Margins(max(margins.max_e_deviation, e_dev), max(margins.max_v_deviation, v_dev),
+                       max(margins.max_tube_ratio, ratio), clear_obs,
+                       min(margins.min_workspace_clearance, clear_ws)), gaps
 
     def certify(self, interval: Interval, margins: Margins, gaps: np.ndarray, k: int) -> Optional[str]:
         """Why the loop cannot be certified after ``interval`` (the ``k``-th), or None when it can.
@@ -660,9 +690,9 @@ class Loop:
         n, tube = self.n, self.ctx.tube
         real = interval.real
         when = f"at t = {format_number(k * self.ctx.step)} s"
-        if not np.all(np.isfinite(real[-1])):
+        if not np.isfinite(real[-1]).all():
             return f"the simulation diverged {when}"
-        if margins.max_tube_ratio > 1.0 + self.ctx.settings.fill_tolerance:
+        if margins.max_tube_ratio > self._ratio_limit:
             return (f"left the tube {when}: position deviation {margins.max_e_deviation:.4g} "
                     f"(radius {tube.e_radius:.4g}), velocity deviation {margins.max_v_deviation:.4g} "
                     f"(radius {tube.v_radius:.4g}), tube ratio {margins.max_tube_ratio:.4g} > 1")
@@ -673,15 +703,16 @@ class Loop:
             return f"touched region {hit.id}{outside} {when} (clearance {margins.min_obstacle_clearance:.4g})"
         if margins.min_workspace_clearance < -GEOMETRY_TOL:
             return f"left the workspace {when} (clearance {margins.min_workspace_clearance:.4g})"
-        lo, hi = self.vel
-        if np.any(real[:, n:] < lo - GEOMETRY_TOL) or np.any(real[:, n:] > hi + GEOMETRY_TOL):
+        v = real[:, n:]
+        if (v < self._vel_lo).any() or (v > self._vel_hi).any():
             return f"left the velocity box {when}"
         if isinstance(self.goal, Hold) and not np.all(self._inside(real[:, :n])):
             return f"could not stay inside {self.target} ({when})"
         return None
 
     def _inside(self, chi: np.ndarray) -> np.ndarray:
-        return ball_inside(chi, self.chi_d[None, :], np.array([self.region.radius]), self.ctx.mission.robot.radius)[:, 0]
+        radius = np.array([self.region.radius])
+        return ball_inside(chi, self.chi_d[None, :], radius, self.ctx.mission.robot.radius)[:, 0]
 
     # -- the result -----------------------------------------------------------------------------
     def result(self, state: LoopState, start_state) -> TransitionResult:
@@ -700,7 +731,8 @@ class Loop:
         accepted, reason = bool(state.accepted), state.reason
         if accepted and not inside_end:
             accepted = False
-            reason = (f"Algorithm 1's test held at t = {format_number(state.k * self.ctx.step)} s but the robot's ball is "
+            when = format_number(state.k * self.ctx.step)
+            reason = (f"Algorithm 1's test held at t = {when} s but the robot's ball is "
                       f"not wholly inside {self.target} (distance {np.linalg.norm(end - self.chi_d):.4g} + r "
                       f"{self.ctx.mission.robot.radius:g} > radius {self.region.radius:g})")
         if accepted:

@@ -110,8 +110,8 @@ def _hold_solver(dynamics: Dynamics):
     u = ca.SX.sym("u", n)
     chi = ca.SX.sym("chi", n)
     acc = dynamics.f_function()(chi, ca.DM.zeros(n), u)
-    options: dict[str, Union[bool, int, float, str]] = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False, "ipopt.tol": 1e-14,
-               "ipopt.max_iter": 200}
+    options: dict[str, Union[bool, int, float, str]] = {
+        "ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False, "ipopt.tol": 1e-14, "ipopt.max_iter": 200}
     solver = ca.nlpsol("hold", "ipopt", {"x": u, "p": chi, "f": ca.sumsqr(acc)}, options)
     return solver, ca.Function("hold_acc", [chi, u], [acc])
 

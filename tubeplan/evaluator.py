@@ -30,15 +30,14 @@ All times are :class:`fractions.Fraction`, so interval ends are decided exactly.
 """
 from __future__ import annotations
 
+from bisect import bisect_left, bisect_right
 from dataclasses import dataclass
 from fractions import Fraction
-from bisect import bisect_left, bisect_right
 from math import floor
 from typing import Optional, Union
 
 from tubeplan.errors import InputError, SpecSyntaxError
 from tubeplan.formats import where
-from tubeplan.run import Run
 from tubeplan.limits import MAX_FORMULA_SIZE
 from tubeplan.mitl import (
     UNBOUNDED,
@@ -61,6 +60,7 @@ from tubeplan.mitl import (
     format_number,
     parse,
 )
+from tubeplan.run import Run
 
 __all__ = ["Verdict", "holds", "evaluate", "truth_at", "evaluate_run"]
 
@@ -312,7 +312,8 @@ def _explain(ev: _Evaluator, c: Formula) -> Verdict:
         return located(text, k)
     if isinstance(c, Until):
         stop = lasso.first(0, UNBOUNDED, ev.holding(c.left, False))
-        text = f"no position within {_window(c.interval)} s {property_text(c.right)} with {format_formula(c.left)} holding before it"
+        text = (f"no position within {_window(c.interval)} s {property_text(c.right)} with "
+                f"{format_formula(c.left)} holding before it")
         if stop is not None:
             text += f"; {format_formula(c.left)} first fails at {where(stop)}"
         return located(text, stop)

@@ -5,9 +5,10 @@ closed loop as ``abstract`` (:func:`tubeplan.closedloop.simulate_transition`), e
 starting from the real state where the previous one ended, under the mission's disturbance (or
 a random admissible one in Monte Carlo trials). Without ``nominal_reset`` the nominal system also
 runs on from where it ended, so the nominal trajectory, and Algorithm 1's arrival times that are
-tested on it, are the same whatever the disturbance; the real robot follows within the tube. The prefix is replayed once, then the cycle is
-repeated until every finite time bound of the formula has passed plus one period (or
-``cycles`` times), and closed by one more step back to the cycle's first state.
+tested on it, are the same whatever the disturbance; the real robot follows within the tube. The
+prefix is replayed once, then the cycle is repeated until every finite time bound of the formula
+has passed plus one period (or ``cycles`` times), and closed by one more step back to the cycle's
+first state.
 
 Two verdicts are given:
 
@@ -46,8 +47,28 @@ from tubeplan.formats import Run, RunStep, where
 from tubeplan.limits import MAX_REPLAY_SECONDS, MAX_REPLAY_STEPS
 from tubeplan.mission import Mission
 from tubeplan.mitl import (
-    UNBOUNDED, Always, And, Const, Eventually, Formula, Iff, Implies, Interval, Next, Not, Or, Prop, Until, avoided_propositions,
-    children, conjuncts, format_formula, formula_horizon, parse, propositions, split_polarities,
+    UNBOUNDED,
+    Always,
+    And,
+    Const,
+    Eventually,
+    Formula,
+    Iff,
+    Implies,
+    Interval,
+    Next,
+    Not,
+    Or,
+    Prop,
+    Until,
+    avoided_propositions,
+    children,
+    conjuncts,
+    format_formula,
+    formula_horizon,
+    parse,
+    propositions,
+    split_polarities,
 )
 from tubeplan.provenance import check_provenance
 from tubeplan.tolerances import GEOMETRY_TOL, TIME_TOL
@@ -255,7 +276,8 @@ def replay_run(ctx: MissionContext, run: Run, formula: Formula, *, cycles: Optio
     for i in range(total):
         (src, p0), (dst, p1) = steps[i], steps[i + 1]
         if src == dst:
-            result = simulate_dwell(ctx, z, src, float(p1 - p0), t0=float(t), disturbance=disturbance, nominal_start=zbar)
+            result = simulate_dwell(ctx, z, src, float(p1 - p0), t0=float(t), disturbance=disturbance,
+                                    nominal_start=zbar)
         else:
             result = simulate_transition(ctx, z, src, dst, t0=float(t), disturbance=disturbance, nominal_start=zbar)
         segments.append(Segment(src, dst, p0, p1, float(t), result, t))
@@ -538,7 +560,8 @@ def window_activations(formula: Formula, run: Run) -> list:
         for path, node in timed_operators(c, ("conjunct", c_index)):
             node_, conjunct, depth, acts = found.get(path, (node, c, None, {}))
             if depth is None:
-                depth = sum(1 for k in range(2, len(path)) if isinstance(_at_path(c, path[2:k]), (Next, Eventually, Always, Until)))
+                depth = sum(1 for k in range(2, len(path))
+                            if isinstance(_at_path(c, path[2:k]), (Next, Eventually, Always, Until)))
             out.append(WindowOccurrence(path, node, c, depth, tuple(acts[k] for k in sorted(acts))))
     return out
 
@@ -680,7 +703,8 @@ def robust_verdict(replay: Replay, mission: Mission, tube, formula: Formula) -> 
     e, r = tube.e_radius, mission.robot.radius
     sets = tightened_sets(mission, tube)
     problems = []
-    ws = workspace_clearance(nominal[:, :n], np.array(mission.workspace.lower), np.array(mission.workspace.upper), r + e)
+    ws = workspace_clearance(nominal[:, :n], np.array(mission.workspace.lower), np.array(mission.workspace.upper),
+                             r + e)
     if ws.min() < -GEOMETRY_TOL:
         i = int(np.argmin(ws))
         problems.append(f"the nominal leaves the tightened workspace at t = {t[i]:.2f} s (by {-ws[i]:.3g})")
@@ -688,8 +712,10 @@ def robust_verdict(replay: Replay, mission: Mission, tube, formula: Formula) -> 
     over_v = np.maximum(nominal[:, n:] - v_hi, v_lo - nominal[:, n:]).max(axis=1)
     if over_v.max() > GEOMETRY_TOL:
         i = int(np.argmax(over_v))
-        problems.append(f"the nominal velocity leaves the tightened velocity box at t = {t[i]:.2f} s (by {over_v[i]:.3g})")
-    u_bar = np.concatenate([seg.result.nominal_inputs for seg in replay.segments]) if replay.segments else np.zeros((0, n))
+        problems.append(f"the nominal velocity leaves the tightened velocity box at t = {t[i]:.2f} s "
+                        f"(by {over_v[i]:.3g})")
+    u_bar = (np.concatenate([seg.result.nominal_inputs for seg in replay.segments]) if replay.segments
+             else np.zeros((0, n)))
     if len(u_bar):
         u_lo, u_hi = np.array(sets.input.lower), np.array(sets.input.upper)
         over_u = np.maximum(u_bar - u_hi, u_lo - u_bar).max()
@@ -726,8 +752,8 @@ def robust_verdict(replay: Replay, mission: Mission, tube, formula: Formula) -> 
         if p in avoid:  # holds while the ball touches a carrier
             lower_holds, upper_holds = (d + e < r).any(axis=1), (d - e < r).any(axis=1)
         else:  # holds while the ball lies inside a carrier
-            lower_holds, upper_holds = (ball_inside(nominal[:, :n], centers[carriers], radii[carriers], r + s).any(axis=1)
-                                        for s in (e, -e))
+            lower_holds, upper_holds = (
+                ball_inside(nominal[:, :n], centers[carriers], radii[carriers], r + s).any(axis=1) for s in (e, -e))
         for k in np.flatnonzero(lower_holds):
             labels[int(k)].add(lower(p))
         for k in np.flatnonzero(upper_holds):

@@ -78,6 +78,9 @@ log = logging.getLogger(__name__)
 #: The backend names (``nmpc.solver``).
 SOLVERS = BACKENDS
 
+#: The CasADi version, part of every compiled solver's key and folder.
+_CASADI_VERSION: str = ca.__version__  # type: ignore[attr-defined]  # missing from casadi's type information
+
 #: The squared radius of an unused obstacle slot is ``-INACTIVE``: its constraint can never bind.
 INACTIVE = 1e4
 
@@ -394,6 +397,7 @@ class FhocpNlp:
         self._u_at = np.asarray(self.layout.u)[:, None] + np.arange(data.n)
         self._centers = np.asarray(data.centers, float).reshape(-1, data.n)
         self._rad2 = (np.asarray(data.radii, float) + data.margin) ** 2
+        self._slot_params: dict = {}  # obstacle indices (bytes) -> the slots' part of the parameters
 
     def params(self, x0, target, u_ref, P, obstacles) -> np.ndarray:
         """The parameter vector of one solve (region geometry from the data, not baked in).
@@ -407,16 +411,21 @@ class FhocpNlp:
         d = self.data
         obstacles = np.asarray(obstacles)
         idx = np.flatnonzero(obstacles) if obstacles.dtype == bool else obstacles.astype(int).ravel()
-        if len(idx) > d.n_slots:
-            raise ValueError(f"{len(idx)} obstacles for {d.n_slots} constraint slots")
-        centers = np.zeros((d.n_slots, d.n))
-        rad2 = np.full(d.n_slots, -INACTIVE)
-        if len(idx):
-            centers[:len(idx)] = self._centers[idx]
-            rad2[:len(idx)] = self._rad2[idx]
+        key = idx.tobytes()
+        slots = self._slot_params.get(key)
+        if slots is None:  # the same few sets of obstacles come back at every step of a pair: built once
+            if len(idx) > d.n_slots:
+                raise ValueError(f"{len(idx)} obstacles for {d.n_slots} constraint slots")
+            centers = np.zeros((d.n_slots, d.n))
+            rad2 = np.full(d.n_slots, -INACTIVE)
+            if len(idx):
+                centers[:len(idx)] = self._centers[idx]
+                rad2[:len(idx)] = self._rad2[idx]
+            slots = np.concatenate([centers.ravel(), rad2])
+            if len(self._slot_params) < 4096:
+                self._slot_params[key] = slots
         return np.concatenate([np.asarray(x0, float).ravel(), np.asarray(target, float).ravel(),
-                               np.asarray(u_ref, float).ravel(), np.asarray(P, float).ravel(order="F"),
-                               centers.ravel(), rad2])
+                               np.asarray(u_ref, float).ravel(), np.asarray(P, float).ravel(order="F"), slots])
 
     def cold_start(self, x0, u_ref) -> WarmStart:
         """A start without a previous plan: the robot stays at ``x0`` with the holding input."""
@@ -522,19 +531,22 @@ class IpoptBackend(_NlpBackend):
 
     name = "ipopt"
 
-    def __init__(self, nlp: FhocpNlp, options: SolverOptions):
+    def __init__(self, nlp: FhocpNlp, options: SolverOptions, fallback: bool = False):
         super().__init__(nlp, options)
-        self._solver = None
+        self.fallback = fallback  # behind fatrop: SolverOptions.fallback_max_iter applies
+        self._solver: Optional[ca.Function] = None
 
     def _call(self, args: dict, start: WarmStart) -> tuple:
         if self._solver is None:
-            opts = {"print_time": False, "expand": True, "ipopt": self.options.ipopt_options(), "error_on_fail": False}
+            opts: dict = {"print_time": False, "expand": True, "ipopt": self.options.ipopt_options(self.fallback),
+                    "error_on_fail": False}
             self._solver = ca.nlpsol("fhocp_ipopt", "ipopt", self.nlp.nlp, opts)
+        solver = self._solver
         if start.lam_g is not None:
             args["lam_g0"], args["lam_x0"] = start.lam_g, start.lam_x
         with _IPOPT_LOCK, deferred_sigint():
-            raw = self._solver(**args)
-        return {k: np.array(v).ravel() for k, v in raw.items()}, self._solver.stats()
+            raw = solver(**args)
+        return {k: np.array(v).ravel() for k, v in raw.items()}, solver.stats()
 
 
 class FatropBackend(_NlpBackend):
@@ -544,17 +556,26 @@ class FatropBackend(_NlpBackend):
     and cached on disk under ``cache_dir`` (keyed by a hash of the problem, the options and the
     compiler flags). Raises ``RuntimeError`` when fatrop does not recognise the problem's structure.
     Duals of a warm start are not used.
+
+    The compile takes seconds. With ``background``, and whenever another process is already
+    compiling the same problem, the backend solves with the uncompiled solver meanwhile and
+    switches to the compiled one as soon as it is on disk (:attr:`compiled` says which one runs;
+    :meth:`finish_compile` waits for it). Both solve with the same arithmetic: on the recorded
+    FHOCPs of ``missions/paper-feasible.yaml`` their iterates agree to the last bit, so a pair's
+    result does not depend on when the switch happens.
     """
 
     name = "fatrop"
 
-    def __init__(self, nlp: FhocpNlp, options: SolverOptions, cache_dir: Optional[Path] = None):
+    def __init__(self, nlp: FhocpNlp, options: SolverOptions, cache_dir: Optional[Path] = None,
+                 background: bool = False):
         super().__init__(nlp, options)
         self.cache_dir = Path(cache_dir) if cache_dir is not None else _cache_dir()
+        self._pending: Optional[_PendingCompile] = None
         opts = self._solver_options()
         solver = None
         if options.compile and _have_compiler():
-            solver = self._compiled(opts)
+            solver = self._compiled(opts, background)
         self.compiled = solver is not None
         if solver is None:
             solver = ca.nlpsol("fhocp_fatrop", "fatrop", nlp.nlp, opts)
@@ -566,9 +587,29 @@ class FatropBackend(_NlpBackend):
                 "fatrop": self.options.fatrop_options(), "error_on_fail": False}
 
     def _call(self, args: dict, start: WarmStart) -> tuple:
+        if self._pending is not None:
+            self._adopt(wait=False)
         return self._solver(**args), self._solver.stats()
 
-    def _compiled(self, opts: dict):
+    def finish_compile(self) -> bool:
+        """Wait for a compile under way (this process's or another's) and switch to it; whether compiled."""
+        if self._pending is not None:
+            self._adopt(wait=True)
+        return self.compiled
+
+    def _adopt(self, wait: bool) -> None:
+        pending = self._pending
+        if pending is None:
+            return
+        solver = pending.result(wait)
+        if solver is None:  # not yet
+            return
+        self._pending = None
+        if solver is not False:
+            self._solver = BufferedFunction(solver)
+            self.compiled = True
+
+    def _compiled(self, opts: dict, background: bool = False):
         """fatrop with its problem functions compiled to C, from the disk cache when present.
 
         The compiled library ``libfhocp.so`` and the serialised solver ``solver.casadi`` (which
@@ -577,12 +618,15 @@ class FatropBackend(_NlpBackend):
         processes compile a problem once, and loading only reads the folder. The compile runs in a
         child process started in that folder (this process never changes its working directory);
         no path ever reaches a shell unless it is made of plain characters.
+
+        None when the solver is not (yet) compiled: then ``self._pending`` watches a compile under
+        way, this process's own (``background``) or another process's.
         """
         nlp = self.nlp.nlp
         flags = tuple(self.options.jit_flags)
         fn = ca.Function("fhocp_nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]], ["x", "p"], ["f", "g"])
         serialized = fn.serialize()
-        text = serialized + repr(sorted(opts.items())) + repr(flags) + _LAYOUT + ca.__version__
+        text = serialized + repr(sorted(opts.items())) + repr(flags) + _LAYOUT + _CASADI_VERSION
         key = hashlib.sha256(text.encode()).hexdigest()[:24]
         store = _solver_store(self.cache_dir)
         if store is None:
@@ -596,25 +640,91 @@ class FatropBackend(_NlpBackend):
                    jit_temp_suffix=False, jit_name="fhocp_jit",
                    jit_options={"flags": list(flags), "cleanup": False, "verbose": False,
                                 "temp_suffix": False, "name": "libfhocp"})
+        lock_path = store / f"fhocp-fatrop-{key}.lock"
+        lock = None
         try:
             store.mkdir(parents=True, exist_ok=True)
             _remove_stale(store)
-            with open(store / f"fhocp-fatrop-{key}.lock", "a") as lock:
-                _lock(lock)
-                loaded = _load_solver(saved)  # compiled by another process meanwhile
-                if loaded is not None:
-                    return loaded
-                shutil.rmtree(folder, ignore_errors=True)
-                folder.mkdir()
-                try:
-                    _compile_in_child(serialized, jit, folder, saved)
-                except BaseException:
-                    shutil.rmtree(folder, ignore_errors=True)
-                    raise
+            lock = open(lock_path, "a")
+            if not _lock(lock, block=False) and _FLOCK:  # another process compiles it: solve meanwhile
+                lock.close()
+                self._pending = _PendingCompile(saved, lock_path)
+                return None
+            loaded = _load_solver(saved)  # compiled by another process meanwhile
+            if loaded is not None:
+                lock.close()
+                return loaded
+            shutil.rmtree(folder, ignore_errors=True)
+            folder.mkdir()
+            child = _CompileChild(serialized, jit, folder, saved)
+            pending = _PendingCompile(saved, lock_path, lock, child)
+            lock = None  # the pending compile holds it now
         except (RuntimeError, OSError) as exc:
+            if lock is not None:
+                lock.close()
             log.warning("warning: compiling the FHOCP failed (%s); using the uncompiled solver", exc)
             return None
-        return _load_solver(saved)
+        if background:
+            self._pending = pending
+            return None
+        result = pending.result(wait=True)
+        return None if result is False else result
+
+
+class _PendingCompile:
+    """A compiled solver on its way to ``saved``: this process's compile (``child``) or another's.
+
+    :meth:`result` is None while it is not there, the loaded solver once it is, and False when it
+    will not come (the compile failed, or the other process gave up). Without waiting it looks at
+    most every :data:`COMPILE_POLL` seconds, so that a solve pays a clock read.
+    """
+
+    def __init__(self, saved: Path, lock_path: Path, lock=None, child: Optional["_CompileChild"] = None):
+        self.saved, self.lock_path, self.lock, self.child = saved, lock_path, lock, child
+        self._next = 0.0
+
+    def result(self, wait: bool):
+        if not wait:
+            now = time.monotonic()
+            if now < self._next:
+                return None
+            self._next = now + COMPILE_POLL
+        if self.child is not None:
+            return self._own(self.child, self.lock, wait)
+        return self._other(wait)
+
+    def _own(self, child: "_CompileChild", lock, wait: bool):
+        try:
+            if not child.finish(wait):
+                return None
+        except BaseException:  # Ctrl-C while waiting: no half-built solver stays behind
+            child.kill()
+            shutil.rmtree(self.saved.parent, ignore_errors=True)
+            lock.close()
+            raise
+        try:
+            child.check()
+        except (RuntimeError, OSError) as exc:
+            shutil.rmtree(self.saved.parent, ignore_errors=True)
+            log.warning("warning: compiling the FHOCP failed (%s); using the uncompiled solver", exc)
+            return False
+        finally:
+            lock.close()
+        loaded = _load_solver(self.saved)
+        return False if loaded is None else loaded
+
+    def _other(self, wait: bool):
+        if self.saved.exists():
+            loaded = _load_solver(self.saved)
+            return False if loaded is None else loaded
+        try:
+            with open(self.lock_path, "a") as lock:
+                if not _lock(lock, block=wait):
+                    return None  # still compiling
+        except OSError:
+            return False
+        loaded = _load_solver(self.saved)  # the lock is free: the compile is over, done or not
+        return False if loaded is None else loaded
 
 
 class Fallback:
@@ -652,6 +762,11 @@ class Fallback:
         """The warm start of the next solve (see :meth:`FhocpNlp.shift`)."""
         return self.nlp.shift(result, x0)
 
+    def finish_compile(self) -> bool:
+        """Wait for the primary's compile under way, if any (see :meth:`FatropBackend.finish_compile`)."""
+        finish = getattr(self.primary, "finish_compile", None)
+        return finish() if finish is not None else self.compiled
+
     def solve_nlp(self, p: np.ndarray, start: WarmStart) -> FhocpResult:
         """Solve with ``primary``; if that fails, with ``secondary`` from the same primal start."""
         first = self.primary.solve_nlp(p, start)
@@ -663,7 +778,8 @@ class Fallback:
                        solve_ms=first.solve_ms + second.solve_ms)
 
 
-def build_backend(data: OcpData, options: SolverOptions = SolverOptions(), cache_dir: Optional[Path] = None):
+def build_backend(data: OcpData, options: SolverOptions = SolverOptions(), cache_dir: Optional[Path] = None,
+                  *, background: bool = False):
     """The FHOCP backend ``options.backend`` names, built for ``data``.
 
     ``ipopt``: :class:`IpoptBackend`. ``auto`` and ``fatrop``: ``Fallback(fatrop, ipopt)``, fatrop
@@ -684,6 +800,9 @@ def build_backend(data: OcpData, options: SolverOptions = SolverOptions(), cache
         Which backend (None counts as ``auto``) and its options.
     cache_dir : path, optional
         Where compiled solvers are kept (default: the user's cache, ``TUBEPLAN_CACHE`` moves it).
+    background : bool
+        Compile (when the solver is not in the cache) while solving uncompiled, see
+        :class:`FatropBackend`.
 
     Returns
     -------
@@ -693,39 +812,68 @@ def build_backend(data: OcpData, options: SolverOptions = SolverOptions(), cache
     if name not in BACKENDS:
         raise ValueError(f"unknown FHOCP backend {name!r} (one of {', '.join(BACKENDS)})")
     nlp = FhocpNlp(data)
-    ipopt = IpoptBackend(nlp, options)
     if name == "ipopt":
-        return ipopt
+        return IpoptBackend(nlp, options)
     try:
-        fatrop = FatropBackend(nlp, options, cache_dir)
+        fatrop = FatropBackend(nlp, options, cache_dir, background=background)
     except RuntimeError as exc:  # structure not recognised: IPOPT only
         log.info("fatrop unavailable for this problem (%s); using IPOPT", exc)
-        return ipopt
-    return Fallback(fatrop, ipopt)
+        return IpoptBackend(nlp, options)
+    return Fallback(fatrop, IpoptBackend(nlp, options, fallback=True))
 
 
-def _compile_in_child(serialized: str, options: dict, folder: Path, saved: Path) -> None:
-    """Build the compiled fatrop solver in a child process whose working directory is ``folder``.
+class _CompileChild:
+    """The compile of a fatrop solver in a child process whose working directory is ``folder``.
 
     CasADi writes its generated files to the working directory; the child gets it as the ``cwd`` of
-    :func:`subprocess.run`, the problem as a serialised CasADi function and the options as JSON.
+    :class:`subprocess.Popen`, the problem as a serialised CasADi function and the options as JSON
+    on its standard input. It runs while this process goes on, and puts the solver in place itself
+    (so that processes waiting for it see it at once); :meth:`finish` says (or waits until) it has
+    ended, :meth:`check` raises ``RuntimeError`` when it failed.
     """
-    from tubeplan.tempfiles import temporary_path
 
-    output = temporary_path(saved)
-    request = {"parent": os.getpid(), "name": "fhocp_fatrop", "nlp": serialized, "options": options,
-               "output": output.name}
-    # the child imports the CasADi this process uses, wherever it was found
-    here = os.path.dirname(os.path.dirname(os.path.abspath(ca.__file__)))
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH")) if p))
-    child = subprocess.run([sys.executable, "-c", _COMPILE], input=json.dumps(request), cwd=folder, env=env,
-                           capture_output=True, text=True)
-    if child.returncode != 0 or not output.exists():
-        lines = (child.stderr or "").strip().splitlines() or [f"exit status {child.returncode}"]
-        raise RuntimeError(lines[-1])
-    for junk in ("fhocp_jit.c", "libfhocp.o"):
-        (folder / junk).unlink(missing_ok=True)
-    os.replace(output, saved)
+    def __init__(self, serialized: str, options: dict, folder: Path, saved: Path):
+        from tubeplan.tempfiles import temporary_path
+
+        self.folder, self.saved = folder, saved
+        self.output = temporary_path(saved)
+        request = {"parent": os.getpid(), "name": "fhocp_fatrop", "nlp": serialized, "options": options,
+                   "output": self.output.name, "final": saved.name}
+        # the child imports the CasADi this process uses, wherever it was found
+        here = os.path.dirname(os.path.dirname(os.path.abspath(ca.__file__)))
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH")) if p))
+        self.stderr = tempfile.TemporaryFile()
+        with tempfile.TemporaryFile() as stdin:  # a file, not a pipe: the request is written at once
+            stdin.write(json.dumps(request).encode())
+            stdin.seek(0)
+            self.proc = subprocess.Popen([sys.executable, "-c", _COMPILE], stdin=stdin, stdout=subprocess.DEVNULL,
+                                         stderr=self.stderr, cwd=folder, env=env)
+
+    def finish(self, wait: bool) -> bool:
+        """Whether the child has ended (with ``wait``, after waiting for it)."""
+        if wait:
+            self.proc.wait()
+        return self.proc.poll() is not None
+
+    def kill(self) -> None:
+        """End the child now."""
+        self.proc.kill()
+        self.proc.wait()
+        self.stderr.close()
+
+    def check(self) -> None:
+        """Raise ``RuntimeError`` with the child's last words unless the solver is in place."""
+        try:
+            if self.proc.returncode != 0 or not self.saved.exists():
+                self.stderr.seek(0)
+                lines = self.stderr.read().decode(errors="replace").strip().splitlines()
+                raise RuntimeError((lines or [f"exit status {self.proc.returncode}"])[-1])
+        finally:
+            self.stderr.close()
+
+
+#: Seconds between two looks of a solving backend at a compile under way.
+COMPILE_POLL = 0.05
 
 
 # ---------------------------------------------------------------------------------------------
@@ -734,7 +882,14 @@ def _compile_in_child(serialized: str, options: dict, folder: Path, saved: Path)
 
 def _cache_dir() -> Path:
     base = os.environ.get("TUBEPLAN_CACHE") or os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
-    return Path(os.path.abspath(base)) / "tubeplan" / f"casadi-{ca.__version__}"
+    return Path(os.path.abspath(base)) / "tubeplan" / f"casadi-{_CASADI_VERSION}"
+
+
+try:
+    import fcntl as _fcntl  # noqa: F401
+    _FLOCK = True
+except ImportError:  # not POSIX
+    _FLOCK = False
 
 
 def _lock(handle, block: bool = True) -> bool:
@@ -792,6 +947,10 @@ if os.getppid() != request["parent"]:
 import casadi as ca
 solver = ca.nlpsol(request["name"], "fatrop", ca.Function.deserialize(request["nlp"]), request["options"])
 solver.save(request["output"])
+for junk in ("fhocp_jit.c", "libfhocp.o"):
+    if os.path.exists(junk):
+        os.unlink(junk)
+os.replace(request["output"], request["final"])  # in place at once: other processes are waiting for it
 """
 
 

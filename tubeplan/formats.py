@@ -17,8 +17,8 @@ from fractions import Fraction
 from pathlib import Path
 from typing import Any, Callable, NoReturn, Optional
 
-from tubeplan.errors import FormatError, OutputError
 from tubeplan.decimals import decimal_number
+from tubeplan.errors import FormatError, OutputError
 from tubeplan.limits import MAX_NESTING
 from tubeplan.run import Run, RunStep
 from tubeplan.streams import STDOUT, write_stdout

@@ -211,8 +211,9 @@ def render_html(ex, images: list, wts: Optional[dict] = None, warnings: Optional
     g = r.get("guarantee") or {}
     if g:
         parts.append(f"<p>The verdict holds for <strong>{_e(g['scope'])}</strong> "
-                     f"(|d| &le; {_num(g.get('disturbance_bound'))}; certificate: {_e(g.get('certificate') or 'none')}; "
-                     f"nominal run robust to the tube: {_badge((g.get('robust') or {}).get('satisfied'), 'yes', 'no')}).</p>")
+                     f"(|d| &le; {_num(g.get('disturbance_bound'))}; "
+                     f"certificate: {_e(g.get('certificate') or 'none')}; nominal run robust to the tube: "
+                     f"{_badge((g.get('robust') or {}).get('satisfied'), 'yes', 'no')}).</p>")
         if g.get("reasons"):
             parts.append('<ul class="tight">' + "".join(f"<li>{_e(x)}</li>" for x in g["reasons"]) + "</ul>")
         prem = [[_e(p["statement"]), _e(p["basis"]), _badge(p["proven"], "proven", "assumed")]

@@ -701,7 +701,8 @@ class _Validator:
         for i, name in enumerate(value):
             p = _join(path, i)
             if not isinstance(name, str) or not _NAME.match(name):
-                raise self.r.error(p, f"must be a name (letters, digits, _; not starting with a digit), got {_show(name)}")
+                raise self.r.error(p, "must be a name (letters, digits, _; not starting with a digit), "
+                                      f"got {_show(name)}")
             if name in RESERVED:
                 raise self.r.error(p, f"{name!r} is reserved (a function, a constant or the time t)")
             if name in taken:

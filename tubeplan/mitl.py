@@ -449,7 +449,9 @@ def parse(text: str, *, max_size: int = MAX_FORMULA_SIZE, max_depth: int = MAX_N
     Examples
     --------
     >>> parse("F[6,12] goal1 & G !obs")
-    And(left=Eventually(interval=Interval(lo=Fraction(6, 1), hi=Fraction(12, 1), lo_closed=True, hi_closed=True), arg=Prop(name='goal1')), right=Always(interval=Interval(lo=Fraction(0, 1), hi=None, lo_closed=True, hi_closed=False), arg=Not(arg=Prop(name='obs'))))
+    And(left=Eventually(interval=Interval(lo=Fraction(6, 1), hi=Fraction(12, 1), lo_closed=True,
+    hi_closed=True), arg=Prop(name='goal1')), right=Always(interval=Interval(lo=Fraction(0, 1), hi=None,
+    lo_closed=True, hi_closed=False), arg=Not(arg=Prop(name='obs'))))
     """
     if not isinstance(text, str):
         raise TypeError(f"parse() takes a string, got {type(text).__name__}")

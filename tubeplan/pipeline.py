@@ -97,8 +97,8 @@ def execute_file(mission_path, run_path, output="-", *, plots=None, plot_format=
     ``plot_warnings``).
     """
     from tubeplan.execute import execute_run
-    from tubeplan.mitl import parse
     from tubeplan.mission import load_mission
+    from tubeplan.mitl import parse
 
     fmt = _plot_format(plot_format)
     if cycles is not None and cycles < 1:

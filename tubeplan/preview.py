@@ -216,7 +216,7 @@ def preview_figure(report: CheckReport, grid: int = 101) -> Figure:
     handles += [Patch(fc=SAFE, alpha=0.25, ec=SAFE, label="region"),
                 Line2D([], [], color=SAFE, ls=":", label=f"region grown by r + e_radius = {grow:.3g}"),
                 Line2D([], [], color=BAD, lw=2.2, label="region that fails (holdability,\ntightened workspace, size)")]
-    for i, j, gap, need in problems["close_pairs"]:
+    for i, j, _gap, _need in problems["close_pairs"]:
         a, b = np.asarray(m.regions[i].center[:2], float), np.asarray(m.regions[j].center[:2], float)
         d = (b - a) / (np.linalg.norm(b - a) or 1.0)
         p, q = a + d * m.regions[i].radius, b - d * m.regions[j].radius

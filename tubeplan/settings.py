@@ -61,6 +61,11 @@ class SolverOptions:
     (about 5 s against 9 s for the 12-region benchmark problem) and solves as fast. A solve that
     claims success with a constraint violation above ``max_violation`` counts as failed (some
     solvers report convergence with a large primal residual).
+
+    ``fallback_max_iter`` caps IPOPT's iterations where it stands behind fatrop (``auto``,
+    ``fatrop``; IPOPT alone keeps ``ipopt['max_iter']``). On the paper's missions nearly every
+    solve fatrop fails is an FHOCP with no feasible point, on which IPOPT spent 55 to 200
+    iterations; the solves IPOPT did rescue took at most 26 (docs/performance.md has the counts).
     """
 
     backend: Optional[str] = None
@@ -69,6 +74,7 @@ class SolverOptions:
     ipopt: tuple = _items(IPOPT_OPTIONS)
     fatrop: tuple = _items(FATROP_OPTIONS)
     max_violation: float = 1e-5
+    fallback_max_iter: int = 50
 
     def __post_init__(self):
         for name in ("ipopt", "fatrop"):
@@ -79,9 +85,12 @@ class SolverOptions:
         if self.backend is not None and self.backend not in BACKENDS:
             raise InputError(f"the FHOCP solver must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
 
-    def ipopt_options(self) -> dict:
-        """The IPOPT options as a fresh dict."""
-        return dict(self.ipopt)
+    def ipopt_options(self, fallback: bool = False) -> dict:
+        """The IPOPT options as a fresh dict (``fallback``: for the solver behind fatrop)."""
+        options = dict(self.ipopt)
+        if fallback:
+            options["max_iter"] = min(int(options.get("max_iter", 3000)), self.fallback_max_iter)
+        return options
 
     def fatrop_options(self) -> dict:
         """The fatrop options as a fresh dict."""

@@ -19,10 +19,9 @@ from typing import Any, Optional, Union
 from tubeplan import mitl
 from tubeplan.automaton import ClockRangeError, TimedBuchiAutomaton, formula_constants
 from tubeplan.errors import FormatError, InputError
-from tubeplan.formats import (WTS, Run, RunStep, decimal_number, dumps, load_wts, run_to_dict, where,
-                              write_text_atomic)
-from tubeplan.limits import MAX_CLOCK_TICKS, MAX_EXPORT_EDGES, MAX_FORMULA_SIZE, MAX_LASSO_SEARCH, MAX_PRODUCT_NODES
+from tubeplan.formats import WTS, Run, RunStep, decimal_number, dumps, load_wts, run_to_dict, where, write_text_atomic
 from tubeplan.lassos import least_lasso
+from tubeplan.limits import MAX_CLOCK_TICKS, MAX_EXPORT_EDGES, MAX_FORMULA_SIZE, MAX_LASSO_SEARCH, MAX_PRODUCT_NODES
 from tubeplan.product import Lasso, Product, time_unit
 
 __all__ = ["SynthResult", "synthesize", "synth_file", "write_exports", "query_path"]

@@ -730,10 +730,14 @@ class TubeAdvice:
 
     def to_dict(self) -> dict:
         num = finite_or_none
-        return {"worst_relative_tightening": num(self.worst), "largest_disturbance_bound": num(self.largest_disturbance),
+        needed = None
+        if self.input_bounds is not None:
+            lo, hi = self.input_bounds
+            needed = {"lower": [num(x) for x in lo], "upper": [num(x) for x in hi]}
+        return {"worst_relative_tightening": num(self.worst),
+                "largest_disturbance_bound": num(self.largest_disturbance),
                 "input_scale_needed": num(self.input_scale),
-                "input_bounds_needed": None if self.input_bounds is None else [
-                    {"lower": [num(x) for x in lo], "upper": [num(x) for x in hi]} for lo, hi in [self.input_bounds]][0],
+                "input_bounds_needed": needed,
                 "dominant_entries": [{"entry": name, "interval": [num(a), num(b)], "worst_if_fixed": num(w)}
                                      for name, (a, b), w in self.dominant]}
 
