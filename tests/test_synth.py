@@ -311,7 +311,9 @@ def larger_wts(draw):
 
 
 RECURRING = ["G F a", "G F a & G F b", "G F a & G F b & G F c", "G (a -> F[0,4] b)", "F G !c & G F a",
-             "G F (a & F[1,3] b)", "(!a U b) & G F c", "G F[0,6] a"]
+             "G F (a & F[1,3] b)", "(!a U b) & G F c", "G F[0,6] a",
+             # no acceptance set: searched from a feedback vertex set
+             "G !c", "G[0,7] !a", "F[2,5] b", "G (a -> F[0,3] b)", "true"]
 
 
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -287,12 +287,57 @@ class Product:
         return best
 
     def _hubs(self, comp: set) -> Optional[list]:
-        """The nodes of ``comp``'s smallest acceptance set, or None when they are not few enough to help."""
-        if not self.tba.acceptance:
-            return None
-        members = [[n for n in comp if self.acceptance_mask(n) >> k & 1] for k in range(len(self.tba.acceptance))]
-        hubs = min(members, key=len)
+        """Nodes that every accepting cycle of ``comp`` passes through, or None when they are too many to help.
+
+        The smaller of the component's smallest acceptance set and a feedback vertex set (nodes
+        whose removal leaves no cycle: every cycle meets it), so that formulas without acceptance
+        sets are searched from a few nodes as well.
+        """
+        candidates = [self._feedback_nodes(comp)]
+        candidates += [[n for n in comp if self.acceptance_mask(n) >> k & 1] for k in range(len(self.tba.acceptance))]
+        hubs = min(candidates, key=len)
         return hubs if 2 * len(hubs) < len(comp) else None
+
+    def _feedback_nodes(self, comp: set) -> list:
+        """A feedback vertex set of ``comp``, greedily: peel off nodes on no cycle, then take the busiest node.
+
+        Nodes without a predecessor or a successor left lie on no cycle and go; when none is left
+        to peel, the node with the most in- times out-edges joins the set and goes. What remains at
+        the end has no cycle, so every cycle of ``comp`` meets the set.
+        """
+        succ = {v: {x for x, _ in self.adj[v] if x in comp} for v in comp}
+        pred: dict = {v: set() for v in comp}
+        for v, xs in succ.items():
+            for x in xs:
+                pred[x].add(v)
+        alive, chosen = set(comp), []
+        for v in comp:  # self-loops: such a node must be in the set
+            if v in succ[v]:
+                chosen.append(v)
+        queue = list(comp)
+
+        def drop(v) -> None:
+            alive.discard(v)
+            for x in succ[v]:
+                pred[x].discard(v)
+                queue.append(x)
+            for x in pred[v]:
+                succ[x].discard(v)
+                queue.append(x)
+
+        for v in chosen:
+            drop(v)
+        while alive:
+            while queue:
+                v = queue.pop()
+                if v in alive and (not succ[v] or not pred[v]):
+                    drop(v)
+            if not alive:
+                break
+            v = max(alive, key=lambda n: (len(pred[n]) * len(succ[n]), -n))
+            chosen.append(v)
+            drop(v)
+        return chosen
 
     def _sweep(self, a: int, comp: set, bound: float, forward: bool) -> tuple:
         """Shortest walks from ``a`` (forward) or to ``a`` (backward) inside ``comp``, by sets visited.
