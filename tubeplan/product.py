@@ -41,7 +41,7 @@ from tubeplan.errors import InputError
 from tubeplan.limits import MAX_PRODUCT_NODES
 from tubeplan.wts import WTS
 
-__all__ = ["time_unit", "Lasso", "Product", "shortest_form"]
+__all__ = ["time_unit", "Lasso", "Product", "ProductSearch", "shortest_form"]
 
 
 def _fraction_gcd(a: Fraction, b: Fraction) -> Fraction:
@@ -67,6 +67,22 @@ class Lasso:
     @property
     def cost(self) -> int:
         return self.cycle[0][1] + self.period
+
+
+@dataclass(frozen=True)
+class ProductSearch:
+    """The outcome of :meth:`Product.search`: the least accepting lasso, or ``lasso is None`` when
+    the whole reachable product has none; its cost in the product (ticks), and the work done."""
+
+    lasso: Optional[Lasso]
+    cost: Optional[int]
+    rounds: int
+    nodes: int
+    edges: int
+
+    @property
+    def found(self) -> bool:
+        return self.lasso is not None
 
 
 @dataclass
@@ -510,21 +526,19 @@ class Product:
         walk.reverse()
         return best, walk
 
-    def search(self, initial_horizon: Optional[int] = None) -> Optional[Lasso]:
-        """A least-cost accepting lasso in its shortest form, or ``None`` when the product has none."""
+    def search(self, initial_horizon: Optional[int] = None) -> "ProductSearch":
+        """A least-cost accepting lasso in its shortest form, or the finding that the product has none."""
         max_d = max((d for succ in self.succ for _, d in succ), default=1)
         horizon = initial_horizon or 4 * max_d
-        found = None
         while True:
             self.rounds += 1
             exhausted = self.explore(horizon)
             found = self.best_lasso()
             if found is not None and (found[0] <= horizon or exhausted):
-                break
+                return ProductSearch(found[1], found[0], self.rounds, self.nodes, self.edges)
             if exhausted:
-                return None
+                return ProductSearch(None, None, self.rounds, self.nodes, self.edges)
             horizon = min(2 * horizon, found[0]) if found is not None else 2 * horizon
-        return found[1]
 
     @property
     def nodes(self) -> int:

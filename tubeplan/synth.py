@@ -68,7 +68,7 @@ def _search(wts: WTS, formula: mitl.Formula, limits: _Limits = _Limits()) -> _Se
     unit = time_unit(list(formula_constants(formula)) + [t.duration for t in wts.transitions])
     tba = TimedBuchiAutomaton(formula, unit, max_ticks=limits.clock_ticks)
     product = Product(wts, tba, unit, max_nodes=limits.product_nodes)
-    return _Search(tba, product, unit, product.search())
+    return _Search(tba, product, unit, product.search().lasso)
 
 
 def _window(interval: mitl.Interval) -> str:
