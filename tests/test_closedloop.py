@@ -37,8 +37,8 @@ def test_goes_around_an_obstacle_on_the_straight_line(corridor):
     # the nominal plan keeps r + e_radius from B at its nodes; between nodes (0.1 s apart) the path
     # may cut the grown obstacle by its sagitta (~1e-3 here), and the real state differs from the
     # nominal one by at most the measured deviation
-    assert dist.min() >= m.robot.radius + corridor.tube.e_radius - 2e-3 - res.max_e_deviation
-    assert res.min_obstacle_clearance == pytest.approx(dist.min() - m.robot.radius, abs=1e-12)
+    assert dist.min() >= m.robot.radius + corridor.tube.e_radius - 2e-3 - res.margins.max_e_deviation
+    assert res.margins.min_obstacle_clearance == pytest.approx(dist.min() - m.robot.radius, abs=1e-12)
     assert res.ended_inside_target
 
 
@@ -64,14 +64,14 @@ def test_duration_is_algorithm_1_on_the_sampling_grid(corridor):
 def test_without_disturbance_real_and_nominal_coincide(corridor):
     res = simulate_transition(corridor, rest(corridor, "D"), "D", "C", disturbance="none")
     assert res.accepted, res.reason
-    assert res.max_e_deviation < 1e-9 and res.max_v_deviation < 1e-9
+    assert res.margins.max_e_deviation < 1e-9 and res.margins.max_v_deviation < 1e-9
 
 
 def test_disturbed_loop_stays_in_the_tube_and_inputs_in_the_box(corridor):
     res = simulate_transition(corridor, rest(corridor, "C"), "C", "A")
     assert res.accepted, res.reason
-    assert 0 < res.max_e_deviation <= corridor.tube.e_radius
-    assert 0 < res.max_v_deviation <= corridor.tube.v_radius
+    assert 0 < res.margins.max_e_deviation <= corridor.tube.e_radius
+    assert 0 < res.margins.max_v_deviation <= corridor.tube.v_radius
     lo, hi = np.array(corridor.mission.input.lower), np.array(corridor.mission.input.upper)
     assert np.all(res.inputs >= lo - 1e-12) and np.all(res.inputs <= hi + 1e-12)
     # the applied input is u_bar + kappa at the start of each substep (clipped), kappa = -k e - k e_v
@@ -105,7 +105,7 @@ def test_lmi_feedback_is_the_gain_matrix_times_the_error():
     e = res.real[:-1] - res.nominal[:-1]
     lo, hi = np.array(m.input.lower), np.array(m.input.upper)
     np.testing.assert_allclose(res.inputs, np.clip(res.nominal_inputs + e @ K.T, lo, hi), atol=1e-9)
-    assert 0 < res.max_tube_ratio <= 1
+    assert 0 < res.margins.max_tube_ratio <= 1
 
 
 def test_dwell_holds_inside_the_region(corridor):
@@ -146,7 +146,7 @@ def test_without_nominal_reset_the_nominal_runs_free_inside_the_tube():
         np.testing.assert_allclose(res.nominal[(k + 1) * S], z, atol=1e-9)
     drift = np.linalg.norm(res.real[:, :2] - res.nominal[:, :2], axis=1)
     assert drift[-1] > 10 * drift[S]  # ... so the deviation accumulates (kept small by kappa)
-    assert res.max_e_deviation <= free.tube.e_radius
+    assert res.margins.max_e_deviation <= free.tube.e_radius
 
 
 def test_each_disturbance_function_gets_its_own_step():

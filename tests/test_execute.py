@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tubeplan.closedloop import TransitionResult
+from tubeplan.closedloop import Margins, SolveLog, TransitionResult
 from tubeplan.execute import Replay, Segment, guarantee, judge_replay
 from tubeplan.mission import load_mission_text
 from tubeplan.mitl import avoided_propositions, formula_horizon, parse, split_polarities
@@ -56,9 +56,7 @@ def _result(source, target, t0, duration, path, *, offset=None):
     return TransitionResult(
         source=source, target=target, accepted=True, reason="accepted", duration=duration,
         steps=round(duration / 0.1), t=t, real=real, nominal=nominal, inputs=zeros, nominal_inputs=zeros,
-        solves=0, failures=0, fallbacks=0, tail_steps=0, solve_ms=(), iterations=(), max_slack=0.0,
-        max_e_deviation=0.0, max_v_deviation=0.0, max_tube_ratio=0.0, min_obstacle_clearance=1.0,
-        min_workspace_clearance=1.0,
+        solving=SolveLog(), margins=Margins(0.0, 0.0, 0.0, 1.0, 1.0),
         ended_inside_target=True)
 
 
@@ -87,43 +85,43 @@ def _judge(mission, replay):
 def test_satisfied(mission):
     j = _judge(mission, _replay(mission, 3.0, straight))
     assert j.satisfied, j.verdicts
-    assert all(v["satisfied"] for v in j.verdicts.values())
-    always, window = j.margins["windows"]  # G !obs, then F[2,4] goal
+    assert j.verdicts.satisfied and all(v.satisfied for _, v in j.verdicts.items())
+    always, window = j.margins.windows  # G !obs, then F[2,4] goal
     assert (always["operator"], always["satisfied"], always["violated_at"]) == ("G", True, None)
     assert window["met_at"] == pytest.approx(3.0)
     assert window["slack_after_start"] == pytest.approx(1.0)
     assert window["slack_before_end"] == pytest.approx(1.0)
     # the straight line passes 1.2 below O's centre: clearance 1.2 - 0.5 - 0.1
-    assert j.margins["avoided_region_clearance"]["O"] == pytest.approx(0.6, abs=1e-6)
+    assert j.margins.avoided_region_clearance["O"] == pytest.approx(0.6, abs=1e-6)
 
 
 def test_goal_reached_too_late(mission):
     j = _judge(mission, _replay(mission, 5.0, straight))
     assert not j.satisfied
     for key in ("timed_run", "trajectory"):
-        assert not j.verdicts[key]["satisfied"]
-        assert j.verdicts[key]["failing"] == "F[2,4] goal"
-    assert j.verdicts["tube"]["satisfied"]
-    assert j.margins["windows"][1]["met_at"] is None
+        assert not getattr(j.verdicts, key).satisfied
+        assert getattr(j.verdicts, key).failing == "F[2,4] goal"
+    assert j.verdicts.tube.satisfied
+    assert j.margins.windows[1]["met_at"] is None
 
 
 def test_touching_an_avoided_region(mission):
     j = _judge(mission, _replay(mission, 3.0, grazing))
     # the timed run only visits A and G, so it satisfies the formula; the trajectory touched O
-    assert j.verdicts["timed_run"]["satisfied"]
-    assert not j.verdicts["trajectory"]["satisfied"]
-    assert j.verdicts["trajectory"]["failing"] == "G !obs"
-    assert j.margins["avoided_region_clearance"]["O"] == pytest.approx(-0.05, abs=1e-4)  # reported to 4 decimals
+    assert j.verdicts.timed_run.satisfied
+    assert not j.verdicts.trajectory.satisfied
+    assert j.verdicts.trajectory.failing == "G !obs"
+    assert j.margins.avoided_region_clearance["O"] == pytest.approx(-0.05, abs=1e-4)  # reported to 4 decimals
     assert not j.satisfied
 
 
 def test_leaving_the_tube(mission):
     bump = lambda t: 0.15 * np.exp(-((t - 1.5) ** 2) / 0.05)  # nominal 0.15 away at t = 1.5 s, tube 0.1
     j = _judge(mission, _replay(mission, 3.0, straight, offset=bump))
-    assert j.verdicts["timed_run"]["satisfied"] and j.verdicts["trajectory"]["satisfied"]
-    assert not j.verdicts["tube"]["satisfied"]
-    assert "left the tube" in j.verdicts["tube"]["explanation"]
-    assert j.margins["tube"]["max_e_deviation"] == pytest.approx(0.15, abs=1e-6)  # reported to 6 decimals
+    assert j.verdicts.timed_run.satisfied and j.verdicts.trajectory.satisfied
+    assert not j.verdicts.tube.satisfied
+    assert "left the tube" in j.verdicts.tube.explanation
+    assert j.margins.tube["max_e_deviation"] == pytest.approx(0.15, abs=1e-6)  # reported to 6 decimals
     assert not j.satisfied
 
 
@@ -132,7 +130,7 @@ def test_a_rejected_transition_violates():
     mission = load_mission_text(MISSION, "hand-built")
     j = _judge(mission, replay)
     assert not j.satisfied
-    assert "touched obstacle O" in j.verdicts["timed_run"]["explanation"]
+    assert "touched obstacle O" in j.verdicts.timed_run.explanation
 
 
 def test_formula_horizon_and_avoided():
@@ -156,7 +154,7 @@ def test_robust_verdict_holds_with_room_for_the_tube(mission):
 def test_robust_verdict_fails_where_the_tube_could_touch_an_avoided_region(mission):
     j = _judge(mission, _replay(mission, 3.0, near_miss))
     assert j.satisfied  # the simulated robot kept clear...
-    assert j.margins["avoided_region_clearance"]["O"] == pytest.approx(0.05, abs=1e-3)
+    assert j.margins.avoided_region_clearance["O"] == pytest.approx(0.05, abs=1e-3)
     assert not j.robust["satisfied"]  # ...but a robot 0.1 away from the nominal one might not
     assert "every clearance shrunk by the tube" in j.robust["explanation"]
 
@@ -193,13 +191,13 @@ def test_until_deadlines_have_their_slack_in_the_margins(mission):
     replay = _replay(mission, 3.0, straight)
     tube = compute_tube(mission)
     j = judge_replay(replay, mission, tube, parse("!obs U[2,4] goal"))
-    (window,) = j.margins["windows"]
+    (window,) = j.margins.windows
     assert window["operator"] == "U" and window["conjunct"] == "!obs U[2,4] goal"
     assert window["met_at"] == pytest.approx(3.0)
     assert (window["slack_after_start"], window["slack_before_end"]) == pytest.approx((1.0, 1.0))
     # the left side failing first: the until is never met
     j = judge_replay(replay, mission, tube, parse("obs U[2,4] goal"))
-    assert j.margins["windows"][0]["met_at"] is None
+    assert j.margins.windows[0]["met_at"] is None
 
 
 # ---------------------------------------------------------------------------------------------

@@ -89,7 +89,7 @@ def test_failed_solves_are_replaced_by_the_tail_of_the_last_plan_and_counted(cor
     fake = Failing(corridor.solver, lambda i: i in (2, 3))
     res = simulate_transition(with_(corridor, fake), rest(corridor, "A"), "A", "C")
     assert res.accepted, res.reason
-    assert (res.failures, res.tail_steps, res.solves) == (2, 2, res.steps)
+    assert (res.solving.failures, res.solving.tail_steps, res.solving.solves) == (2, 2, res.steps)
     assert res.stats()["failures"] == 2 and res.stats()["tail_steps"] == 2
     S, plan = corridor.substeps, fake.results[1]  # the last successful plan before the failures
     np.testing.assert_array_equal(res.nominal_inputs[2 * S], plan.u[1])
@@ -104,7 +104,7 @@ def test_too_many_failures_in_a_row_reject_the_pair(corridor, limit):
     assert not res.accepted and res.duration is None
     last = round((limit + 1) * corridor.h, 10)
     assert res.reason == f"FHOCP failed {limit} times in a row (last at t = {last:g} s: injected failure)"
-    assert (res.failures, res.tail_steps, res.steps) == (limit, limit - 1, limit + 1)
+    assert (res.solving.failures, res.solving.tail_steps, res.steps) == (limit, limit - 1, limit + 1)
 
 
 def test_a_plan_whose_tail_runs_out_rejects_the_pair(corridor):
@@ -113,7 +113,7 @@ def test_a_plan_whose_tail_runs_out_rejects_the_pair(corridor):
     N = corridor.ocp.N  # the first plan has N inputs: N - 1 of them replace failed solves
     assert res.reason == (f"FHOCP infeasible at t = {round(N * corridor.h, 10):g} s (injected failure) with no "
                           "earlier plan to fall back on")
-    assert (res.tail_steps, res.failures, res.steps) == (N - 1, N, N)
+    assert (res.solving.tail_steps, res.solving.failures, res.steps) == (N - 1, N, N)
 
 
 def test_a_first_solve_that_fails_rejects_at_the_start(corridor):
@@ -127,7 +127,7 @@ def test_leaving_the_tube_rejects_the_pair(corridor):
     # the nominal follows a plan the clipped real input cannot: the deviation outgrows the tube
     res = simulate_transition(with_(corridor, Constant([50.0, 0.0], corridor.ocp.N)), rest(corridor, "A"), "A", "C")
     assert res.reason.startswith("left the tube at t = 0.1 s: position deviation "), res.reason
-    assert res.max_tube_ratio > 1 and res.steps == 1
+    assert res.margins.max_tube_ratio > 1 and res.steps == 1
 
 
 def test_a_diverging_simulation_is_rejected(corridor):
@@ -144,7 +144,7 @@ def test_the_velocity_box_is_enforced(corridor):
                               disturbance="none")
     when = math.ceil(2.0 / up / corridor.h - 1e-9) * corridor.h  # v = up t reaches the bound 2
     assert res.reason == f"left the velocity box at t = {round(when, 10):g} s"
-    assert res.max_tube_ratio == 0.0
+    assert res.margins.max_tube_ratio == 0.0
 
 
 def test_a_move_past_max_transition_time_is_rejected(corridor):
@@ -153,7 +153,7 @@ def test_a_move_past_max_transition_time_is_rejected(corridor):
         m, nmpc=dataclasses.replace(m.nmpc, max_transition_time=1.0)), solver=Constant([0.0, 0.0], corridor.ocp.N))
     res = simulate_transition(short, rest(corridor, "A"), "A", "C")
     assert res.reason == "not settled in the target after max_transition_time = 1 s (Algorithm 1's test never held)"
-    assert res.steps == 10 and res.solves == 10
+    assert res.steps == 10 and res.solving.solves == 10
 
 
 def test_touching_a_region_outside_the_corridor_is_rejected(corridor):
@@ -162,14 +162,14 @@ def test_touching_a_region_outside_the_corridor_is_rejected(corridor):
     assert not ctx.obstacle_mask("A", "D").any() and corridor.obstacle_mask("A", "D")[1]
     res = simulate_transition(ctx, rest(corridor, "A"), "A", "D", disturbance="none")
     assert res.reason.startswith("touched region B (outside the FHOCP's obstacle corridor) at t = "), res.reason
-    assert -GEOMETRY_TOL > res.min_obstacle_clearance > -0.05
+    assert -GEOMETRY_TOL > res.margins.min_obstacle_clearance > -0.05
 
 
 def test_leaving_the_workspace_is_rejected(corridor):
     res = simulate_transition(with_(corridor, Constant([-0.5, 0.0], corridor.ocp.N)), rest(corridor, "A"), "A", "C",
                               disturbance="none")
     assert res.reason.startswith("left the workspace at t = "), res.reason
-    assert res.min_workspace_clearance < -GEOMETRY_TOL
+    assert res.margins.min_workspace_clearance < -GEOMETRY_TOL
 
 
 def test_a_dwell_must_keep_the_ball_inside_the_region(corridor):

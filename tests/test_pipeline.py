@@ -218,3 +218,22 @@ def test_time_series_figures_span_the_whole_replay(patrol_out):
     dev = np.linalg.norm(real[:, :2] - nominal[:, :2], axis=1)
     fig = tube_zoom_figure(ex)
     assert f"t = {t[int(np.argmax(dev))]:.1f} s" in fig.axes[0].get_title()
+
+
+def test_an_execution_carries_typed_verdicts_and_margins_that_are_its_report(patrol_out):
+    """``execute_run`` gives the verdicts and margins as objects; the report holds exactly their dicts."""
+    from tubeplan.execute import execute_run
+    from tubeplan.formats import load_run
+    from tubeplan.mission import load_mission
+    from tubeplan.mitl import parse
+
+    mission = load_mission(MISSIONS / "patrol.yaml")
+    ex = execute_run(mission, load_run(patrol_out / "run.json"))
+    assert ex.verdicts is not None and ex.margins is not None
+    assert ex.verdicts.satisfied == ex.satisfied == ex.report["satisfied"]
+    assert ex.verdicts.to_dict() == ex.report["verdicts"] and ex.margins.to_dict() == ex.report["margins"]
+    assert ex.margins.measured and ex.margins.windows == ex.report["margins"]["windows"]
+    # a formula the run violates: the typed verdict names the failing conjunct
+    ex = execute_run(mission, load_run(patrol_out / "run.json"), formula=parse("G !dock & F[0,1] dock"))
+    assert not ex.verdicts.timed_run.satisfied and ex.verdicts.timed_run.failing is not None
+    assert ex.report["verdicts"]["timed_run"] == ex.verdicts.timed_run.to_dict()

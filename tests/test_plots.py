@@ -8,7 +8,7 @@ import pytest
 from matplotlib.patches import Rectangle
 
 from tubeplan import plots
-from tubeplan.closedloop import TransitionResult
+from tubeplan.closedloop import Margins, SolveLog, TransitionResult
 from tubeplan.execute import Execution, Replay, Segment, judge_replay
 from tubeplan.mission import load_mission_text
 from tubeplan.mitl import parse
@@ -55,9 +55,8 @@ def _result(source, target, t0, duration, start, stop):
     return TransitionResult(
         source=source, target=target, accepted=True, reason="accepted", duration=duration,
         steps=round(duration / 0.1), t=t, real=real, nominal=nominal, inputs=inputs, nominal_inputs=inputs * 0.9,
-        solves=0, failures=0, fallbacks=0, tail_steps=0, solve_ms=(), iterations=(), max_slack=0.0,
-        max_e_deviation=0.01, max_v_deviation=0.01, max_tube_ratio=0.1, min_obstacle_clearance=1.0,
-        min_workspace_clearance=1.0, ended_inside_target=True)
+        solving=SolveLog(), margins=Margins(0.01, 0.01, 0.1, 1.0, 1.0),
+        ended_inside_target=True)
 
 
 def hand_built_execution(formula: str | None = None) -> Execution:
@@ -72,7 +71,7 @@ def hand_built_execution(formula: str | None = None) -> Execution:
     f = parse(formula or mission.specification)
     j = judge_replay(replay, mission, tube, f)
     report = {"mission": {"name": mission.name, "sha256": mission.sha256}, "formula": formula or mission.specification,
-              "satisfied": j.satisfied, "verdicts": j.verdicts, "margins": j.margins, "failure": None,
+              "satisfied": j.satisfied, "verdicts": j.verdicts.to_dict(), "margins": j.margins.to_dict(), "failure": None,
               "transitions": [], "tube": tube.to_dict(), "generator": {"tubeplan": "test"}}
     ctx = SimpleNamespace(mission=mission, tube=tube)
     return Execution(report, replay, ctx, f, j.realised, j.satisfied)

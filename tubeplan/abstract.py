@@ -315,13 +315,13 @@ def _combine(task: PairTask, results: list) -> PairOutcome:
     main = results[-1][1]
     stats = {label: r.stats() for label, r in results} if several else main.stats()
     if several:  # the totals the WTS's own stats add up over pairs
-        stats["solves"] = sum(r.solves for _, r in results)
-        stats["solver_fallbacks"] = sum(r.fallbacks for _, r in results)
+        stats["solves"] = sum(r.solving.solves for _, r in results)
+        stats["solver_fallbacks"] = sum(r.solving.fallbacks for _, r in results)
     stats["duration_by_start"] = {label: None if r.duration is None else decimal_number(r.duration)
                                   for label, r in results} if several else None
     trajectories = tuple(tuple(tuple(float(x) for x in p) for p in r.real[:, :r.real.shape[1] // 2])
                          for _, r in results)
-    solve_ms = tuple(ms for _, r in results for ms in r.solve_ms)
+    solve_ms = tuple(ms for _, r in results for ms in r.solving.solve_ms)
     return PairOutcome(task.source, task.target, accepted, reason, duration, stats, task.key, trajectories,
                        solve_ms=solve_ms)
 

@@ -136,44 +136,27 @@ class TransitionResult:
     nominal: np.ndarray
     inputs: np.ndarray
     nominal_inputs: np.ndarray
-    solves: int
-    failures: int
-    fallbacks: int
-    tail_steps: int
-    solve_ms: tuple
-    iterations: tuple
-    max_slack: float
-    max_e_deviation: float
-    max_v_deviation: float
-    max_tube_ratio: float
-    min_obstacle_clearance: float
-    min_workspace_clearance: float
+    solving: SolveLog  # how the FHOCP solves went
+    margins: Margins  # the extremes of the certified quantities along the loop
     ended_inside_target: bool
     start: tuple = ()
-
-    @property
-    def median_solve_ms(self) -> float:
-        return float(np.median(self.solve_ms)) if self.solve_ms else 0.0
-
-    @property
-    def max_solve_ms(self) -> float:
-        return float(np.max(self.solve_ms)) if self.solve_ms else 0.0
 
     def stats(self) -> dict:
         """Per-pair statistics as plain JSON numbers (what the WTS keeps under ``stats``)."""
         def r(x, digits=6):
             return None if x is None or not math.isfinite(x) else round(float(x), digits)
 
+        log, mg = self.solving, self.margins
         return {
-            "solves": self.solves, "failures": self.failures, "solver_fallbacks": self.fallbacks,
-            "tail_steps": self.tail_steps,
-            "median_solve_ms": r(self.median_solve_ms, 4), "max_solve_ms": r(self.max_solve_ms, 4),
-            "median_iterations": r(float(np.median(self.iterations)) if self.iterations else 0.0, 1),
-            "max_terminal_slack": r(self.max_slack),
-            "max_e_deviation": r(self.max_e_deviation), "max_v_deviation": r(self.max_v_deviation),
-            "max_tube_ratio": r(self.max_tube_ratio),
-            "min_obstacle_clearance": r(self.min_obstacle_clearance),
-            "min_workspace_clearance": r(self.min_workspace_clearance),
+            "solves": log.solves, "failures": log.failures, "solver_fallbacks": log.fallbacks,
+            "tail_steps": log.tail_steps,
+            "median_solve_ms": r(log.median_solve_ms, 4), "max_solve_ms": r(log.max_solve_ms, 4),
+            "median_iterations": r(float(np.median(log.iterations)) if log.iterations else 0.0, 1),
+            "max_terminal_slack": r(log.max_slack),
+            "max_e_deviation": r(mg.max_e_deviation), "max_v_deviation": r(mg.max_v_deviation),
+            "max_tube_ratio": r(mg.max_tube_ratio),
+            "min_obstacle_clearance": r(mg.min_obstacle_clearance),
+            "min_workspace_clearance": r(mg.min_workspace_clearance),
             "ended_inside_target": self.ended_inside_target,
         }
 
@@ -426,6 +409,18 @@ class SolveLog:
     fallbacks: int = 0
     tail_steps: int = 0
     max_slack: float = 0.0
+
+    @property
+    def solves(self) -> int:
+        return len(self.solve_ms)
+
+    @property
+    def median_solve_ms(self) -> float:
+        return float(np.median(self.solve_ms)) if self.solve_ms else 0.0
+
+    @property
+    def max_solve_ms(self) -> float:
+        return float(np.max(self.solve_ms)) if self.solve_ms else 0.0
 
     def record(self, res: FhocpResult, tail: bool) -> "SolveLog":
         """This log with one more solve (``tail``: replaced by the tail of the last plan)."""
@@ -741,11 +736,7 @@ class Loop:
         return TransitionResult(
             source=self.source, target=self.target, accepted=accepted, reason=reason,
             duration=state.k * self.ctx.step if accepted else None, steps=state.k, t=np.array(ts), real=real,
-            nominal=nominal, inputs=inputs, nominal_inputs=nominal_inputs, solves=len(log_.solve_ms),
-            failures=log_.failures, fallbacks=log_.fallbacks, tail_steps=log_.tail_steps, solve_ms=log_.solve_ms,
-            iterations=log_.iterations, max_slack=log_.max_slack, max_e_deviation=mg.max_e_deviation,
-            max_v_deviation=mg.max_v_deviation, max_tube_ratio=mg.max_tube_ratio,
-            min_obstacle_clearance=mg.min_obstacle_clearance, min_workspace_clearance=mg.min_workspace_clearance,
+            nominal=nominal, inputs=inputs, nominal_inputs=nominal_inputs, solving=log_, margins=mg,
             ended_inside_target=inside_end, start=tuple(float(x) for x in np.asarray(start_state, float).ravel()))
 
 

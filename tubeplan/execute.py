@@ -79,6 +79,9 @@ __all__ = [
     "Segment",
     "Replay",
     "Execution",
+    "Verdicts",
+    "VerdictRecord",
+    "ReplayMargins",
     "robust_verdict",
     "guarantee",
     "random_disturbance",
@@ -632,6 +635,7 @@ def _deviations(replay: Replay, n: int) -> tuple:
 
 
 def _margins(replay: Replay, mission: Mission, tube, formula: Formula, deviations: tuple) -> dict:
+    """The measured margins as keyword arguments of :class:`ReplayMargins` (none for an empty replay)."""
     t, real, nominal, inputs = replay.trajectory()
     n = mission.n
     if len(t) == 0:
@@ -664,18 +668,83 @@ def _margins(replay: Replay, mission: Mission, tube, formula: Formula, deviation
     }
 
 
-def _tube_verdict(deviations: tuple, tube) -> dict:
+@dataclass(frozen=True)
+class VerdictRecord:
+    """One verdict of an execution: whether it holds, and if not the failing conjunct and why."""
+
+    satisfied: bool
+    failing: Optional[str] = None
+    explanation: Optional[str] = None
+
+    def to_dict(self) -> dict:
+        out: dict = {"satisfied": self.satisfied}
+        if self.failing is not None:
+            out["failing"] = self.failing
+        if self.explanation is not None:
+            out["explanation"] = self.explanation
+        return out
+
+
+@dataclass(frozen=True)
+class Verdicts:
+    """The three verdicts on a replay: the formula on the timed run and on the sampled trajectory, the tube."""
+
+    timed_run: VerdictRecord
+    trajectory: VerdictRecord
+    tube: VerdictRecord
+
+    @property
+    def satisfied(self) -> bool:
+        return self.timed_run.satisfied and self.trajectory.satisfied and self.tube.satisfied
+
+    def items(self) -> list:
+        return [("timed_run", self.timed_run), ("trajectory", self.trajectory), ("tube", self.tube)]
+
+    def to_dict(self) -> dict:
+        return {key: v.to_dict() for key, v in self.items()}
+
+
+@dataclass(frozen=True)
+class ReplayMargins:
+    """How far a replay stayed from every limit (docs/formats.md, ``margins``).
+
+    ``measured`` is false for a replay with no sample (it stopped at once); the tube's largest
+    measure and the windows' slacks (None: the replay did not complete) are there regardless.
+    """
+
+    measured: bool
+    avoided_region_clearance: dict = field(default_factory=dict)
+    least_avoided_clearance: Optional[float] = None
+    workspace_clearance: Optional[float] = None
+    tube: dict = field(default_factory=dict)
+    input: dict = field(default_factory=dict)
+    velocity: dict = field(default_factory=dict)
+    windows: Optional[list] = None
+
+    def to_dict(self) -> dict:
+        out: dict = {}
+        if self.measured:
+            out.update(avoided_region_clearance=self.avoided_region_clearance,
+                       least_avoided_clearance=self.least_avoided_clearance,
+                       workspace_clearance=self.workspace_clearance, input=self.input, velocity=self.velocity)
+        out["tube"] = self.tube
+        if self.windows is not None:
+            out["windows"] = self.windows
+        return out
+
+
+def _tube_verdict(deviations: tuple, tube) -> VerdictRecord:
     """Whether the real trajectory stayed inside the tube around the nominal one, everywhere."""
     dev_e, dev_v = deviations
     tol = GEOMETRY_TOL
     if dev_e <= tube.e_radius + tol and dev_v <= tube.v_radius + tol:
-        return {"satisfied": True}
+        return VerdictRecord(True)
     which = []
     if dev_e > tube.e_radius + tol:
         which.append(f"position deviation {dev_e:.4g} > e_radius {tube.e_radius:.4g}")
     if dev_v > tube.v_radius + tol:
         which.append(f"velocity deviation {dev_v:.4g} > v_radius {tube.v_radius:.4g}")
-    return {"satisfied": False, "explanation": "left the tube: " + "; ".join(which)}
+    return VerdictRecord(False, explanation="left the tube: " + "; ".join(which))
 
 
 #: The nominal input may exceed its tightened bound by this much (the FHOCP solver's tolerance).
@@ -770,7 +839,7 @@ def robust_verdict(replay: Replay, mission: Mission, tube, formula: Formula) -> 
     return {"satisfied": True}
 
 
-def guarantee(mission: Mission, tube, verdicts: dict, robust: dict) -> dict:
+def guarantee(mission: Mission, tube, verdicts: Verdicts, robust: dict) -> dict:
     """For which disturbances the verdict holds: every admissible one, or the simulated one only.
 
     Every admissible disturbance when the tube is certified, ``nominal_reset`` is off (so the
@@ -786,7 +855,7 @@ def guarantee(mission: Mission, tube, verdicts: dict, robust: dict) -> dict:
     if mission.nmpc.nominal_reset:
         reasons.append("nmpc.nominal_reset is true: the nominal trajectory, and Algorithm 1's times, depend on the "
                        "disturbance")
-    if not verdicts["timed_run"]["satisfied"]:
+    if not verdicts.timed_run.satisfied:
         reasons.append("the timed run does not satisfy the formula")
     if not robust["satisfied"]:
         reasons.append(robust["explanation"])
@@ -804,13 +873,13 @@ class Judgement:
     """The verdicts on one replay and its margins."""
 
     realised: Optional[Run]
-    verdicts: dict
-    margins: dict
+    verdicts: Verdicts
+    margins: ReplayMargins
     robust: dict = field(default_factory=dict)
 
     @property
     def satisfied(self) -> bool:
-        return all(v["satisfied"] for v in self.verdicts.values())
+        return self.verdicts.satisfied
 
 
 def judge_replay(replay: Replay, mission: Mission, tube, formula: Formula) -> Judgement:
@@ -822,16 +891,14 @@ def judge_replay(replay: Replay, mission: Mission, tube, formula: Formula) -> Ju
     dense = trajectory_run(replay, mission, formula)
     realised = timed if timed.satisfiable else None
     deviations = _deviations(replay, mission.n)
-    verdicts = {
-        "timed_run": _verdict_dict(formula, realised, replay.failure),
-        "trajectory": _verdict_dict(formula, dense, replay.failure),
-        "tube": _tube_verdict(deviations, tube),
-    }
-    margins = _margins(replay, mission, tube, formula, deviations)
-    margins.setdefault("tube", {})["max_ratio"] = _round(max((s.result.max_tube_ratio for s in replay.segments),
-                                                             default=0.0), 6)
-    if realised is not None:
-        margins["windows"] = window_slacks(formula, realised)
+    verdicts = Verdicts(_verdict(formula, realised, replay.failure), _verdict(formula, dense, replay.failure),
+                        _tube_verdict(deviations, tube))
+    measured = _margins(replay, mission, tube, formula, deviations)
+    largest = max((s.result.margins.max_tube_ratio for s in replay.segments), default=0.0)
+    margins = ReplayMargins(
+        measured=bool(measured), **{k: v for k, v in measured.items() if k != "tube"},
+        tube={**measured.get("tube", {}), "max_ratio": _round(largest, 6)},
+        windows=window_slacks(formula, realised) if realised is not None else None)
     return Judgement(realised, verdicts, margins, robust_verdict(replay, mission, tube, formula))
 
 
@@ -854,6 +921,9 @@ class Execution:
     realised: Optional[Run]
     satisfied: bool
     trials: list = field(default_factory=list)
+    #: the verdicts and margins of the replay, typed (the report holds them as ``to_dict()``)
+    verdicts: Optional[Verdicts] = None
+    margins: Optional[ReplayMargins] = None
 
     def with_report(self, **entries) -> "Execution":
         """The same execution with ``entries`` added to (or replacing keys of) its report."""
@@ -922,15 +992,13 @@ def _window_line(w: dict) -> str:
             f"{where_}")
 
 
-def _verdict_dict(formula: Formula, run: Optional[Run], failure: Optional[str]) -> dict:
+def _verdict(formula: Formula, run: Optional[Run], failure: Optional[str]) -> VerdictRecord:
     if run is None or not run.satisfiable:
-        return {"satisfied": False, "explanation": failure or "the replay did not complete"}
+        return VerdictRecord(False, explanation=failure or "the replay did not complete")
     v = evaluate(formula, run)
-    out: dict = {"satisfied": bool(v.satisfied)}
-    if not v.satisfied:
-        out["failing"] = format_formula(v.failing) if v.failing is not None else None
-        out["explanation"] = v.explanation
-    return out
+    if v.satisfied:
+        return VerdictRecord(True)
+    return VerdictRecord(False, format_formula(v.failing) if v.failing is not None else None, v.explanation)
 
 
 def execute_run(mission: Mission, run: Run, *, formula: Optional[Formula] = None, cycles: Optional[int] = None,
@@ -995,13 +1063,13 @@ def execute_run(mission: Mission, run: Run, *, formula: Optional[Formula] = None
     provenance = check_provenance(mission, ctx.tube, run, allow_mismatch=allow_mismatch, run_name=run_name)
     rp = replay_run(ctx, run, formula, cycles=cycles, disturbance="mission", progress=progress)
     judged = judge_replay(rp, mission, ctx.tube, formula)
-    realised, margins, satisfied = judged.realised, judged.margins, judged.satisfied
+    realised, margins, satisfied = judged.realised, judged.margins.to_dict(), judged.satisfied
     report = {
         "format": REPORT_FORMAT,
         "mission": {"name": mission.name, "sha256": mission.sha256},
         "formula": format_formula(formula),
         "satisfied": satisfied,
-        "verdicts": judged.verdicts,
+        "verdicts": judged.verdicts.to_dict(),
         "failure": rp.failure,
         "replay": {"cycles": rp.repetitions, "segments": len(rp.segments)},
         "transitions": [_segment_dict(s) for s in rp.segments],
@@ -1021,7 +1089,7 @@ def execute_run(mission: Mission, run: Run, *, formula: Optional[Formula] = None
         trial_rows = _trials(ctx, run, formula, rp, trials, seed, cycles)
         report["trials"] = _trial_summary(trial_rows, seed, ctx.tube)
     report["stats"] = {"seconds": round(time.perf_counter() - started, 3)}
-    return Execution(report, rp, ctx, formula, realised, satisfied, trial_rows)
+    return Execution(report, rp, ctx, formula, realised, satisfied, trial_rows, judged.verdicts, judged.margins)
 
 
 def _trial_disturbance(ctx: MissionContext, kind: str, index: int, count: int, rng: np.random.Generator,
@@ -1065,9 +1133,9 @@ def _trials(ctx: MissionContext, run: Run, formula: Formula, rp: Replay, trials:
         d, label = _trial_disturbance(ctx, kind, i // len(KINDS), count, rng, rp, span)
         replay = replay_run(ctx, run, formula, cycles=cycles, disturbance=d)
         tj = judge_replay(replay, mission, ctx.tube, formula)
-        mg = tj.margins
+        mg = tj.margins.to_dict()
         rows.append({"trial": i, "kind": kind, "disturbance": label, "satisfied": tj.satisfied,
-                     **{k: v["satisfied"] for k, v in tj.verdicts.items()},
+                     **{k: v.satisfied for k, v in tj.verdicts.items()},
                      "e_ratio": mg.get("tube", {}).get("e_ratio"),
                      "tube_ratio": mg.get("tube", {}).get("max_ratio"),
                      "least_avoided_clearance": mg.get("least_avoided_clearance"),
@@ -1111,6 +1179,6 @@ def _segment_dict(s: Segment) -> dict:
             "start": _round(s.start), "end": _round(s.end),
             "planned_duration": float(s.planned_end - s.planned_start),
             "duration": None if r.duration is None else float(r.duration), "accepted": r.accepted, "reason": r.reason,
-            "max_e_deviation": _round(r.max_e_deviation), "max_v_deviation": _round(r.max_v_deviation),
-            "min_obstacle_clearance": _round(r.min_obstacle_clearance),
+            "max_e_deviation": _round(r.margins.max_e_deviation), "max_v_deviation": _round(r.margins.max_v_deviation),
+            "min_obstacle_clearance": _round(r.margins.min_obstacle_clearance),
             "ended_inside_target": r.ended_inside_target}
