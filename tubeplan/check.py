@@ -33,7 +33,7 @@ from typing import Optional
 import numpy as np
 
 from tubeplan import mitl
-from tubeplan.decimals import finite_or_none
+from tubeplan.decimals import finite_or_none, format_vector
 from tubeplan.dynamics import HOLD_TOLERANCE, holding_input
 from tubeplan.errors import MissionError, printable
 from tubeplan.interval import entry_name
@@ -160,8 +160,8 @@ class CheckReport:
         return "\n".join(printable(line) for line in lines) + "\n"
 
 
-def _vec(x, digits: int = 4) -> str:
-    return "(" + ", ".join(f"{c:.{digits}g}" for c in x) + ")"
+def _vec(x) -> str:
+    return format_vector(x, 4)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -12,7 +12,7 @@ from typing import Optional
 
 from tubeplan.errors import FormatError
 
-__all__ = ["format_number", "decimal_number", "finite_or_none"]
+__all__ = ["format_number", "decimal_number", "finite_or_none", "format_vector"]
 
 
 def format_number(x: Fraction) -> str:
@@ -67,3 +67,9 @@ def decimal_number(x) -> float | int:
 def finite_or_none(x) -> Optional[float]:
     """A float for a JSON file: ``None`` (null) for a missing, infinite or NaN value, which JSON cannot hold."""
     return None if x is None or not math.isfinite(x) else float(x)
+
+
+def format_vector(x, digits: Optional[int] = None) -> str:
+    """``(1.5, -2)`` for messages: each entry ``%g``, or to ``digits`` significant digits."""
+    spec = "g" if digits is None else f".{digits}g"
+    return "(" + ", ".join(f"{float(c):{spec}}" for c in x) + ")"

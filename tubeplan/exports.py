@@ -318,54 +318,68 @@ def _check_line(exp: ExportedAutomaton, path: str = "FILE") -> str:
 
 def tba_text(exp: ExportedAutomaton, kind: str) -> str:
     """The explored automaton as TChecker (``tck``), Graphviz (``dot``) or ``json`` text."""
+    writer = _TBA_WRITERS.get(kind)
+    if writer is None:
+        raise InputError(f"unknown automaton export format {kind!r} (use .tck, .dot or .json)")
+    return writer(exp)
+
+
+def _tba_json(exp: ExportedAutomaton) -> str:
     tba = exp.tba
     index = {lid: i for i, lid in enumerate(exp.locations)}
-    if kind == "json":
-        data = {
-            "formula": tba.describe(tba.root),
-            "scope": exp.scope or "every letter and guard outcome",
-            "time_unit": _dec(tba.time_unit),
-            "min_delay_ticks": exp.min_delay,
-            "clocks": [f"x{i}" for i in range(exp.clocks)] + ["z"],
-            "acceptance": [tba.describe(n) for n in tba.acceptance],
-            "acceptance_labels": acceptance_labels(tba),
-            "events": {event_name(l): sorted(l) for l in _event_letters(exp)},
-            "locations": [
-                {"id": f"l{index[lid]}", "initial": tba.locations[lid].initial, "labels": _labels_of(tba, lid),
-                 "obligations": tba.location_text(lid)}
-                for lid in exp.locations
-            ],
-            "edges": [
-                {"source": f"l{index[s]}", "target": f"l{index[t]}", "letter": sorted(letter),
-                 "event": event_name(letter),
-                 "guard": [f"{c}{op}{k}" for c, op, k in _delay_guard(exp, s) + list(g)],
-                 "update": _updates(r) + ["z=0"]}
-                for s, letter, g, r, t in exp.edges
-            ],
-        }
-        return json.dumps(data, indent=2, sort_keys=True) + "\n"
-    if kind == "dot":
-        lines = ["digraph tba {", "  rankdir=LR;", '  node [shape=box, fontname="monospace"];']
-        lines += ["  // " + line[2:] for line in _header(exp, "timed Buchi automaton of")]
-        for lid in exp.locations:
-            shape = ", peripheries=2" if _labels_of(tba, lid) else ""
-            text = tba.location_text(lid).replace("\\", "\\\\").replace('"', '\\"')
-            lines.append(f'  l{index[lid]} [label="l{index[lid]}\\n{text}"{shape}];')
-        lines.append('  start [shape=point]; start -> l0;')
-        for s, letter, g, r, t in exp.edges:
-            guard = " && ".join(f"{c}{op}{k}" for c, op, k in g) or "true"
-            ups = _updates(r)
-            reset = " / " + ", ".join(u.replace("=", ":=") for u in ups) if ups else ""
-            lines.append(f'  l{index[s]} -> l{index[t]} [label="{{{",".join(sorted(letter))}}} {guard}{reset}"];')
-        lines.append("}")
-        return "\n".join(lines) + "\n"
-    if kind == "tck":
-        lines = _header(exp, "timed Buchi automaton of") + [_check_line(exp), "system:tubeplan_tba"]
-        lines += [f"event:{event_name(letter)}" for letter in _event_letters(exp)]
-        lines += [f"clock:1:x{i}" for i in range(exp.clocks)] + ["clock:1:z", "process:tba"]
-        lines += _tck_process(exp, "tba")
-        return "\n".join(lines) + "\n"
-    raise InputError(f"unknown automaton export format {kind!r} (use .tck, .dot or .json)")
+    data = {
+        "formula": tba.describe(tba.root),
+        "scope": exp.scope or "every letter and guard outcome",
+        "time_unit": _dec(tba.time_unit),
+        "min_delay_ticks": exp.min_delay,
+        "clocks": [f"x{i}" for i in range(exp.clocks)] + ["z"],
+        "acceptance": [tba.describe(n) for n in tba.acceptance],
+        "acceptance_labels": acceptance_labels(tba),
+        "events": {event_name(letter): sorted(letter) for letter in _event_letters(exp)},
+        "locations": [
+            {"id": f"l{index[lid]}", "initial": tba.locations[lid].initial, "labels": _labels_of(tba, lid),
+             "obligations": tba.location_text(lid)}
+            for lid in exp.locations
+        ],
+        "edges": [
+            {"source": f"l{index[s]}", "target": f"l{index[t]}", "letter": sorted(letter),
+             "event": event_name(letter),
+             "guard": [f"{c}{op}{k}" for c, op, k in _delay_guard(exp, s) + list(g)],
+             "update": _updates(r) + ["z=0"]}
+            for s, letter, g, r, t in exp.edges
+        ],
+    }
+    return json.dumps(data, indent=2, sort_keys=True) + "\n"
+
+
+def _tba_dot(exp: ExportedAutomaton) -> str:
+    tba = exp.tba
+    index = {lid: i for i, lid in enumerate(exp.locations)}
+    lines = ["digraph tba {", "  rankdir=LR;", '  node [shape=box, fontname="monospace"];']
+    lines += ["  // " + line[2:] for line in _header(exp, "timed Buchi automaton of")]
+    for lid in exp.locations:
+        shape = ", peripheries=2" if _labels_of(tba, lid) else ""
+        text = tba.location_text(lid).replace("\\", "\\\\").replace('"', '\\"')
+        lines.append(f'  l{index[lid]} [label="l{index[lid]}\\n{text}"{shape}];')
+    lines.append('  start [shape=point]; start -> l0;')
+    for s, letter, g, r, t in exp.edges:
+        guard = " && ".join(f"{c}{op}{k}" for c, op, k in g) or "true"
+        ups = _updates(r)
+        reset = " / " + ", ".join(u.replace("=", ":=") for u in ups) if ups else ""
+        lines.append(f'  l{index[s]} -> l{index[t]} [label="{{{",".join(sorted(letter))}}} {guard}{reset}"];')
+    lines.append("}")
+    return "\n".join(lines) + "\n"
+
+
+def _tba_tck(exp: ExportedAutomaton) -> str:
+    lines = _header(exp, "timed Buchi automaton of") + [_check_line(exp), "system:tubeplan_tba"]
+    lines += [f"event:{event_name(letter)}" for letter in _event_letters(exp)]
+    lines += [f"clock:1:x{i}" for i in range(exp.clocks)] + ["clock:1:z", "process:tba"]
+    lines += _tck_process(exp, "tba")
+    return "\n".join(lines) + "\n"
+
+
+_TBA_WRITERS = {"json": _tba_json, "dot": _tba_dot, "tck": _tba_tck}
 
 
 # -- the product network -------------------------------------------------------------------------

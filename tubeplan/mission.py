@@ -62,6 +62,7 @@ import numpy as np
 import yaml
 
 from tubeplan import mitl
+from tubeplan.decimals import format_vector
 from tubeplan.errors import MissionError, SpecSyntaxError
 from tubeplan.expr import RESERVED, compile_expr, parse_expr, undeclared
 from tubeplan.limits import MAX_HORIZON_STEPS, MAX_NESTING, MAX_YAML_ALIAS_NODES
@@ -942,7 +943,7 @@ def _regions(v: _Validator, value, n: int, workspace: Box, robot_radius: float) 
 
 
 def _vec(x) -> str:
-    return "(" + ", ".join(f"{c:g}" for c in x) + ")"
+    return format_vector(x)
 
 
 def _eye(m: int) -> Matrix:

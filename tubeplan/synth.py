@@ -71,7 +71,7 @@ def _search(wts: WTS, formula: mitl.Formula, limits: _Limits = _Limits()) -> _Se
     return _Search(tba, product, unit, product.search().lasso)
 
 
-def _window(interval: mitl.Interval) -> str:
+def _window_words(interval: mitl.Interval) -> str:
     """`` between 6 s and 12 s``, `` at or after 5 s``, `` within (1,2] s`` or nothing for [0,inf)."""
     if interval.is_default:
         return ""
@@ -92,11 +92,11 @@ def _explain(f: mitl.Formula) -> str:
     """A plain-words reason why no run satisfies the conjunct ``f``."""
     if isinstance(f, mitl.Eventually) and isinstance(f.arg, mitl.Prop):
         ever = " ever" if f.interval.is_default else ""
-        return f"no run{ever} reaches {_a(f.arg.name)} state{_window(f.interval)}"
+        return f"no run{ever} reaches {_a(f.arg.name)} state{_window_words(f.interval)}"
     if isinstance(f, mitl.Always) and isinstance(f.arg, mitl.Not) and isinstance(f.arg.arg, mitl.Prop):
-        return f"every run visits {_a(f.arg.arg.name)} state{_window(f.interval)}"
+        return f"every run visits {_a(f.arg.arg.name)} state{_window_words(f.interval)}"
     if isinstance(f, mitl.Always) and isinstance(f.arg, mitl.Prop):
-        return f"no run stays in {f.arg.name} states{_window(f.interval)}"
+        return f"no run stays in {f.arg.name} states{_window_words(f.interval)}"
     if isinstance(f, mitl.Prop):
         return f"no initial state is labelled {f.name}"
     return "no run of the WTS satisfies it"
