@@ -220,12 +220,8 @@ class Replay:
 
 def _planned_steps(run: Run, repetitions: int) -> list:
     """``(state, planned time)`` of the prefix, ``repetitions`` cycles and the closing first cycle state."""
-    steps = [(s.state, s.time) for s in run.prefix]
-    for m in range(repetitions):
-        steps += [(s.state, s.time + m * run.period) for s in run.cycle]
-    first = run.cycle[0]
-    steps.append((first.state, first.time + repetitions * run.period))
-    return steps
+    count = len(run.prefix) + repetitions * len(run.cycle) + 1
+    return [run.position(i)[:2] for i in range(count)]
 
 
 def _repetitions_needed(run: Run, formula: Formula, cycles: Optional[int]) -> int:
@@ -247,7 +243,7 @@ def _refuse_long_replay(mission: Mission, run: Run, formula: Formula, cycles: Op
         return str(x) if isinstance(x, int) else f"{float(x):g}"
 
     reps = _repetitions_needed(run, formula, cycles)
-    end = run.cycle[0].time + reps * run.period
+    end = run.position(len(run.prefix) + reps * len(run.cycle))[1]
     h = mission.nmpc.sampling_time
     steps = end / Fraction(repr(h))
     if end > MAX_REPLAY_SECONDS or steps > MAX_REPLAY_STEPS:
@@ -1125,7 +1121,7 @@ def _trials(ctx: MissionContext, run: Run, formula: Formula, rp: Replay, trials:
 
     mission = ctx.mission
     rng = np.random.default_rng(seed)
-    span = float(run.cycle[0].time + run.period * (rp.repetitions + 1))
+    span = float(run.position(len(run.prefix) + (rp.repetitions + 1) * len(run.cycle))[1])
     rows = []
     for i in range(trials):
         kind = KINDS[i % len(KINDS)]
