@@ -214,8 +214,10 @@ def preview_figure(report: CheckReport, grid: int = 101) -> Figure:
             ax.text(g.center[0], g.center[1] - g.radius - grow - 0.05, "✕ " + ", ".join(why), ha="center",
                     va="top", fontsize=6.5, color=BAD, zorder=8, path_effects=HALO)
     handles += [Patch(fc=SAFE, alpha=0.25, ec=SAFE, label="region"),
-                Line2D([], [], color=SAFE, ls=":", label=f"region grown by r + e_radius = {grow:.3g}"),
-                Line2D([], [], color=BAD, lw=2.2, label="region that fails (holdability,\ntightened workspace, size)")]
+                Line2D([], [], color=SAFE, ls=":", label=f"region grown by r + e_radius = {grow:.3g}")]
+    if problems["not_held"] or problems["outside"] or problems["too_small"]:  # the legend names what is drawn
+        handles.append(Line2D([], [], color=BAD, lw=2.2,
+                              label="region that fails (holdability,\ntightened workspace, size)"))
     for i, j, _gap, _need in problems["close_pairs"]:
         a, b = np.asarray(m.regions[i].center[:2], float), np.asarray(m.regions[j].center[:2], float)
         d = (b - a) / (np.linalg.norm(b - a) or 1.0)
@@ -226,7 +228,8 @@ def preview_figure(report: CheckReport, grid: int = 101) -> Figure:
     start = m.robot.initial_position
     held_start = problems["start_held"]
     ax.plot(start[0], start[1], "*", ms=15, mec="black", mew=0.8, color="gold" if held_start else BAD, zorder=9)
-    handles.append(Line2D([], [], ls="none", marker="*", ms=12, mec="black", color="gold", label="start"))
+    handles.append(Line2D([], [], ls="none", marker="*", ms=12, mec="black", color="gold" if held_start else BAD,
+                          label="start" if held_start is not False else "start (cannot be held at rest)"))
     if held_start is False:
         ax.annotate("start cannot be held", (start[0], start[1]), xytext=(8, 8), textcoords="offset points",
                     fontsize=7.5, color=BAD, zorder=9, path_effects=HALO)
