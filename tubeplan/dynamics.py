@@ -28,6 +28,7 @@ __all__ = [
     "region_clearance",
     "workspace_clearance",
     "ball_inside",
+    "inside_by_clearance",
 ]
 
 #: A point is holdable when the least ||f(c, 0, u)||_2 over the input set is below this.
@@ -220,5 +221,10 @@ def ball_inside(chi: np.ndarray, centers: np.ndarray, radii: np.ndarray, robot_r
     ndarray of bool, shape (samples, regions)
         ``|chi - c_j| + robot_radius <= radius_j + GEOMETRY_TOL``.
     """
-    dist = np.linalg.norm(chi[:, None, :] - centers[None, :, :], axis=2)
-    return dist + robot_radius <= radii[None, :] + GEOMETRY_TOL
+    return inside_by_clearance(region_clearance(chi, centers, radii, robot_radius), robot_radius)
+
+
+def inside_by_clearance(clearance: np.ndarray, robot_radius: float) -> np.ndarray:
+    """:func:`ball_inside` from the :func:`region_clearance` of the same ball, so a caller that has
+    the clearance does not measure the distances again."""
+    return clearance + 2 * robot_radius <= GEOMETRY_TOL

@@ -40,7 +40,7 @@ import numpy as np
 
 from tubeplan import __version__
 from tubeplan.closedloop import MissionContext, TransitionResult, build_context, simulate_dwell, simulate_transition
-from tubeplan.dynamics import ball_inside, region_clearance, workspace_clearance
+from tubeplan.dynamics import ball_inside, inside_by_clearance, region_clearance, workspace_clearance
 from tubeplan.errors import InputError, SpecSyntaxError, printable
 from tubeplan.evaluator import evaluate
 from tubeplan.formats import Run, RunStep, where
@@ -334,7 +334,7 @@ def _inside_and_touch(mission: Mission, chi: np.ndarray) -> tuple:
     centers = np.array([g.center for g in mission.regions], float)
     radii = np.array([g.radius for g in mission.regions], float)
     clearance = region_clearance(chi, centers, radii, r)
-    return ball_inside(chi, centers, radii, r), clearance < 0, clearance
+    return inside_by_clearance(clearance, r), clearance < 0, clearance
 
 
 def trajectory_run(replay: Replay, mission: Mission, formula: Formula) -> Run:

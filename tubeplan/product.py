@@ -309,9 +309,11 @@ class Product:
         whose removal leaves no cycle: every cycle meets it), so that formulas without acceptance
         sets are searched from a few nodes as well.
         """
-        candidates = [self._feedback_nodes(comp)]
-        candidates += [[n for n in comp if self.acceptance_mask(n) >> k & 1] for k in range(len(self.tba.acceptance))]
-        hubs = min(candidates, key=len)
+        sets = [[n for n in comp if self.acceptance_mask(n) >> k & 1] for k in range(len(self.tba.acceptance))]
+        hubs = min(sets, key=len) if sets else None
+        if hubs is None or 2 * len(hubs) >= len(comp):  # only then is the feedback vertex set worth its cost
+            feedback = self._feedback_nodes(comp)
+            hubs = feedback if hubs is None or len(feedback) < len(hubs) else hubs
         return hubs if 2 * len(hubs) < len(comp) else None
 
     def _feedback_nodes(self, comp: set) -> list:
