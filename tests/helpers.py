@@ -1,6 +1,6 @@
 """Shared test pieces: the mission fixtures and ``tubeplan check`` as a user runs it; a naive lasso
-evaluator, random WTSs and formulas, lasso enumeration, and the known WTSs of the synth, automaton
-and TChecker tests.
+evaluator, random WTSs and formulas, lasso enumeration, the known WTSs of the synth, automaton
+and TChecker tests, and hand-built closed-loop results for execute and its figures.
 
 The evaluator is a second, deliberately naive oracle written from docs/mitl.md (it walks the
 unrolled run); :func:`check_holds` also asks the reference evaluator and insists they agree.
@@ -12,11 +12,13 @@ from fractions import Fraction
 from functools import lru_cache
 from pathlib import Path
 
+import numpy as np
 from click.testing import CliRunner
 from hypothesis import strategies as st
 
 from tubeplan import mitl
 from tubeplan.cli import cli
+from tubeplan.closedloop import Margins, SolveLog, TransitionResult
 from tubeplan.evaluator import holds as reference_holds
 from tubeplan.formats import dumps, wts_to_dict
 from tubeplan.run import Run, RunStep
@@ -238,3 +240,37 @@ def paper_wts_file(folder: Path, specification: str) -> Path:
     path = Path(folder) / "wts.json"
     path.write_text(dumps(data))
     return path
+
+
+# -- hand-built closed-loop results (no solver) ----------------------------------------------
+
+DT = 0.01  # the substep of a hand-built trajectory (s)
+
+
+def line(start, stop):
+    """The path ``s -> (1 - s) start + s stop`` of :func:`transition_result`, s in [0, 1]."""
+    return lambda s: np.multiply(1 - s, start) + np.multiply(s, stop)
+
+
+def transition_result(source, target, t0, duration, path, *, offset=None, wobble=0.0, driven=False,
+                      margins=(0.0, 0.0, 0.0, 1.0, 1.0)) -> TransitionResult:
+    """A certified-looking closed-loop result following ``path(s)``, s in [0, 1], at rest at both ends.
+
+    ``offset(t)`` moves the nominal state along the first coordinate; ``wobble`` sways the real position
+    around the nominal one by ``wobble * sin(t)``; ``driven``: the inputs are the path's accelerations (the
+    nominal ones 0.9 of them), not zero; ``margins``: the :class:`~tubeplan.closedloop.Margins`.
+    """
+    t = t0 + np.arange(0, round(duration / DT) + 1) * DT
+    s = (t - t0) / duration
+    s = 3 * s**2 - 2 * s**3  # smooth start and stop
+    pos = np.array([path(x) for x in s])
+    vel = np.gradient(pos, t, axis=0)
+    real = np.hstack([pos + wobble * np.sin(t)[:, None], vel])
+    nominal = np.hstack([pos, vel])
+    if offset is not None:
+        nominal[:, 0] += offset(t)
+    inputs = np.gradient(vel, t, axis=0)[:-1] if driven else np.zeros((len(t) - 1, pos.shape[1]))
+    return TransitionResult(
+        source=source, target=target, accepted=True, reason="accepted", duration=duration,
+        steps=round(duration / 0.1), t=t, real=real, nominal=nominal, inputs=inputs, nominal_inputs=inputs * 0.9,
+        solving=SolveLog(), margins=Margins(*margins), ended_inside_target=True)

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import transition_result
 
-from tubeplan.closedloop import Margins, SolveLog, TransitionResult
 from tubeplan.execute import Replay, Segment, guarantee, judge_replay
 from tubeplan.mission import load_mission_text
 from tubeplan.mitl import avoided_propositions, formula_horizon, parse, split_polarities
@@ -33,37 +33,15 @@ regions:
 specification: "G !obs & F[2,4] goal"
 """
 
-DT = 0.01
-
-
 @pytest.fixture(scope="module")
 def mission():
     return load_mission_text(MISSION, "hand-built")
 
 
-def _result(source, target, t0, duration, path, *, offset=None):
-    """A certified-looking closed-loop result following ``path(s)``, s in [0, 1], at rest at the ends."""
-    t = t0 + np.arange(0, round(duration / DT) + 1) * DT
-    s = (t - t0) / duration
-    s = 3 * s**2 - 2 * s**3  # smooth start and stop
-    pos = np.array([path(x) for x in s])
-    vel = np.gradient(pos, t, axis=0)
-    real = np.hstack([pos, vel])
-    nominal = real.copy()
-    if offset is not None:
-        nominal[:, :2] += offset(t)[:, None] * np.array([1.0, 0.0])
-    zeros = np.zeros((len(t) - 1, 2))
-    return TransitionResult(
-        source=source, target=target, accepted=True, reason="accepted", duration=duration,
-        steps=round(duration / 0.1), t=t, real=real, nominal=nominal, inputs=zeros, nominal_inputs=zeros,
-        solving=SolveLog(), margins=Margins(0.0, 0.0, 0.0, 1.0, 1.0),
-        ended_inside_target=True)
-
-
 def _replay(mission, duration, path, offset=None):
     """Prefix A -> G in ``duration``, then a 1 s dwell cycle at G, as execute would replay it."""
-    go = _result("A", "G", 0.0, duration, path, offset=offset)
-    stay = _result("G", "G", duration, 1.0, lambda s: (3.0, 0.0))
+    go = transition_result("A", "G", 0.0, duration, path, offset=offset)
+    stay = transition_result("G", "G", duration, 1.0, lambda s: (3.0, 0.0))
     segs = (Segment("A", "G", 0, 3, 0.0, go), Segment("G", "G", 3, 4, duration, stay))
     return Replay(segs, prefix_steps=1, cycle_len=1, repetitions=1)
 

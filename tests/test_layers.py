@@ -18,8 +18,8 @@ import tubeplan
 PACKAGE = Path(tubeplan.__file__).parent
 
 STAGES = [
-    ("foundations: errors, limits, tolerances, exact numbers, streams and files",
-     {"errors", "limits", "tolerances", "decimals", "streams", "tempfiles", "resources", "casadi_calls"}),
+    ("foundations: errors, limits, tolerances, exact numbers, shape checks, streams and files",
+     {"errors", "limits", "tolerances", "decimals", "streams", "tempfiles", "resources", "casadi_calls", "shapes"}),
     ("domain: the WTS, runs, formulas, expressions, missions and loop settings",
      {"wts", "run", "mitl", "expr", "mission", "settings"}),
     ("file formats, schemas and provenance", {"formats", "schema", "provenance"}),

@@ -5,10 +5,10 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from helpers import line, transition_result
 from matplotlib.patches import Rectangle
 
 from tubeplan import plots
-from tubeplan.closedloop import Margins, SolveLog, TransitionResult
 from tubeplan.execute import Execution, Replay, Segment, judge_replay
 from tubeplan.mission import load_mission_text
 from tubeplan.mitl import parse
@@ -39,33 +39,15 @@ regions:
 specification: "F[0,50] (drop & F[3,15] home) & G !obs & (!c U[1,8] drop)"
 """
 
-DT = 0.01
-
-
-def _result(source, target, t0, duration, start, stop):
-    """A certified-looking closed-loop result on the straight line ``start -> stop``, at rest at both ends."""
-    t = t0 + np.arange(0, round(duration / DT) + 1) * DT
-    s = (t - t0) / duration
-    s = 3 * s**2 - 2 * s**3
-    pos = np.outer(1 - s, start) + np.outer(s, stop)
-    vel = np.gradient(pos, t, axis=0)
-    real = np.hstack([pos + 0.01 * np.sin(t)[:, None], vel])
-    nominal = np.hstack([pos, vel])
-    inputs = np.gradient(vel, t, axis=0)[:-1]
-    return TransitionResult(
-        source=source, target=target, accepted=True, reason="accepted", duration=duration,
-        steps=round(duration / 0.1), t=t, real=real, nominal=nominal, inputs=inputs, nominal_inputs=inputs * 0.9,
-        solving=SolveLog(), margins=Margins(0.01, 0.01, 0.1, 1.0, 1.0),
-        ended_inside_target=True)
-
-
 def hand_built_execution(formula: str | None = None) -> Execution:
     """A → D in 3 s, D → H in 4 s, then a 1 s stay at H as the cycle: arrivals at 3, 7 (and 8)."""
     mission = load_mission_text(MISSION, "hand-built")
     a, d, h = (-3.0, 0.0), (0.0, -3.0), (3.0, 0.0)
-    segs = (Segment("A", "D", 0, 3, 0.0, _result("A", "D", 0.0, 3.0, a, d)),
-            Segment("D", "H", 3, 7, 3.0, _result("D", "H", 3.0, 4.0, d, h)),
-            Segment("H", "H", 7, 8, 7.0, _result("H", "H", 7.0, 1.0, h, h)))
+    # straight legs, the real position swaying around the nominal one, driven, with margins to draw
+    leg = dict(wobble=0.01, driven=True, margins=(0.01, 0.01, 0.1, 1.0, 1.0))
+    segs = (Segment("A", "D", 0, 3, 0.0, transition_result("A", "D", 0.0, 3.0, line(a, d), **leg)),
+            Segment("D", "H", 3, 7, 3.0, transition_result("D", "H", 3.0, 4.0, line(d, h), **leg)),
+            Segment("H", "H", 7, 8, 7.0, transition_result("H", "H", 7.0, 1.0, line(h, h), **leg)))
     replay = Replay(segs, prefix_steps=2, cycle_len=1, repetitions=1)
     tube = compute_tube(mission)
     f = parse(formula or mission.specification)

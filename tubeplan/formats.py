@@ -21,6 +21,7 @@ from tubeplan.decimals import decimal_number
 from tubeplan.errors import FormatError, OutputError
 from tubeplan.limits import MAX_NESTING
 from tubeplan.run import Run, RunStep
+from tubeplan.shapes import Shapes
 from tubeplan.streams import STDOUT, write_stdout
 from tubeplan.tempfiles import temporary_path
 from tubeplan.wts import WTS, WTS_FORMAT, State, Transition
@@ -231,8 +232,13 @@ def where(doc, path: str) -> str:
     return f"{at}: {path}" if path else at
 
 
-class _Checker:
+class _Checker(Shapes[Fraction]):
     """Type checks that raise ``FILE:LINE:COL: key.path: message`` (the position when ``text`` is known)."""
+
+    KINDS = {bool: "a boolean", Fraction: "a number", type(None): "null", dict: "an object", list: "a list",
+             str: "a string"}
+    MAPPING = "an object"
+    NUMBERS = (Fraction,)
 
     def __init__(self, name: str, text: Optional[str] = None):
         self.name = name
@@ -251,26 +257,6 @@ class _Checker:
         where = self._where(path)
         raise FormatError(f"{where}: {path}: {message}" if path else f"{where}: {message}")
 
-    def obj(self, value, path):
-        if not isinstance(value, dict):
-            self.fail(path, f"must be an object, got {_kind(value)}")
-        return value
-
-    def lst(self, value, path):
-        if not isinstance(value, list):
-            self.fail(path, f"must be a list, got {_kind(value)}")
-        return value
-
-    def string(self, value, path):
-        if not isinstance(value, str):
-            self.fail(path, f"must be a string, got {_kind(value)}")
-        return value
-
-    def number(self, value, path):
-        if isinstance(value, bool) or not isinstance(value, Fraction):
-            self.fail(path, f"must be a number, got {_kind(value)}")
-        return value
-
     def real(self, value, path) -> float:
         """A number as a float; one beyond the largest float is refused."""
         value = self.number(value, path)
@@ -279,25 +265,9 @@ class _Checker:
         except OverflowError:
             self.fail(path, "is out of range (beyond the largest number, about 1.8e308)")
 
-    def labels(self, value, path):
-        items = self.lst(value, path)
+    def labels(self, value, path: str) -> frozenset:
+        items = self.sequence(value, path)
         return frozenset(self.string(x, f"{path}[{i}]") for i, x in enumerate(items))
-
-    def require(self, data, key, path):
-        if key not in data:
-            self.fail(path, f"missing required key {key!r}")
-        return data[key]
-
-
-def _kind(value) -> str:
-    if isinstance(value, bool):
-        return "a boolean"
-    if isinstance(value, Fraction):
-        return "a number"
-    if value is None:
-        return "null"
-    kinds: dict[type, str] = {dict: "an object", list: "a list", str: "a string"}
-    return kinds.get(type(value), type(value).__name__)
 
 
 def _plain(value):
@@ -319,14 +289,14 @@ def wts_from_dict(data: Any, name: str = "<wts>", sha256: Optional[str] = None,
     ``text``, the JSON text ``data`` was read from, lets errors give a line and column.
     """
     c = _Checker(name, text)
-    c.obj(data, "")
+    c.mapping(data, "")
     fmt = c.require(data, "format", "")
     if fmt != WTS_FORMAT:
         c.fail("format", f"expected {WTS_FORMAT!r}, got {_plain(fmt)!r}")
     states, seen = [], set()
-    for i, s in enumerate(c.lst(c.require(data, "states", ""), "states")):
+    for i, s in enumerate(c.sequence(c.require(data, "states", ""), "states")):
         p = f"states[{i}]"
-        c.obj(s, p)
+        c.mapping(s, p)
         sid = c.string(c.require(s, "id", p), f"{p}.id")
         if sid in seen:
             c.fail(f"{p}.id", f"duplicate state id {sid!r}")
@@ -334,7 +304,7 @@ def wts_from_dict(data: Any, name: str = "<wts>", sha256: Optional[str] = None,
         labels = c.labels(c.require(s, "labels", p), f"{p}.labels")
         center = s.get("center")
         if center is not None:
-            center = tuple(c.real(x, f"{p}.center[{j}]") for j, x in enumerate(c.lst(center, f"{p}.center")))
+            center = tuple(c.real(x, f"{p}.center[{j}]") for j, x in enumerate(c.sequence(center, f"{p}.center")))
         radius = s.get("radius")
         if radius is not None:
             radius = c.real(radius, f"{p}.radius")
@@ -342,15 +312,15 @@ def wts_from_dict(data: Any, name: str = "<wts>", sha256: Optional[str] = None,
     if not states:
         c.fail("states", "must list at least one state")
     initial = []
-    for i, sid in enumerate(c.lst(c.require(data, "initial", ""), "initial")):
+    for i, sid in enumerate(c.sequence(c.require(data, "initial", ""), "initial")):
         c.string(sid, f"initial[{i}]")
         if sid not in seen:
             c.fail(f"initial[{i}]", f"unknown state {sid!r}")
         initial.append(sid)
     transitions, pairs = [], set()
-    for i, t in enumerate(c.lst(c.require(data, "transitions", ""), "transitions")):
+    for i, t in enumerate(c.sequence(c.require(data, "transitions", ""), "transitions")):
         p = f"transitions[{i}]"
-        c.obj(t, p)
+        c.mapping(t, p)
         src = c.string(c.require(t, "source", p), f"{p}.source")
         dst = c.string(c.require(t, "target", p), f"{p}.target")
         for key, sid in (("source", src), ("target", dst)):
@@ -364,7 +334,7 @@ def wts_from_dict(data: Any, name: str = "<wts>", sha256: Optional[str] = None,
             c.fail(f"{p}.duration", f"must be positive, got {decimal_number(dur)}")
         stats = t.get("stats") or {}
         transitions.append(Transition(src, dst, dur, _plain(stats) if isinstance(stats, dict) else {}))
-    rejected = tuple(_plain(r) for r in c.lst(data.get("rejected", []), "rejected") if isinstance(r, dict))
+    rejected = tuple(_plain(r) for r in c.sequence(data.get("rejected", []), "rejected") if isinstance(r, dict))
     return WTS(
         states=tuple(states),
         initial=tuple(initial),
@@ -394,13 +364,11 @@ def run_from_dict(data: Any, name: str = "<run>", text: Optional[str] = None) ->
     ``text``, the JSON text ``data`` was read from, lets errors give a line and column.
     """
     c = _Checker(name, text)
-    c.obj(data, "")
+    c.mapping(data, "")
     fmt = c.require(data, "format", "")
     if fmt != RUN_FORMAT:
         c.fail("format", f"expected {RUN_FORMAT!r}, got {_plain(fmt)!r}")
-    sat = c.require(data, "satisfiable", "")
-    if not isinstance(sat, bool):
-        c.fail("satisfiable", f"must be a boolean, got {_kind(sat)}")
+    sat = c.boolean(c.require(data, "satisfiable", ""), "satisfiable")
     formula = data.get("formula")
     if formula is not None:
         c.string(formula, "formula")
@@ -414,9 +382,9 @@ def run_from_dict(data: Any, name: str = "<run>", text: Optional[str] = None) ->
 
     def steps(key):
         out = []
-        for i, s in enumerate(c.lst(c.require(data, key, ""), key)):
+        for i, s in enumerate(c.sequence(c.require(data, key, ""), key)):
             p = f"{key}[{i}]"
-            c.obj(s, p)
+            c.mapping(s, p)
             sid = c.string(c.require(s, "state", p), f"{p}.state")
             time = c.number(c.require(s, "time", p), f"{p}.time")
             labels = c.labels(s.get("labels", []), f"{p}.labels")

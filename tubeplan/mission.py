@@ -55,7 +55,7 @@ import sys
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
-from typing import Final, Optional, Union
+from typing import Final, NoReturn, Optional, Union
 
 import casadi
 import numpy as np
@@ -66,6 +66,7 @@ from tubeplan.decimals import format_vector
 from tubeplan.errors import MissionError, SpecSyntaxError
 from tubeplan.expr import RESERVED, compile_expr, parse_expr, undeclared
 from tubeplan.limits import MAX_HORIZON_STEPS, MAX_NESTING, MAX_YAML_ALIAS_NODES
+from tubeplan.shapes import Shapes
 
 __all__ = [
     "Box",
@@ -381,17 +382,6 @@ def _join(path: str, key) -> str:
     return f"{path}.{key}" if path else str(key)
 
 
-_TYPE_NAMES = {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
-               list: "a list", dict: "a mapping", type(None): "null"}
-
-
-def _kind(value) -> str:
-    for t, name in _TYPE_NAMES.items():
-        if type(value) is t:
-            return name
-    return type(value).__name__
-
-
 def _show(value) -> str:
     if isinstance(value, str):
         return repr(value)
@@ -400,7 +390,7 @@ def _show(value) -> str:
     if value is None:
         return "null"
     if isinstance(value, (list, dict)):
-        return _kind(value)
+        return _Validator.kind(value)
     if isinstance(value, float):
         return f"{value:.12g}"
     return str(value)
@@ -585,58 +575,66 @@ _YAML11_FLOAT = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
-class _Validator:
+class _Validator(Shapes[float]):
+    """The shapes of the mission's values, in YAML's words, each error located by :meth:`_Reader.error`."""
+
+    KINDS = {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list",
+             dict: "a mapping", type(None): "null"}
+    MAPPING = "a mapping (key: value)"
+    NUMBERS = (int, float)
+    BOOLEAN = "true or false"
+    TOP_LEVEL = "top-level "
+
     def __init__(self, reader: _Reader):
         self.r = reader
 
+    def fail(self, path: str, message: str) -> NoReturn:
+        raise self.r.error(path, message)
+
+    def fail_key(self, path: str, message: str) -> NoReturn:
+        """An error about a key points at the key (``radius:``), not at its value."""
+        raise self.r.error(path, message, key=True)
+
+    def got(self, value) -> str:
+        return f"{self.kind(value)} {_show(value)}"
+
     # -- shapes
-    def mapping(self, value, path: str, required=(), optional=()):
-        if not isinstance(value, dict):
-            raise self.r.error(path, f"must be a mapping (key: value), got {_kind(value)}")
+    def mapping(self, value, path: str, required=(), optional=()) -> dict:
+        """A mapping with every ``required`` key and no key outside ``required`` and ``optional``."""
+        super().mapping(value, path)
         allowed = list(required) + list(optional)
         for key in value:
             if key not in allowed:
                 close = difflib.get_close_matches(str(key), allowed, n=1, cutoff=0.6)
                 hint = f"; did you mean {close[0]!r}?" if close else ""
                 where = f"in {path}" if path else "at the top level"
-                raise self.r.error(_join(path, key),
-                                   f"unknown key {key!r} {where} (allowed: {', '.join(allowed)}){hint}", key=True)
+                self.fail_key(_join(path, key), f"unknown key {key!r} {where} (allowed: {', '.join(allowed)}){hint}")
         for key in required:
-            if key not in value:
-                raise self.r.error(path, f"missing required key {key!r}" if path else
-                                   f"missing required top-level key {key!r}", key=True)
+            self.require(value, key, path)
         return value
 
     def number(self, value, path: str, *, positive=False, nonnegative=False) -> float:
         if isinstance(value, str) and _YAML11_FLOAT.match(value.strip()):
             value = float(value)  # YAML 1.1 reads 1e-3 (no dot) as a string; mean what the user wrote
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.r.error(path, f"must be a number, got {_kind(value)} {_show(value)}")
+        super().number(value, path)
         try:
             value = float(value)
         except OverflowError:  # an integer beyond the largest float, about 1.8e308
             raise self.r.error(path, f"an integer of {len(str(abs(value)))} digits is out of range "
                                "(beyond the largest number, about 1.8e308)") from None
         if not math.isfinite(value):
-            raise self.r.error(path, f"must be a finite number, got {_show(value)}")
+            self.fail(path, f"must be a finite number, got {_show(value)}")
         if positive and value <= 0:
-            raise self.r.error(path, f"must be positive, got {_show(value)}")
+            self.fail(path, f"must be positive, got {_show(value)}")
         if nonnegative and value < 0:
-            raise self.r.error(path, f"must not be negative, got {_show(value)}")
+            self.fail(path, f"must not be negative, got {_show(value)}")
         return value
 
     def vector(self, value, path: str, n: Optional[int], what: str = "numbers") -> tuple:
-        if not isinstance(value, list):
-            raise self.r.error(path, f"must be a list of {n if n else ''} {what}".replace("  ", " ")
-                               + f", got {_kind(value)} {_show(value)}")
+        self.sequence(value, path, f"a list of {n if n else ''} {what}".replace("  ", " "))
         if n is not None and len(value) != n:
-            raise self.r.error(path, f"must have {n} entries (one per coordinate), got {len(value)}")
+            self.fail(path, f"must have {n} entries (one per coordinate), got {len(value)}")
         return tuple(self.number(x, _join(path, i)) for i, x in enumerate(value))
-
-    def string(self, value, path: str) -> str:
-        if not isinstance(value, str):
-            raise self.r.error(path, f"must be a string, got {_kind(value)} {_show(value)}")
-        return value
 
     def region_id(self, value, path: str) -> str:
         """A region id: a string, or an integer (``id: 3``) read as its digits."""
@@ -644,14 +642,9 @@ class _Validator:
             return str(value)
         return self.string(value, path)
 
-    def boolean(self, value, path: str) -> bool:
-        if not isinstance(value, bool):
-            raise self.r.error(path, f"must be true or false, got {_kind(value)} {_show(value)}")
-        return value
-
     def choice(self, value, path: str, choices) -> str:
         if value not in choices:
-            raise self.r.error(path, f"must be one of {', '.join(choices)}, got {_show(value)}")
+            self.fail(path, f"must be one of {', '.join(choices)}, got {_show(value)}")
         return value
 
     def box(self, value, path: str, n: int) -> Box:
@@ -660,8 +653,8 @@ class _Validator:
         upper = self.vector(value["upper"], _join(path, "upper"), n)
         for i, (lo, hi) in enumerate(zip(lower, upper)):
             if not lo < hi:
-                raise self.r.error(_join(_join(path, "upper"), i),
-                                   f"must exceed lower[{i}] = {_show(lo)}, got {_show(hi)}")
+                self.fail(_join(_join(path, "upper"), i),
+                          f"must exceed lower[{i}] = {_show(lo)}, got {_show(hi)}")
         return Box(lower, upper)
 
     def matrix_or_auto(self, value, path: str, size: int) -> Union[Matrix, Auto]:
@@ -675,39 +668,37 @@ class _Validator:
 
         ``allow_auto``: the value may also be ``auto`` (see :meth:`matrix_or_auto`), as its error says.
         """
-        if not isinstance(value, list) or not value:
-            raise self.r.error(path, f"must be a list of {size} diagonal entries or {size} rows of {size}"
-                               f"{' or auto' if allow_auto else ''}, got {_kind(value)} {_show(value)}")
+        self.sequence(value, path, f"a list of {size} diagonal entries or {size} rows of {size}"
+                      f"{' or auto' if allow_auto else ''}", nonempty=True)
         if all(isinstance(row, list) for row in value):
             if len(value) != size:
-                raise self.r.error(path, f"must have {size} rows, got {len(value)}")
+                self.fail(path, f"must have {size} rows, got {len(value)}")
             rows = tuple(self.vector(row, _join(path, i), size) for i, row in enumerate(value))
         else:
             diag = self.vector(value, path, size)
             rows = tuple(tuple(diag[i] if i == j else 0.0 for j in range(size)) for i in range(size))
         m = np.array(rows)
         if not np.allclose(m, m.T, rtol=0, atol=1e-12):
-            raise self.r.error(path, "must be symmetric")
+            self.fail(path, "must be symmetric")
         lam = float(np.linalg.eigvalsh(m).min())
         if lam <= 0:
-            raise self.r.error(path, f"must be positive definite, smallest eigenvalue {lam:.6g}")
+            self.fail(path, f"must be positive definite, smallest eigenvalue {lam:.6g}")
         return rows
 
     def names(self, value, path: str, n: Optional[int], taken: dict) -> tuple:
-        if not isinstance(value, list) or not value:
-            raise self.r.error(path, f"must be a non-empty list of names, got {_kind(value)} {_show(value)}")
+        self.sequence(value, path, "a non-empty list of names", nonempty=True)
         if n is not None and len(value) != n:
-            raise self.r.error(path, f"must have {n} names (as many as dynamics.position), got {len(value)}")
+            self.fail(path, f"must have {n} names (as many as dynamics.position), got {len(value)}")
         out = []
         for i, name in enumerate(value):
             p = _join(path, i)
             if not isinstance(name, str) or not _NAME.match(name):
-                raise self.r.error(p, "must be a name (letters, digits, _; not starting with a digit), "
-                                      f"got {_show(name)}")
+                self.fail(p, "must be a name (letters, digits, _; not starting with a digit), "
+                             f"got {_show(name)}")
             if name in RESERVED:
-                raise self.r.error(p, f"{name!r} is reserved (a function, a constant or the time t)")
+                self.fail(p, f"{name!r} is reserved (a function, a constant or the time t)")
             if name in taken:
-                raise self.r.error(p, f"name {name!r} is already used at {taken[name]}")
+                self.fail(p, f"name {name!r} is already used at {taken[name]}")
             taken[name] = p
             out.append(name)
         return tuple(out)
@@ -715,12 +706,12 @@ class _Validator:
     def expressions(self, value, path: str, n: int, declared, what: str = "") -> tuple:
         """A list of ``n`` expressions over ``declared``; ``what`` says what each one is for."""
         if not isinstance(value, list) or len(value) != n:
-            got = f"{len(value)} entries" if isinstance(value, list) else f"{_kind(value)} {_show(value)}"
-            raise self.r.error(path, f"must be a list of {n} expressions{what}, got {got}")
+            got = f"{len(value)} entries" if isinstance(value, list) else self.got(value)
+            self.fail(path, f"must be a list of {n} expressions{what}, got {got}")
         return tuple(self.expression(e, _join(path, i), declared) for i, e in enumerate(value))
 
     def expression(self, value, path: str, declared) -> str:
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if self.is_number(value):
             return repr(value)
         text = self.string(value, path)
         try:
@@ -799,7 +790,7 @@ def load_mission_text(text: str, name: str = "mission", file: Optional[str] = No
     data = v.mapping(reader.data, "", _TOP_REQUIRED, _TOP_OPTIONAL)
     version = data["tubeplan"]
     if isinstance(version, bool) or version != 1:
-        raise reader.error("tubeplan", f"unsupported mission format version {_show(version)}; this tubeplan reads 1")
+        v.fail("tubeplan", f"unsupported mission format version {_show(version)}; this tubeplan reads 1")
 
     mission_name = v.string(data["name"], "name") if "name" in data else name
     description = v.string(data["description"], "description") if "description" in data else ""
@@ -877,8 +868,7 @@ def _tube(v: _Validator, value) -> TubeSettings:
         if key in value and key not in used:
             takers = [m for m, keys in (("lemma", ("k", "rho")), ("given", ("k", "e_radius", "v_radius")),
                                         ("lmi or auto", ("max_gain",))) if key in keys]
-            raise v.r.error(f"tube.{key}", f"is used only by mode: {' and '.join(takers)}, not by mode: {mode}",
-                            key=True)
+            v.fail_key(f"tube.{key}", f"is used only by mode: {' and '.join(takers)}, not by mode: {mode}")
 
     def number_or_auto(key: str) -> Union[float, Auto]:
         x = value.get(key, "auto")
@@ -891,16 +881,14 @@ def _tube(v: _Validator, value) -> TubeSettings:
         return TubeSettings("lemma", number_or_auto("k"), number_or_auto("rho"))
     for key in ("k", "e_radius", "v_radius"):
         if key not in value:
-            raise v.r.error("tube", f"missing required key {key!r} (mode: given states k, e_radius, v_radius)",
-                            key=True)
+            v.fail_key("tube", f"missing required key {key!r} (mode: given states k, e_radius, v_radius)")
     return TubeSettings("given", v.number(value["k"], "tube.k", positive=True), None,
                         v.number(value["e_radius"], "tube.e_radius", nonnegative=True),
                         v.number(value["v_radius"], "tube.v_radius", nonnegative=True))
 
 
 def _regions(v: _Validator, value, n: int, workspace: Box, robot_radius: float) -> tuple:
-    if not isinstance(value, list) or not value:
-        raise v.r.error("regions", f"must be a non-empty list of regions, got {_kind(value)} {_show(value)}")
+    v.sequence(value, "regions", "a non-empty list of regions", nonempty=True)
     regions: list[Region] = []
     ids: dict[str, int] = {}
     for i, item in enumerate(value):
@@ -908,36 +896,32 @@ def _regions(v: _Validator, value, n: int, workspace: Box, robot_radius: float) 
         v.mapping(item, path, ("id", "center", "radius"), ("labels",))
         rid = v.region_id(item["id"], f"{path}.id")
         if not rid:
-            raise v.r.error(f"{path}.id", "must not be empty")
+            v.fail(f"{path}.id", "must not be empty")
         if rid in ids:
-            raise v.r.error(f"{path}.id", f"duplicate region id {rid!r} (also regions[{ids[rid]}])")
+            v.fail(f"{path}.id", f"duplicate region id {rid!r} (also regions[{ids[rid]}])")
         ids[rid] = i
         center = v.vector(item["center"], f"{path}.center", n)
         radius = v.number(item["radius"], f"{path}.radius", positive=True)
-        labels_value = item.get("labels") or []
-        if not isinstance(labels_value, list):
-            raise v.r.error(f"{path}.labels", f"must be a list of propositions, got {_kind(labels_value)} "
-                            f"{_show(labels_value)}")
         labels = []
-        for j, label in enumerate(labels_value):
+        for j, label in enumerate(v.sequence(item.get("labels") or [], f"{path}.labels", "a list of propositions")):
             lp = f"{path}.labels[{j}]"
             if not isinstance(label, str) or not mitl.is_proposition(label):
-                raise v.r.error(lp, "must be a proposition: lower-case letters, digits and _, not starting "
-                                f"with a digit, not a formula keyword; got {_show(label)}")
+                v.fail(lp, "must be a proposition: lower-case letters, digits and _, not starting "
+                       f"with a digit, not a formula keyword; got {_show(label)}")
             labels.append(label)
         region = Region(rid, center, radius, frozenset(labels))
         if radius <= robot_radius:
-            raise v.r.error(f"{path}.radius", f"region {rid} is not larger than the robot: radius {_show(radius)} "
-                            f"<= robot radius {_show(robot_radius)}")
+            v.fail(f"{path}.radius", f"region {rid} is not larger than the robot: radius {_show(radius)} "
+                   f"<= robot radius {_show(robot_radius)}")
         if not workspace.contains(center, radius):
-            raise v.r.error(path, f"region {rid} (center {_vec(center)}, radius {_show(radius)}) is not inside "
-                            f"the workspace {_vec(workspace.lower)}..{_vec(workspace.upper)}")
+            v.fail(path, f"region {rid} (center {_vec(center)}, radius {_show(radius)}) is not inside "
+                   f"the workspace {_vec(workspace.lower)}..{_vec(workspace.upper)}")
         for other in regions:
             gap = math.dist(center, other.center) - radius - other.radius
             if gap < 0:
-                raise v.r.error(path, f"region {rid} overlaps region {other.id} (regions[{ids[other.id]}]): the "
-                                f"distance between their centres is {math.dist(center, other.center):.6g} "
-                                f"< {radius + other.radius:.6g}, the sum of their radii")
+                v.fail(path, f"region {rid} overlaps region {other.id} (regions[{ids[other.id]}]): the "
+                       f"distance between their centres is {math.dist(center, other.center):.6g} "
+                       f"< {radius + other.radius:.6g}, the sum of their radii")
         regions.append(region)
     return tuple(regions)
 
@@ -957,11 +941,11 @@ def _nmpc(v: _Validator, value, n: int, regions, robot_radius: float) -> NmpcSet
     horizon = v.number(value["horizon"], "nmpc.horizon", positive=True)
     steps = Fraction(repr(horizon)) / Fraction(repr(h))  # both exact decimals, as written
     if steps < 1 or steps.denominator != 1:
-        raise v.r.error("nmpc.horizon", f"must be a whole number (at least 1) of sampling times "
-                        f"{_show(h)}, got {_show(horizon)} = {float(steps):.6g} sampling times")
+        v.fail("nmpc.horizon", f"must be a whole number (at least 1) of sampling times "
+               f"{_show(h)}, got {_show(horizon)} = {float(steps):.6g} sampling times")
     if round(steps) > MAX_HORIZON_STEPS:
-        raise v.r.error("nmpc.horizon", f"the horizon {_show(horizon)} s is {round(steps)} sampling times of "
-                        f"{_show(h)} s; at most {MAX_HORIZON_STEPS} (the FHOCP has variables for every step)")
+        v.fail("nmpc.horizon", f"the horizon {_show(horizon)} s is {round(steps)} sampling times of "
+               f"{_show(h)} s; at most {MAX_HORIZON_STEPS} (the FHOCP has variables for every step)")
     Q = v.matrix(value["Q"], "nmpc.Q", 2 * n) if "Q" in value else _eye(2 * n)
     R = v.matrix(value["R"], "nmpc.R", n) if "R" in value else _eye(n)
     P = v.matrix_or_auto(value["P"], "nmpc.P", 2 * n) if "P" in value else _eye(2 * n)
@@ -983,9 +967,7 @@ def _abstraction(v: _Validator, value) -> Abstraction:
     v.mapping(value, "abstraction", (), ("dwell", "skip_labels"))
     dwell = value.get("dwell")
     dwell = None if dwell is None else v.number(dwell, "abstraction.dwell", positive=True)
-    skip = value.get("skip_labels") or []
-    if not isinstance(skip, list):
-        raise v.r.error("abstraction.skip_labels", f"must be a list of labels, got {_kind(skip)} {_show(skip)}")
+    skip = v.sequence(value.get("skip_labels") or [], "abstraction.skip_labels", "a list of labels")
     labels = tuple(v.string(s, f"abstraction.skip_labels[{i}]") for i, s in enumerate(skip))
     return Abstraction(dwell, labels)
 
@@ -998,18 +980,18 @@ def _initial_region(v: _Validator, data, regions, robot: Robot) -> str:
         if not match:
             close = difflib.get_close_matches(rid, [r.id for r in regions], n=1)
             hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise v.r.error("initial_region", f"no region has id {rid!r}{hint}")
+            v.fail("initial_region", f"no region has id {rid!r}{hint}")
         if match[0] not in holding:
-            raise v.r.error("robot.initial.position",
-                            f"the robot's ball (centre {_vec(robot.initial_position)}, radius {_show(robot.radius)}) "
-                            f"does not lie inside its initial region {rid}")
+            v.fail("robot.initial.position",
+                   f"the robot's ball (centre {_vec(robot.initial_position)}, radius {_show(robot.radius)}) "
+                   f"does not lie inside its initial region {rid}")
         return rid
     if not holding:
         nearest = min(regions, key=lambda r: math.dist(r.center, robot.initial_position) - r.radius)
-        raise v.r.error("robot.initial.position",
-                        f"the robot starts in no region: its ball (centre {_vec(robot.initial_position)}, radius "
-                        f"{_show(robot.radius)}) lies inside none of the regions (nearest: {nearest.id} at "
-                        f"{_vec(nearest.center)}, radius {_show(nearest.radius)})")
+        v.fail("robot.initial.position",
+               f"the robot starts in no region: its ball (centre {_vec(robot.initial_position)}, radius "
+               f"{_show(robot.radius)}) lies inside none of the regions (nearest: {nearest.id} at "
+               f"{_vec(nearest.center)}, radius {_show(nearest.radius)})")
     return holding[0].id
 
 
