@@ -550,6 +550,18 @@ class PlanTail:
 # the loop
 
 
+class _At:
+    """``at t = T s`` for the end of the ``k``-th interval, formatted only if a message uses it."""
+
+    __slots__ = ("k", "step")
+
+    def __init__(self, k: int, step):
+        self.k, self.step = k, step
+
+    def __format__(self, spec: str) -> str:
+        return f"at t = {format_number(self.k * self.step)} s"
+
+
 class Loop:
     """The closed loop of one move or dwell ``source -> target``: :meth:`step` advances a :class:`LoopState`.
 
@@ -665,7 +677,7 @@ class Loop:
         if self._metric is not None:
             ratio = float(np.einsum("ij,jk,ik->i", delta, self._metric, delta).max()) / self._level2
         else:
-            ratio = float(np.max(self.ctx.tube.ratio(delta)))
+            ratio = float(self.ctx.tube.box_ratio(e_dev, v_dev))
         gaps = region_clearance(chi, self.other_centers, self.other_radii, r)
         clear_obs = margins.min_obstacle_clearance
         if self.others:
@@ -684,7 +696,7 @@ class Loop:
         """
         n, tube = self.n, self.ctx.tube
         real = interval.real
-        when = f"at t = {format_number(k * self.ctx.step)} s"
+        when = _At(k, self.ctx.step)
         if not np.isfinite(real[-1]).all():
             return f"the simulation diverged {when}"
         if margins.max_tube_ratio > self._ratio_limit:

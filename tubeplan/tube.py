@@ -163,10 +163,17 @@ class Tube:
             assert self.level is not None, "an LMI tube has its level c"
             M = np.asarray(self.metric, float)
             return np.einsum("ij,jk,ik->i", delta, M, delta) / self.level ** 2
+        return self.box_ratio(np.linalg.norm(delta[:, :n], axis=1), np.linalg.norm(delta[:, n:], axis=1))
+
+    def box_ratio(self, e, v):
+        """How full a tube without a metric is at position and velocity deviations ``e`` and ``v``.
+
+        ``max(e/e_radius, v/v_radius)^2``, with ``0/0`` read as 0. Monotone in both, so the largest
+        ratio over substeps is the ratio of the largest deviations.
+        """
         with np.errstate(divide="ignore", invalid="ignore"):
-            e = np.linalg.norm(delta[:, :n], axis=1) / self.e_radius
-            v = np.linalg.norm(delta[:, n:], axis=1) / self.v_radius
-        return np.nan_to_num(np.maximum(e, v), nan=0.0, posinf=math.inf) ** 2
+            return np.nan_to_num(np.maximum(np.divide(e, self.e_radius), np.divide(v, self.v_radius)),
+                                 nan=0.0, posinf=math.inf) ** 2
 
     def push_metric(self) -> np.ndarray:
         """The quadratic form whose growth an adversary maximises: ``M / c^2``, or the radii's box."""

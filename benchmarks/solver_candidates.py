@@ -1,0 +1,143 @@
+#!/usr/bin/env python3
+"""Candidate FHOCP solvers against the default (compiled fatrop) on the FHOCPs a mission really poses.
+
+It runs the pairs of a mission (default ``benchmarks/missions/grid12.yaml``) in this process with
+the default solver and records the first ``--solves`` FHOCPs that fatrop solved (parameters and
+warm start). Each candidate, CasADi's ``sqpmethod`` (exact Hessian, tolerances 1e-6, at most 50
+iterations) with a QP solver and a convexification of the Hessian, then solves every recorded
+FHOCP from the same warm start (the shifted plan and its duals). For each it prints: how many it
+failed, its mean iterations, how far its first input (the one the loop applies) is from fatrop's
+(median and largest; above 1e-3 counted as "another optimum"), and the median time per solve of
+each, measured one after the other on the same FHOCP. The candidates' problem functions are not
+compiled (fatrop's are): the time says what a compile could at best remove, the failures and
+optima do not depend on it.
+
+The NLP's rows are reordered for the structure hpipm needs (the dynamics of stage 0 before the
+initial condition); the solution is the same problem's.
+
+Usage: python benchmarks/solver_candidates.py [MISSION] [--solves 300] [--candidates hpipm:eigen-clip,daqp:eigen-clip]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+DEFAULT_MISSION = HERE / "missions" / "grid12.yaml"
+DEFAULT_CANDIDATES = "hpipm:none,hpipm:regularize,hpipm:eigen-clip,daqp:eigen-clip"
+
+
+def record(mission_path: Path, limit: int):
+    """The context and the first ``limit`` FHOCPs (parameters, warm start, fatrop's result) fatrop solved."""
+    from tubeplan import abstract
+    from tubeplan.closedloop import build_context
+    from tubeplan.dynamics import HOLD_TOLERANCE
+    from tubeplan.mission import load_mission
+    from tubeplan.tube import compute_tube
+
+    mission = load_mission(mission_path)
+    tube = compute_tube(mission)
+    ctx = build_context(mission, tube)
+    ctx.solver.finish_compile()
+    primary = ctx.solver.primary
+    holdable = {rid: res < HOLD_TOLERANCE for rid, (_, res) in ctx.hold.items()}
+    tasks, _ = abstract.plan_pairs(mission, tube, holdable, abstract.AbstractOptions(), None)
+    recorded: list = []
+    solve = primary.solve_nlp
+
+    def keep(p, start):
+        result = solve(p, start)
+        if result.success and len(recorded) < limit:
+            recorded.append((p.copy(), start, result))
+        return result
+
+    primary.solve_nlp = keep
+    for task in tasks:
+        if len(recorded) >= limit:
+            break
+        abstract.run_pair(ctx, task)
+    primary.solve_nlp = solve
+    return primary, recorded
+
+
+def candidate_solver(nlp, qpsol: str, convexify: str):
+    """``sqpmethod`` on ``nlp`` with ``qpsol``, and the row order it solves in."""
+    import casadi as ca
+
+    d = nlp.data
+    nx = d.nx
+    order = np.r_[nx:2 * nx, 0:nx, 2 * nx:nlp.lbg.size]  # stage 0: dynamics, then the initial condition
+    problem = dict(nlp.nlp, g=nlp.nlp["g"][order.tolist()])
+    qp_options: dict = {"error_on_fail": False}
+    if qpsol == "hpipm":
+        soft = d.terminal == "soft"
+        qp_options.update(N=d.N, nx=[nx] * d.N + [nx + soft], nu=[d.n] * (d.N - 1) + [d.n + soft, 0],
+                          ng=[nx] + [d.n_slots] * (d.N - 1) + [d.n_slots + 1],
+                          hpipm={"iter_max": 100, "mode": "speed"})
+    options = {"qpsol": qpsol, "qpsol_options": qp_options, "print_header": False, "print_iteration": False,
+               "print_status": False, "print_time": False, "error_on_fail": False, "tol_pr": 1e-6,
+               "tol_du": 1e-6, "max_iter": 50, "expand": True}
+    if convexify != "none":
+        options["convexify_strategy"] = convexify
+    return ca.nlpsol("candidate", "sqpmethod", problem, options), order
+
+
+def compare(primary, recorded, qpsol: str, convexify: str) -> dict:
+    nlp = primary.nlp
+    solver, order = candidate_solver(nlp, qpsol, convexify)
+    lbg, ubg = nlp.lbg[order], nlp.ubg[order]
+    failed, iterations, apart, ours, theirs = 0, [], [], [], []
+    for p, start, reference in recorded:
+        t0 = time.perf_counter()
+        primary.solve_nlp(p, start)
+        ours.append(time.perf_counter() - t0)
+        lam_g = start.lam_g[order] if start.lam_g is not None else 0.0
+        t0 = time.perf_counter()
+        out = solver(x0=start.w, p=p, lbx=nlp.lbw, ubx=nlp.ubw, lbg=lbg, ubg=ubg, lam_g0=lam_g)
+        theirs.append(time.perf_counter() - t0)
+        stats = solver.stats()
+        if not stats["success"]:
+            failed += 1
+            continue
+        iterations.append(stats["iter_count"])
+        _, u, _ = nlp.unpack(np.asarray(out["x"]).ravel())
+        apart.append(float(np.abs(u[0] - reference.u[0]).max()))
+    return {"candidate": f"sqpmethod + {qpsol}, convexify {convexify}", "solves": len(recorded), "failed": failed,
+            "iterations": statistics.fmean(iterations) if iterations else float("nan"),
+            "du_median": statistics.median(apart) if apart else float("nan"),
+            "du_max": max(apart, default=float("nan")),
+            "other_optimum": sum(a > 1e-3 for a in apart),
+            "fatrop_ms": 1e3 * statistics.median(ours), "candidate_ms": 1e3 * statistics.median(theirs)}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("mission", nargs="?", type=Path, default=DEFAULT_MISSION)
+    ap.add_argument("--solves", type=int, default=300)
+    ap.add_argument("--candidates", default=DEFAULT_CANDIDATES, help="QPSOL:CONVEXIFY,... (CONVEXIFY: none, "
+                    "regularize, eigen-reflect, eigen-clip)")
+    a = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        os.environ.setdefault("TUBEPLAN_CACHE", str(Path(tmp) / "solver-cache"))
+        primary, recorded = record(a.mission, a.solves)
+        print(f"{a.mission}: {len(recorded)} FHOCPs fatrop solved, {os.cpu_count()} CPUs, "
+              f"load {os.getloadavg()[0]:.2f}")
+        print(f"{'candidate':42} {'failed':>7} {'iter':>5} {'|du0| median':>12} {'max':>9} {'other opt.':>10} "
+              f"{'fatrop ms':>9} {'cand. ms':>9}")
+        for spec in a.candidates.split(","):
+            qpsol, _, convexify = spec.partition(":")
+            r = compare(primary, recorded, qpsol, convexify or "none")
+            print(f"{r['candidate']:42} {r['failed']:>7} {r['iterations']:>5.2f} {r['du_median']:>12.2e} "
+                  f"{r['du_max']:>9.2e} {r['other_optimum']:>10} {r['fatrop_ms']:>9.3f} {r['candidate_ms']:>9.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
