@@ -144,10 +144,7 @@ class _Lasso:
         return k if k < self.P else self.P + (k - self.P) % self.L
 
     def time(self, k: int) -> Fraction:
-        if k < self.P:
-            return self.prefix_times[k]
-        m, j = divmod(k - self.P, self.L)
-        return self.cycle_times[j] + m * self.period
+        return self.run.time(k)
 
     def state(self, k: int) -> str:
         return self.steps[self.canon(k)].state

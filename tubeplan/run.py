@@ -38,9 +38,17 @@ class Run:
 
     def position(self, i: int) -> tuple:
         """The ``i``-th position of the infinite run as ``(state, time, labels)``."""
+        step, m = self._step(i)
+        return step.state, step.time + m * self.period, step.labels
+
+    def time(self, i: int) -> Fraction:
+        """The time of the ``i``-th position of the infinite run."""
+        step, m = self._step(i)
+        return step.time + m * self.period
+
+    def _step(self, i: int) -> tuple:
+        """The step the ``i``-th position repeats, and in which repetition of the cycle (0 in the prefix)."""
         if i < len(self.prefix):
-            s = self.prefix[i]
-            return s.state, s.time, s.labels
+            return self.prefix[i], 0
         m, j = divmod(i - len(self.prefix), len(self.cycle))
-        s = self.cycle[j]
-        return s.state, s.time + m * self.period, s.labels
+        return self.cycle[j], m
