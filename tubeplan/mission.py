@@ -914,8 +914,8 @@ def _regions(v: _Validator, value, n: int, workspace: Box, robot_radius: float) 
             v.fail(f"{path}.radius", f"region {rid} is not larger than the robot: radius {_show(radius)} "
                    f"<= robot radius {_show(robot_radius)}")
         if not workspace.contains(center, radius):
-            v.fail(path, f"region {rid} (center {_vec(center)}, radius {_show(radius)}) is not inside "
-                   f"the workspace {_vec(workspace.lower)}..{_vec(workspace.upper)}")
+            v.fail(path, f"region {rid} (center {format_vector(center)}, radius {_show(radius)}) is not inside "
+                   f"the workspace {format_vector(workspace.lower)}..{format_vector(workspace.upper)}")
         for other in regions:
             gap = math.dist(center, other.center) - radius - other.radius
             if gap < 0:
@@ -925,9 +925,6 @@ def _regions(v: _Validator, value, n: int, workspace: Box, robot_radius: float) 
         regions.append(region)
     return tuple(regions)
 
-
-def _vec(x) -> str:
-    return format_vector(x)
 
 
 def _eye(m: int) -> Matrix:
@@ -983,15 +980,15 @@ def _initial_region(v: _Validator, data, regions, robot: Robot) -> str:
             v.fail("initial_region", f"no region has id {rid!r}{hint}")
         if match[0] not in holding:
             v.fail("robot.initial.position",
-                   f"the robot's ball (centre {_vec(robot.initial_position)}, radius {_show(robot.radius)}) "
+                   f"the robot's ball (centre {format_vector(robot.initial_position)}, radius {_show(robot.radius)}) "
                    f"does not lie inside its initial region {rid}")
         return rid
     if not holding:
         nearest = min(regions, key=lambda r: math.dist(r.center, robot.initial_position) - r.radius)
         v.fail("robot.initial.position",
-               f"the robot starts in no region: its ball (centre {_vec(robot.initial_position)}, radius "
+               f"the robot starts in no region: its ball (centre {format_vector(robot.initial_position)}, radius "
                f"{_show(robot.radius)}) lies inside none of the regions (nearest: {nearest.id} at "
-               f"{_vec(nearest.center)}, radius {_show(nearest.radius)})")
+               f"{format_vector(nearest.center)}, radius {_show(nearest.radius)})")
     return holding[0].id
 
 
