@@ -3,19 +3,25 @@
 
 It runs the pairs of a mission (default ``benchmarks/missions/grid12.yaml``) in this process with
 the default solver and records the first ``--solves`` FHOCPs that fatrop solved (parameters and
-warm start). Each candidate, CasADi's ``sqpmethod`` (exact Hessian, tolerances 1e-6, at most 50
-iterations) with a QP solver and a convexification of the Hessian, then solves every recorded
-FHOCP from the same warm start (the shifted plan and its duals). For each it prints: how many it
-failed, its mean iterations, how far its first input (the one the loop applies) is from fatrop's
-(median and largest; above 1e-3 counted as "another optimum"), and the median time per solve of
-each, measured one after the other on the same FHOCP. The candidates' problem functions are not
+warm start). Each candidate, CasADi's ``sqpmethod`` (tolerances 1e-6, at most 50 iterations) with
+a QP solver and a Hessian (exact, convexified, or Gauss-Newton: the cost's alone), then solves every
+recorded FHOCP from the same warm start (the shifted plan and its duals). A candidate with an
+iteration limit of 1 (and no line search) is the real-time iteration: one SQP step per sampling
+time. For each it prints: how many it failed (for the real-time iteration: none can converge, so
+none counts as failed), its mean iterations, how far its first input (the one the loop applies) is
+from fatrop's (median, 90th percentile and largest; above 1e-3 counted as "another optimum"), the
+median constraint violation of its answer, and the median time per solve of each, measured one
+after the other on the same FHOCP. The candidates' problem functions are not
 compiled (fatrop's are): the time says what a compile could at best remove, the failures and
 optima do not depend on it.
 
 The NLP's rows are reordered for the structure hpipm needs (the dynamics of stage 0 before the
 initial condition); the solution is the same problem's.
 
-Usage: python benchmarks/solver_candidates.py [MISSION] [--solves 300] [--candidates hpipm:eigen-clip,daqp:eigen-clip]
+Candidates are written ``QPSOL:HESSIAN[:ITERATIONS]`` (HESSIAN: exact, regularize, eigen-reflect,
+eigen-clip, gauss-newton), e.g. ``hpipm:eigen-clip`` or ``hpipm:gauss-newton:1``.
+
+Usage: python benchmarks/solver_candidates.py [MISSION] [--solves 300] [--candidates hpipm:eigen-clip,...]
 """
 from __future__ import annotations
 
@@ -31,7 +37,8 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_MISSION = HERE / "missions" / "grid12.yaml"
-DEFAULT_CANDIDATES = "hpipm:none,hpipm:regularize,hpipm:eigen-clip,daqp:eigen-clip"
+DEFAULT_CANDIDATES = ("hpipm:exact,hpipm:regularize,hpipm:eigen-clip,daqp:eigen-clip,"
+                      "hpipm:eigen-clip:1,hpipm:gauss-newton:1")
 
 
 def record(mission_path: Path, limit: int):
@@ -67,7 +74,18 @@ def record(mission_path: Path, limit: int):
     return primary, recorded
 
 
-def candidate_solver(nlp, qpsol: str, convexify: str):
+def _gauss_newton(problem: dict):
+    """The Hessian of the cost alone (the constraints' curvature left out), as ``sqpmethod``'s ``hess_lag``."""
+    import casadi as ca
+
+    x, p = problem["x"], problem["p"]
+    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", problem["g"].numel())
+    H = ca.hessian(problem["f"], x)[0]
+    return ca.Function("hess_lag", [x, p, lam_f, lam_g], [lam_f * H], ["x", "p", "lam_f", "lam_g"],
+                       ["hess_gamma_x_x"])
+
+
+def candidate_solver(nlp, qpsol: str, hessian: str, iterations: int):
     """``sqpmethod`` on ``nlp`` with ``qpsol``, and the row order it solves in."""
     import casadi as ca
 
@@ -83,17 +101,21 @@ def candidate_solver(nlp, qpsol: str, convexify: str):
                           hpipm={"iter_max": 100, "mode": "speed"})
     options = {"qpsol": qpsol, "qpsol_options": qp_options, "print_header": False, "print_iteration": False,
                "print_status": False, "print_time": False, "error_on_fail": False, "tol_pr": 1e-6,
-               "tol_du": 1e-6, "max_iter": 50, "expand": True}
-    if convexify != "none":
-        options["convexify_strategy"] = convexify
+               "tol_du": 1e-6, "max_iter": iterations, "expand": True}
+    if iterations == 1:
+        options["max_iter_ls"] = 0  # the full step
+    if hessian == "gauss-newton":
+        options["hess_lag"] = _gauss_newton(problem)
+    elif hessian != "exact":
+        options["convexify_strategy"] = hessian
     return ca.nlpsol("candidate", "sqpmethod", problem, options), order
 
 
-def compare(primary, recorded, qpsol: str, convexify: str) -> dict:
+def compare(primary, recorded, qpsol: str, hessian: str, iterations: int) -> dict:
     nlp = primary.nlp
-    solver, order = candidate_solver(nlp, qpsol, convexify)
+    solver, order = candidate_solver(nlp, qpsol, hessian, iterations)
     lbg, ubg = nlp.lbg[order], nlp.ubg[order]
-    failed, iterations, apart, ours, theirs = 0, [], [], [], []
+    failed, taken, apart, violation, ours, theirs = 0, [], [], [], [], []
     for p, start, reference in recorded:
         t0 = time.perf_counter()
         primary.solve_nlp(p, start)
@@ -103,17 +125,21 @@ def compare(primary, recorded, qpsol: str, convexify: str) -> dict:
         out = solver(x0=start.w, p=p, lbx=nlp.lbw, ubx=nlp.ubw, lbg=lbg, ubg=ubg, lam_g0=lam_g)
         theirs.append(time.perf_counter() - t0)
         stats = solver.stats()
-        if not stats["success"]:
+        if not stats["success"] and iterations > 1:
             failed += 1
             continue
-        iterations.append(stats["iter_count"])
-        _, u, _ = nlp.unpack(np.asarray(out["x"]).ravel())
+        taken.append(stats["iter_count"])
+        w, g = np.asarray(out["x"]).ravel(), np.asarray(out["g"]).ravel()
+        violation.append(float(max(np.maximum(lbg - g, 0).max(), np.maximum(g - ubg, 0).max())))
+        _, u, _ = nlp.unpack(w)
         apart.append(float(np.abs(u[0] - reference.u[0]).max()))
-    return {"candidate": f"sqpmethod + {qpsol}, convexify {convexify}", "solves": len(recorded), "failed": failed,
-            "iterations": statistics.fmean(iterations) if iterations else float("nan"),
-            "du_median": statistics.median(apart) if apart else float("nan"),
-            "du_max": max(apart, default=float("nan")),
+    nan = float("nan")
+    return {"candidate": f"{qpsol}, {hessian}, {iterations} it.", "failed": failed,
+            "iterations": statistics.fmean(taken) if taken else nan,
+            "du_median": statistics.median(apart) if apart else nan,
+            "du_p90": float(np.percentile(apart, 90)) if apart else nan, "du_max": max(apart, default=nan),
             "other_optimum": sum(a > 1e-3 for a in apart),
+            "violation": statistics.median(violation) if violation else nan,
             "fatrop_ms": 1e3 * statistics.median(ours), "candidate_ms": 1e3 * statistics.median(theirs)}
 
 
@@ -121,21 +147,22 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("mission", nargs="?", type=Path, default=DEFAULT_MISSION)
     ap.add_argument("--solves", type=int, default=300)
-    ap.add_argument("--candidates", default=DEFAULT_CANDIDATES, help="QPSOL:CONVEXIFY,... (CONVEXIFY: none, "
-                    "regularize, eigen-reflect, eigen-clip)")
+    ap.add_argument("--candidates", default=DEFAULT_CANDIDATES, help="QPSOL:HESSIAN[:ITERATIONS],...")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         os.environ.setdefault("TUBEPLAN_CACHE", str(Path(tmp) / "solver-cache"))
         primary, recorded = record(a.mission, a.solves)
         print(f"{a.mission}: {len(recorded)} FHOCPs fatrop solved, {os.cpu_count()} CPUs, "
               f"load {os.getloadavg()[0]:.2f}")
-        print(f"{'candidate':42} {'failed':>7} {'iter':>5} {'|du0| median':>12} {'max':>9} {'other opt.':>10} "
-              f"{'fatrop ms':>9} {'cand. ms':>9}")
+        print(f"{'SQP: QP solver, Hessian, limit':34} {'failed':>6} {'iter':>5} {'|du0| median':>12} {'p90':>9} "
+              f"{'max':>9} {'other opt.':>10} {'violation':>9} {'fatrop ms':>9} {'SQP ms':>9}")
         for spec in a.candidates.split(","):
-            qpsol, _, convexify = spec.partition(":")
-            r = compare(primary, recorded, qpsol, convexify or "none")
-            print(f"{r['candidate']:42} {r['failed']:>7} {r['iterations']:>5.2f} {r['du_median']:>12.2e} "
-                  f"{r['du_max']:>9.2e} {r['other_optimum']:>10} {r['fatrop_ms']:>9.3f} {r['candidate_ms']:>9.3f}")
+            qpsol, _, rest = spec.partition(":")
+            hessian, _, iterations = rest.partition(":")
+            r = compare(primary, recorded, qpsol, hessian or "exact", int(iterations or 50))
+            print(f"{r['candidate']:34} {r['failed']:>6} {r['iterations']:>5.2f} {r['du_median']:>12.2e} "
+                  f"{r['du_p90']:>9.2e} {r['du_max']:>9.2e} {r['other_optimum']:>10} {r['violation']:>9.1e} "
+                  f"{r['fatrop_ms']:>9.3f} {r['candidate_ms']:>9.3f}")
     return 0
 
 
