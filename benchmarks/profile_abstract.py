@@ -73,6 +73,9 @@ def _instrument(ctx, clock: Clock, statuses: collections.Counter, rescues: colle
             name = "solver" if res.success else "fallbacks"
             clock.seconds[name] += time.perf_counter() - t0
             clock.calls[name] += 1
+            if res.success:  # fatrop's own clock: the solver's iterations without the call around them
+                clock.seconds["fatrop's own time"] += primary.last_stats().get("fatrop", {}).get("time_total", 0.0)
+                clock.seconds["fatrop's iterations"] += res.iterations
             if not res.success:
                 statuses[res.status] += 1
             return res
@@ -163,13 +166,15 @@ def profile(mission_path: Path, workers: int, pairs, tmp: Path) -> dict:
 
     stats = doc["stats"] if isinstance(doc, dict) else doc.stats  # the WTS document or the WTS
     parts = {name: clock.seconds[name] for name in ("solver", "fallbacks", "step function", "certification")}
+    own, iterations = clock.seconds["fatrop's own time"], clock.seconds["fatrop's iterations"]
     parts["Python overhead"] = loops - sum(parts.values())
     return {
         "mission": str(mission_path), "pairs": len(tasks), "accepted": accepted, "workers": workers,
         "cpus": os.cpu_count(), "load_avg": os.getloadavg(),
         "imports_s": imports, "check_s": check, "compile_s": cold_build - warm_build,
         "context_from_cache_s": warm_build, "loops_sequential_s": loops, "parts_s": parts,
-        "calls": dict(clock.calls), "fallback_statuses": dict(statuses),
+        "calls": dict(clock.calls), "fatrop_own_s": own, "fatrop_iterations": iterations,
+        "fallback_statuses": dict(statuses),
         "ipopt_rescues": rescues[True], "ipopt_failures": rescues[False],
         "most_iterations_of_a_rescue": rescues["iterations"], "pool_start_s": pool,
         "abstract_parallel_s": parallel, "abstract_parallel_inner_s": stats["wall_s"],
@@ -200,6 +205,11 @@ def main() -> int:
         calls = r["calls"].get(name, "")
         print(f"{name:34}{s:>9.2f}{100 * s / loops:>7.1f}%{calls:>8}")
     print(f"{'all pairs, one process':34}{loops:>9.2f}{100.0:>7.1f}%")
+    solves = r["calls"].get("solver", 0)
+    if solves and r["fatrop_own_s"]:
+        print(f"  of the solver: fatrop's own clock {r['fatrop_own_s']:.2f} s, "
+              f"{1e3 * r['fatrop_own_s'] / solves:.3f} ms and {r['fatrop_iterations'] / solves:.1f} iterations "
+              "per solve")
     print(f"{'check (tube certification)':34}{r['check_s']:>9.2f}")
     print(f"{'compile (empty solver cache)':34}{r['compile_s']:>9.2f}")
     print(f"{'context from the solver cache':34}{r['context_from_cache_s']:>9.2f}")

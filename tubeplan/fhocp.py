@@ -591,6 +591,10 @@ class FatropBackend(_NlpBackend):
             self._adopt(wait=False)
         return self._solver(**args), self._solver.stats()
 
+    def last_stats(self) -> dict:
+        """CasADi's statistics of the last solve, fatrop's own (its clock, its iterations) under ``fatrop``."""
+        return self._solver.stats()
+
     def finish_compile(self) -> bool:
         """Wait for a compile under way (this process's or another's) and switch to it; whether compiled."""
         if self._pending is not None:
