@@ -17,7 +17,7 @@ from typing import Optional
 
 from tubeplan.errors import InputError
 
-__all__ = ["decision_hash", "run_decision", "check_provenance"]
+__all__ = ["decision_hash", "decision_record", "run_decision", "check_provenance"]
 
 
 def _plain(x):
@@ -46,12 +46,16 @@ def decision_hash(mission, tube) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def decision_record(record) -> Optional[dict]:
+    """``{"name", "decision"}`` of a ``mission`` record (of a WTS or a run file), or None when it has no decision."""
+    if isinstance(record, dict) and isinstance(record.get("decision"), str):
+        return {"name": record.get("name"), "decision": record["decision"]}
+    return None
+
+
 def run_decision(run) -> Optional[dict]:
     """The ``mission`` record a run carries (``name``, ``decision``), or None for a run without one."""
-    record = run.extra.get("mission") if isinstance(run.extra, dict) else None
-    if isinstance(record, dict) and isinstance(record.get("decision"), str):
-        return record
-    return None
+    return decision_record(run.extra.get("mission") if isinstance(run.extra, dict) else None)
 
 
 def check_provenance(mission, tube, run, *, allow_mismatch: bool = False, run_name: str = "the run") -> dict:

@@ -23,6 +23,7 @@ from tubeplan.formats import WTS, Run, RunStep, decimal_number, dumps, load_wts,
 from tubeplan.lassos import least_lasso
 from tubeplan.limits import MAX_CLOCK_TICKS, MAX_EXPORT_EDGES, MAX_FORMULA_SIZE, MAX_LASSO_SEARCH, MAX_PRODUCT_NODES
 from tubeplan.product import Lasso, Product, time_unit
+from tubeplan.provenance import decision_record
 
 __all__ = ["SynthResult", "synthesize", "synth_file", "write_exports", "query_path"]
 
@@ -191,8 +192,7 @@ def synthesize(wts: WTS, formula: mitl.Formula, *, explain: bool = True, text: O
              len(tba.locations), product.nodes, product.edges, product.rounds, elapsed)
     extra: dict[str, Any] = {
         "wts": {"sha256": wts.sha256} if wts.sha256 else {},
-        **({"mission": {"name": wts.mission.get("name"), "decision": wts.mission["decision"]}}
-           if isinstance(wts.mission, dict) and isinstance(wts.mission.get("decision"), str) else {}),
+        **({"mission": decision} if (decision := decision_record(wts.mission)) is not None else {}),
         "automaton": {
             "locations": len(tba.locations),
             "clocks": max((c for loc in tba.locations for c, _ in loc.slots), default=-1) + 1,
