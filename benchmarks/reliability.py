@@ -15,7 +15,8 @@ A candidate is reliable when it loses no pair, gains none, and moves no duration
 sampling step on every mission. The compiled solver of each candidate's problem is built before its
 run is timed (a change of ``obstacle_slots`` is another problem, with its own compile).
 
-Candidates are written ``FIELD=VALUE`` (a field of ``LoopSettings``, e.g. ``obstacle_slots=4``) or
+Candidates are written ``FIELD=VALUE`` (a field of ``LoopSettings``, e.g. ``obstacle_slots=4``),
+``solver.FIELD=VALUE`` (a field of ``SolverOptions``, e.g. ``solver.fallback_max_iter=30``) or
 ``fatrop.OPTION=VALUE`` / ``ipopt.OPTION=VALUE`` (a solver option, e.g. ``fatrop.mu_init=0.01``),
 several joined by ``+``.
 
@@ -50,7 +51,9 @@ def settings_of(candidate: str):
         except (ValueError, SyntaxError):
             value = text
         solver, _, option = name.partition(".")
-        if option:
+        if solver == "solver":  # a field of SolverOptions
+            settings = settings.with_solver(**{option: value})
+        elif option:
             options = dict(getattr(settings.solver, solver))
             options[option] = value
             settings = settings.with_solver(**{solver: options})
