@@ -233,3 +233,17 @@ def test_the_tube_written_into_a_wts_is_the_same_from_one_process_to_the_next(pa
     first = compute_tube(paper).to_dict()
     tube_module._synthesize.cache_clear()  # as a fresh process would: solve the LMIs again
     assert compute_tube(paper).to_dict() == first
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(*[st.floats(-1, 1, allow_nan=False)] * 4), min_size=1, max_size=12),
+       st.sampled_from([(0.1, 0.2), (0.05, 0.05), (0.0, 0.2)]))
+def test_the_ratio_of_the_largest_deviations_is_the_largest_ratio(paper, rows, radii):
+    """The loop checks an interval by ``box_ratio`` of its largest deviations; that is the largest
+    ratio of its substeps, to the last bit (also with a zero radius, where 0/0 reads as 0)."""
+    tube = dataclasses.replace(compute_tube(with_tube(paper, mode="given", k=3.5, rho=None, e_radius=0.1,
+                                                      v_radius=0.2)), e_radius=radii[0], v_radius=radii[1])
+    delta = np.array(rows)
+    square = delta * delta
+    e, v = np.sqrt(square[:, :2].sum(axis=1).max()), np.sqrt(square[:, 2:].sum(axis=1).max())
+    assert float(tube.box_ratio(e, v)) == float(np.max(tube.ratio(delta)))
