@@ -30,6 +30,35 @@ PAPER = Path(__file__).parent.parent / "missions" / "paper.yaml"
 FIXTURES = Path(__file__).parent / "fixtures" / "missions"
 GOOD = FIXTURES / "good" / "small.yaml"
 
+_HAND_BUILT = """\
+workspace: {lower: [-5, -5], upper: [5, 5]}
+robot: {radius: 0.1, initial: {position: [-3, 0]}}
+dynamics:
+  position: [x, y]
+  velocity: [vx, vy]
+  input: [ux, uy]
+  f: [ux, uy]
+  disturbance_bound: 0.05
+constraints:
+  velocity: {lower: [-4, -4], upper: [4, 4]}
+  input: {lower: [-2, -2], upper: [2, 2]}
+tube: {mode: given, k: 2, e_radius: 0.1, v_radius: 0.2}
+nmpc: {sampling_time: 0.1, horizon: 1.0, terminal_epsilon: 0.1}
+regions:
+  - {id: A, center: [-3, 0], radius: 0.5, labels: []}
+"""
+
+
+def hand_built_mission(name: str, regions: str) -> str:
+    """The text of a mission for hand-built replays: a point robot (``f = u``) on a given tube,
+    region A at its start (-3, 0), then ``regions`` (further region entries and the specification)."""
+    return f"tubeplan: 1\nname: {name}\n" + _HAND_BUILT + regions
+
+
+def rest(ctx, region_id):
+    """The state at rest at the centre of region ``region_id`` of a loop context's mission."""
+    return np.r_[ctx.mission.region(region_id).center, np.zeros(ctx.mission.n)]
+
 
 def run_check(*args):
     """``tubeplan check ARGS`` through click's runner; never a traceback, never an uncaught exception."""

@@ -8,21 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import rest
 
 from tubeplan.closedloop import build_context, simulate_dwell, simulate_transition
 from tubeplan.dynamics import rk4_step
 from tubeplan.mission import load_mission
 
 FIXTURES = Path(__file__).parent / "fixtures"
-
-
-@pytest.fixture(scope="module")
-def corridor():
-    return build_context(load_mission(FIXTURES / "corridor.yaml"), compile=False)
-
-
-def rest(ctx, region_id):
-    return np.r_[ctx.mission.region(region_id).center, np.zeros(ctx.mission.n)]
 
 
 def test_goes_around_an_obstacle_on_the_straight_line(corridor):

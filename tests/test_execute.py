@@ -3,35 +3,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import transition_result
+from helpers import hand_built_mission, transition_result
 
 from tubeplan.execute import Replay, Segment, guarantee, judge_replay
 from tubeplan.mission import load_mission_text
 from tubeplan.mitl import avoided_propositions, formula_horizon, parse, split_polarities
 from tubeplan.tube import compute_tube
 
-MISSION = """
-tubeplan: 1
-name: hand-built
-workspace: {lower: [-5, -5], upper: [5, 5]}
-robot: {radius: 0.1, initial: {position: [-3, 0]}}
-dynamics:
-  position: [x, y]
-  velocity: [vx, vy]
-  input: [ux, uy]
-  f: [ux, uy]
-  disturbance_bound: 0.05
-constraints:
-  velocity: {lower: [-4, -4], upper: [4, 4]}
-  input: {lower: [-2, -2], upper: [2, 2]}
-tube: {mode: given, k: 2, e_radius: 0.1, v_radius: 0.2}
-nmpc: {sampling_time: 0.1, horizon: 1.0, terminal_epsilon: 0.1}
-regions:
-  - {id: A, center: [-3, 0], radius: 0.5, labels: []}
+MISSION = hand_built_mission("hand-built", """\
   - {id: G, center: [3, 0], radius: 0.5, labels: [goal]}
   - {id: O, center: [0, 1.2], radius: 0.5, labels: [obs]}
 specification: "G !obs & F[2,4] goal"
-"""
+""")
 
 @pytest.fixture(scope="module")
 def mission():

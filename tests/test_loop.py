@@ -14,6 +14,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import pytest
+from helpers import rest
 
 from tubeplan.closedloop import Arrival, Loop, LoopState, build_context, simulate_dwell, simulate_transition
 from tubeplan.dynamics import ball_inside, region_clearance, rk4, rk4_step
@@ -22,15 +23,6 @@ from tubeplan.mission import Region, load_mission
 from tubeplan.tolerances import GEOMETRY_TOL, steps_covering, steps_within
 
 FIXTURES = Path(__file__).parent / "fixtures"
-
-
-@pytest.fixture(scope="module")
-def corridor():
-    return build_context(load_mission(FIXTURES / "corridor.yaml"), compile=False)
-
-
-def rest(ctx, region_id):
-    return np.r_[ctx.mission.region(region_id).center, np.zeros(ctx.mission.n)]
 
 
 class Failing:

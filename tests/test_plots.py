@@ -5,7 +5,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from helpers import line, transition_result
+from helpers import hand_built_mission, line, transition_result
 from matplotlib.patches import Rectangle
 
 from tubeplan import plots
@@ -14,30 +14,13 @@ from tubeplan.mission import load_mission_text
 from tubeplan.mitl import parse
 from tubeplan.tube import compute_tube
 
-MISSION = """
-tubeplan: 1
-name: hand-built $x$
-workspace: {lower: [-5, -5], upper: [5, 5]}
-robot: {radius: 0.1, initial: {position: [-3, 0]}}
-dynamics:
-  position: [x, y]
-  velocity: [vx, vy]
-  input: [ux, uy]
-  f: [ux, uy]
-  disturbance_bound: 0.05
-constraints:
-  velocity: {lower: [-4, -4], upper: [4, 4]}
-  input: {lower: [-2, -2], upper: [2, 2]}
-tube: {mode: given, k: 2, e_radius: 0.1, v_radius: 0.2}
-nmpc: {sampling_time: 0.1, horizon: 1.0, terminal_epsilon: 0.1}
-regions:
-  - {id: A, center: [-3, 0], radius: 0.5, labels: []}
+MISSION = hand_built_mission("hand-built $x$", """\
   - {id: D, center: [0, -3], radius: 0.5, labels: [drop]}
   - {id: H, center: [3, 0], radius: 0.5, labels: [home]}
   - {id: O, center: [0, 3], radius: 0.5, labels: [obs]}
   - {id: C, center: [-3, 3], radius: 0.5, labels: [c]}
 specification: "F[0,50] (drop & F[3,15] home) & G !obs & (!c U[1,8] drop)"
-"""
+""")
 
 def hand_built_execution(formula: str | None = None) -> Execution:
     """A → D in 3 s, D → H in 4 s, then a 1 s stay at H as the cycle: arrivals at 3, 7 (and 8)."""
