@@ -74,7 +74,11 @@ def _instrument(ctx, clock: Clock, statuses: collections.Counter, rescues: colle
             clock.seconds[name] += time.perf_counter() - t0
             clock.calls[name] += 1
             if res.success:  # fatrop's own clock: the solver's iterations without the call around them
-                clock.seconds["fatrop's own time"] += primary.last_stats().get("fatrop", {}).get("time_total", 0.0)
+                own = primary.last_stats().get("fatrop", {})
+                clock.seconds["fatrop's own time"] += own.get("time_total", 0.0)
+                clock.seconds["fatrop's search directions"] += own.get("compute_sd_time", 0.0)
+                clock.seconds["fatrop's function evaluations"] += sum(
+                    own.get(f"eval_{part}_time", 0.0) for part in ("hess", "jac", "cv", "grad", "obj"))
                 clock.seconds["fatrop's iterations"] += res.iterations
             if not res.success:
                 statuses[res.status] += 1
@@ -174,6 +178,8 @@ def profile(mission_path: Path, workers: int, pairs, tmp: Path) -> dict:
         "imports_s": imports, "check_s": check, "compile_s": cold_build - warm_build,
         "context_from_cache_s": warm_build, "loops_sequential_s": loops, "parts_s": parts,
         "calls": dict(clock.calls), "fatrop_own_s": own, "fatrop_iterations": iterations,
+        "fatrop_search_directions_s": clock.seconds["fatrop's search directions"],
+        "fatrop_evaluations_s": clock.seconds["fatrop's function evaluations"],
         "fallback_statuses": dict(statuses),
         "ipopt_rescues": rescues[True], "ipopt_failures": rescues[False],
         "most_iterations_of_a_rescue": rescues["iterations"], "pool_start_s": pool,
@@ -210,6 +216,10 @@ def main() -> int:
         print(f"  of the solver: fatrop's own clock {r['fatrop_own_s']:.2f} s, "
               f"{1e3 * r['fatrop_own_s'] / solves:.3f} ms and {r['fatrop_iterations'] / solves:.1f} iterations "
               "per solve")
+        sd, ev = r["fatrop_search_directions_s"], r["fatrop_evaluations_s"]
+        print(f"    per solve: search directions {1e6 * sd / solves:.0f} us, function evaluations "
+              f"{1e6 * ev / solves:.0f} us, the rest of fatrop (line search, residuals, start) "
+              f"{1e6 * (r['fatrop_own_s'] - sd - ev) / solves:.0f} us")
     print(f"{'check (tube certification)':34}{r['check_s']:>9.2f}")
     print(f"{'compile (empty solver cache)':34}{r['compile_s']:>9.2f}")
     print(f"{'context from the solver cache':34}{r['context_from_cache_s']:>9.2f}")

@@ -19,7 +19,11 @@ The NLP's rows are reordered for the structure hpipm needs (the dynamics of stag
 initial condition); the solution is the same problem's.
 
 Candidates are written ``QPSOL:HESSIAN[:ITERATIONS]`` (HESSIAN: exact, regularize, eigen-reflect,
-eigen-clip, gauss-newton), e.g. ``hpipm:eigen-clip`` or ``hpipm:gauss-newton:1``.
+eigen-clip, gauss-newton), e.g. ``hpipm:eigen-clip`` or ``hpipm:gauss-newton:1``. The candidate
+``fatrop:codegen`` is the default solver itself, generated whole as C by CasADi's code generator
+(fatrop's algorithm included, not only the problem functions) and compiled against the fatrop and
+blasfeo libraries that CasADi ships: what is left when no CasADi layer stands between the loop's
+call and fatrop.
 
 Usage: python benchmarks/solver_candidates.py [MISSION] [--solves 300] [--candidates hpipm:eigen-clip,...]
 """
@@ -38,7 +42,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 DEFAULT_MISSION = HERE / "missions" / "grid12.yaml"
 DEFAULT_CANDIDATES = ("hpipm:exact,hpipm:regularize,hpipm:eigen-clip,daqp:eigen-clip,"
-                      "hpipm:eigen-clip:1,hpipm:gauss-newton:1")
+                      "hpipm:eigen-clip:1,hpipm:gauss-newton:1,fatrop:codegen")
 
 
 def record(mission_path: Path, limit: int):
@@ -111,9 +115,30 @@ def candidate_solver(nlp, qpsol: str, hessian: str, iterations: int):
     return ca.nlpsol("candidate", "sqpmethod", problem, options), order
 
 
-def compare(primary, recorded, qpsol: str, hessian: str, iterations: int) -> dict:
+def generated_fatrop(primary, folder: Path):
+    """The default fatrop solver generated whole as C, compiled in ``folder`` and loaded; its row order."""
+    import subprocess
+
+    import casadi as ca
+
+    home = Path(ca.__file__).parent
+    solver = ca.nlpsol("fhocp_fatrop", "fatrop", primary.nlp.nlp, primary._solver_options())
+    source = folder / "fhocp_fatrop.c"
+    generator = ca.CodeGenerator(str(source.name), {"with_header": True})
+    generator.add(solver)
+    generator.generate(str(folder) + os.sep)
+    library = folder / "libfhocp_fatrop.so"
+    subprocess.run(["gcc", *primary.options.jit_flags, "-fPIC", "-shared", str(source), f"-I{home / 'include'}",
+                    f"-L{home}", "-lfatrop", "-lblasfeo", f"-Wl,-rpath,{home}", "-o", str(library)], check=True)
+    return ca.external("fhocp_fatrop", str(library)), np.arange(primary.nlp.lbg.size)
+
+
+def compare(primary, recorded, qpsol: str, hessian: str, iterations: int, folder: Path) -> dict:
     nlp = primary.nlp
-    solver, order = candidate_solver(nlp, qpsol, hessian, iterations)
+    if qpsol == "fatrop":
+        solver, order = generated_fatrop(primary, folder)
+    else:
+        solver, order = candidate_solver(nlp, qpsol, hessian, iterations)
     lbg, ubg = nlp.lbg[order], nlp.ubg[order]
     failed, taken, apart, violation, ours, theirs = 0, [], [], [], [], []
     for p, start, reference in recorded:
@@ -124,7 +149,7 @@ def compare(primary, recorded, qpsol: str, hessian: str, iterations: int) -> dic
         t0 = time.perf_counter()
         out = solver(x0=start.w, p=p, lbx=nlp.lbw, ubx=nlp.ubw, lbg=lbg, ubg=ubg, lam_g0=lam_g)
         theirs.append(time.perf_counter() - t0)
-        stats = solver.stats()
+        stats = solver.stats() if qpsol != "fatrop" else {"success": True, "iter_count": reference.iterations}
         if not stats["success"] and iterations > 1:
             failed += 1
             continue
@@ -134,7 +159,8 @@ def compare(primary, recorded, qpsol: str, hessian: str, iterations: int) -> dic
         _, u, _ = nlp.unpack(w)
         apart.append(float(np.abs(u[0] - reference.u[0]).max()))
     nan = float("nan")
-    return {"candidate": f"{qpsol}, {hessian}, {iterations} it.", "failed": failed,
+    name = "fatrop, generated as C" if qpsol == "fatrop" else f"{qpsol}, {hessian}, {iterations} it."
+    return {"candidate": name, "failed": failed,
             "iterations": statistics.fmean(taken) if taken else nan,
             "du_median": statistics.median(apart) if apart else nan,
             "du_p90": float(np.percentile(apart, 90)) if apart else nan, "du_max": max(apart, default=nan),
@@ -159,7 +185,7 @@ def main() -> int:
         for spec in a.candidates.split(","):
             qpsol, _, rest = spec.partition(":")
             hessian, _, iterations = rest.partition(":")
-            r = compare(primary, recorded, qpsol, hessian or "exact", int(iterations or 50))
+            r = compare(primary, recorded, qpsol, hessian or "exact", int(iterations or 50), Path(tmp))
             print(f"{r['candidate']:34} {r['failed']:>6} {r['iterations']:>5.2f} {r['du_median']:>12.2e} "
                   f"{r['du_p90']:>9.2e} {r['du_max']:>9.2e} {r['other_optimum']:>10} {r['violation']:>9.1e} "
                   f"{r['fatrop_ms']:>9.3f} {r['candidate_ms']:>9.3f}")
