@@ -27,6 +27,7 @@ from tubeplan.wts import WTS, State, Transition
 Fr = Fraction
 
 PAPER = Path(__file__).parent.parent / "missions" / "paper.yaml"
+PAPER_FEASIBLE = PAPER.with_name("paper-feasible.yaml")
 FIXTURES = Path(__file__).parent / "fixtures" / "missions"
 GOOD = FIXTURES / "good" / "small.yaml"
 

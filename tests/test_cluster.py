@@ -238,7 +238,7 @@ def test_a_cache_path_with_metacharacters_through_the_command_line(tmp_path):
                          env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     assert json.loads((tmp_path / "w.json").read_text())["stats"]["compiled_solver"] is True
-    assert not list(tmp_path.rglob("*INJ*"))
+    assert not list(tmp_path.rglob("INJ"))  # what `touch INJ` would have made (the cache folder is named so)
 
 
 # -- 14: Dask workers with several threads ----------------------------------------------------

@@ -19,7 +19,8 @@ PACKAGE = Path(tubeplan.__file__).parent
 
 STAGES = [
     ("foundations: errors, limits, tolerances, exact numbers, shape checks, streams and files",
-     {"errors", "limits", "tolerances", "decimals", "streams", "tempfiles", "resources", "casadi_calls", "shapes"}),
+     {"errors", "limits", "tolerances", "decimals", "streams", "tempfiles", "resources", "casadi_calls", "shapes",
+      "cachedir"}),
     ("domain: the WTS, runs, formulas, expressions, missions and loop settings",
      {"wts", "run", "mitl", "expr", "mission", "settings"}),
     ("file formats, schemas and provenance", {"formats", "schema", "provenance"}),

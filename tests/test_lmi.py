@@ -2,19 +2,21 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import numpy as np
 import pytest
-from helpers import PAPER
+from helpers import PAPER, PAPER_FEASIBLE, run_check
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from tubeplan import lmi, tube
 from tubeplan.adversary import worst_direction
 from tubeplan.closedloop import build_context
-from tubeplan.lmi import closed_loop_matrices, synthesize, vertex_residual
+from tubeplan.lmi import closed_loop_matrices, restore, synthesize, synthesize_cached, vertex_residual
 from tubeplan.mission import TubeSettings, load_mission, load_mission_text
-from tubeplan.tube import compute_tube, mission_enclosure
+from tubeplan.tube import compute_tube, mission_enclosure, tube_room
 
 
 def double_integrator(n=1):
@@ -200,3 +202,131 @@ def test_worst_direction_never_leaves_the_certified_ellipsoid_of_a_random_system
         worst = max(worst, float(np.max(tube.ratio(Z[:, :2] - Z[:, 2:]))))
         z = Z[-1]
     assert 0 < worst <= 1.0
+
+
+# -- the certificates kept on disk --------------------------------------------------------------
+
+
+def paper_inputs():
+    """The inputs of the paper's LMI synthesis, as ``compute_tube`` passes them."""
+    mission = load_mission(PAPER)
+    enc = mission_enclosure(mission)
+    half = (np.array(mission.input.upper, float) - np.array(mission.input.lower, float)) / 2
+    e_room, v_room = tube_room(mission)
+    return (enc.lo, enc.hi, half, mission.dynamics.disturbance_bound), {"e_bound": e_room, "v_bound": v_room}
+
+
+def timeless(result):
+    return dataclasses.replace(result, seconds=0.0)
+
+
+@pytest.fixture(scope="module")
+def paper_scan():
+    args, kw = paper_inputs()
+    return args, kw, synthesize(*args, **kw)
+
+
+def counting_scans(monkeypatch):
+    calls = []
+    scan = lmi.synthesize
+
+    def counted(*args, **kw):
+        calls.append(1)
+        return scan(*args, **kw)
+
+    monkeypatch.setattr(lmi, "synthesize", counted)
+    return calls
+
+
+def test_a_cached_certificate_is_the_scans_to_the_last_bit_without_the_scan(paper_scan, tmp_path, monkeypatch):
+    args, kw, fresh = paper_scan
+    assert fresh.success and fresh.solves > 20
+    calls = counting_scans(monkeypatch)
+    first = synthesize_cached(*args, **kw, folder=tmp_path)
+    second = synthesize_cached(*args, **kw, folder=tmp_path)
+    assert len(calls) == 1  # the second call solved no SDP
+    assert timeless(first) == timeless(fresh) == timeless(second)  # K, M, radii, scan: exact equality
+    assert len(list(tmp_path.glob("*.json"))) == 1
+
+
+def test_other_inputs_are_another_entry(paper_scan, tmp_path, monkeypatch):
+    args, kw, _ = paper_scan
+    calls = counting_scans(monkeypatch)
+    lo, hi, half, d = args
+    a = synthesize_cached(lo, hi, half, d, **kw, folder=tmp_path)
+    b = synthesize_cached(lo, hi, half, 2 * d, **kw, folder=tmp_path)
+    assert len(calls) == 2 and len(list(tmp_path.glob("*.json"))) == 2
+    assert b.certificate.level == pytest.approx(2 * a.certificate.level, rel=0.05)  # the tube scales with d
+
+
+def _tamper(entry):
+    entry["rate"] *= 10  # the vertex conditions do not hold at ten times the rate
+    entry["checksum"] = lmi._checksum(entry)
+    return json.dumps(entry)
+
+
+@pytest.mark.parametrize("damage", [
+    pytest.param(_tamper, id="a certificate that fails its check, with a consistent checksum"),
+    pytest.param(lambda e: json.dumps(dict(e, rate=e["rate"] * 10)), id="a changed number, old checksum"),
+    pytest.param(lambda e: json.dumps(e)[:200], id="a truncated file"),
+    pytest.param(lambda e: json.dumps(dict(e, key="0" * 32)), id="another key"),
+    pytest.param(lambda e: json.dumps(dict(e, format=99)), id="another format"),
+    pytest.param(lambda e: json.dumps([e]), id="not an object"),
+    pytest.param(lambda e: "\udcff", id="not UTF-8"),
+])
+def test_a_bad_entry_is_computed_again_and_replaced(paper_scan, tmp_path, monkeypatch, damage):
+    args, kw, fresh = paper_scan
+    synthesize_cached(*args, **kw, folder=tmp_path)
+    path = next(tmp_path.glob("*.json"))
+    text = damage(json.loads(path.read_text()))
+    path.write_bytes(text.encode("utf-8", "surrogateescape"))
+    calls = counting_scans(monkeypatch)
+    again = synthesize_cached(*args, **kw, folder=tmp_path)
+    assert len(calls) == 1
+    assert timeless(again) == timeless(fresh)
+    assert json.loads(path.read_text())["rate"] == fresh.certificate.rate  # replaced by a good entry
+
+
+def test_restore_checks_every_condition_again(paper_scan):
+    args, kw, fresh = paper_scan
+    cert = fresh.certificate
+    K, M = np.array(cert.K), np.array(cert.M)
+    assert timeless(restore(*args, K, M, cert.rate, **kw, scan=fresh.scan, solves=fresh.solves)) == timeless(fresh)
+    assert restore(*args, K, M, 10 * cert.rate, **kw) is None  # the vertex conditions fail
+    assert restore(*args, K, 2 * M, cert.rate, **kw) is None  # E^T M E <= I fails
+    assert restore(*args, K, -M, cert.rate, **kw) is None  # not positive definite
+    assert restore(*args, K, M, cert.rate, **kw, max_gain=cert.gain_norm / 2) is None  # the gain bound
+    assert restore(*args, K[:, :1], M, cert.rate, **kw) is None  # the wrong shape
+
+
+def test_an_unwritable_cache_is_left_alone(paper_scan, tmp_path):
+    args, kw, fresh = paper_scan
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    result = synthesize_cached(*args, **kw, folder=blocker / "lmi")
+    assert timeless(result) == timeless(fresh)
+    assert blocker.read_text() == "not a folder"
+
+
+def test_the_cache_keeps_at_most_its_number_of_entries(paper_scan, tmp_path, monkeypatch):
+    args, kw, _ = paper_scan
+    monkeypatch.setattr(lmi, "CACHE_ENTRIES", 2)
+    lo, hi, half, d = args
+    for scale in (1.0, 1.5, 2.0):
+        synthesize_cached(lo, hi, half, scale * d, **kw, folder=tmp_path)
+    assert len(list(tmp_path.glob("*.json"))) == 2
+
+
+def test_check_says_the_same_from_the_cache(tmp_path, monkeypatch):
+    """``tubeplan check --json`` reads the same from a fresh scan and from the cached certificate."""
+    monkeypatch.setenv("TUBEPLAN_CACHE", str(tmp_path))
+    calls = counting_scans(monkeypatch)
+    outputs = []
+    for _ in range(2):
+        tube._synthesize.cache_clear()  # this process's own memory of the tube
+        result = run_check(PAPER_FEASIBLE, "--json")
+        assert result.exit_code == 0, result.output
+        outputs.append(result.output)
+    assert len(calls) == 1
+    assert outputs[0] == outputs[1]
+    assert len(list((tmp_path / "tubeplan" / "lmi").glob("*.json"))) == 1

@@ -49,6 +49,7 @@ from typing import NamedTuple, Optional, Protocol, runtime_checkable
 import casadi as ca
 import numpy as np
 
+from tubeplan.cachedir import cache_root
 from tubeplan.casadi_calls import BufferedFunction, deferred_sigint
 from tubeplan.dynamics import rk4_step
 from tubeplan.settings import BACKENDS, FATROP_OPTIONS, IPOPT_OPTIONS, SolverOptions
@@ -885,8 +886,7 @@ COMPILE_POLL = 0.05
 
 
 def _cache_dir() -> Path:
-    base = os.environ.get("TUBEPLAN_CACHE") or os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
-    return Path(os.path.abspath(base)) / "tubeplan" / f"casadi-{_CASADI_VERSION}"
+    return cache_root() / f"casadi-{_CASADI_VERSION}"
 
 
 try:

@@ -56,14 +56,22 @@ constant (widths below :data:`POINT_WIDTH`). A ``lambda`` whose check fails is n
 """
 from __future__ import annotations
 
+import hashlib
+import importlib.metadata
 import itertools
+import json
+import logging
 import math
 import time
 import warnings
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Optional
 
 import numpy as np
+
+from tubeplan.cachedir import cache_root
+from tubeplan.tempfiles import remove_stale, write_atomic
 
 __all__ = [
     "KNEE",
@@ -71,6 +79,8 @@ __all__ = [
     "LmiCertificate",
     "LmiResult",
     "synthesize",
+    "synthesize_cached",
+    "restore",
     "vertex_residual",
     "closed_loop_matrices",
 ]
@@ -87,6 +97,12 @@ POINT_WIDTH = 1e-9
 RATE_SLACK = 1.001
 #: Rates scanned: quarter octaves from RATE_MIN up to RATE_MAX.
 RATE_MIN, RATE_MAX = 1e-3, 1e4
+#: The format of the certificates kept on disk by :func:`synthesize_cached`.
+CACHE_FORMAT = 1
+#: At most this many certificates are kept on disk (a few kilobytes each); the oldest go first.
+CACHE_ENTRIES = 512
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -192,6 +208,35 @@ def vertex_residual(lo, hi, K, M, rate) -> float:
     return worst
 
 
+def _verified(lo, hi, b, d, K, M, rate, e_bound, v_bound, max_gain, residual) -> Optional[tuple]:
+    """``(worst, K, M, residual, tightening, level, rate)`` of a checked certificate, or None.
+
+    Checks ``M > 0``, ``lambda_max(E^T M E) <= 1``, the LMI condition (``residual``: the
+    norm-bounded form's, or None for the vertex conditions, computed here) and the gain bound, then
+    derives the tube: the level ``c = d / rate``, each input's tightening and the two radii, and the
+    worst of them relative to its room.
+    """
+    n = lo.shape[0]
+    E = np.vstack([np.zeros((n, n)), np.eye(n)])
+    if not (np.all(np.isfinite(K)) and np.all(np.isfinite(M)) and rate > 0):
+        return None
+    if np.linalg.eigvalsh(M).min() <= 0 or float(np.linalg.eigvalsh(E.T @ M @ E).max()) > 1.0 + 1e-12:
+        return None
+    if residual is None:
+        residual = vertex_residual(lo, hi, K, M, rate)
+    if not residual <= 0:
+        return None
+    if max_gain is not None and np.linalg.norm(K, 2) > max_gain * (1 + 1e-6):
+        return None
+    level = d / rate
+    Wf = np.linalg.inv(M)
+    tight = np.array([level * math.sqrt(max(float(K[j] @ Wf @ K[j]), 0.0)) for j in range(n)])
+    e_r = level * math.sqrt(max(float(np.linalg.eigvalsh(Wf[:n, :n]).max()), 0.0))
+    v_r = level * math.sqrt(max(float(np.linalg.eigvalsh(Wf[n:, n:]).max()), 0.0))
+    worst = max(float(np.max(tight / b)), e_r / e_bound, v_r / v_bound)
+    return worst, K, M, residual, tight, level, rate
+
+
 class _Problem:
     """The SDP for one enclosure, compiled once; ``solve(rate)`` sets the parameters and solves."""
 
@@ -274,7 +319,7 @@ class _Problem:
         return self._certify(rate / RATE_SLACK)
 
     def _certify(self, rate: float) -> Optional[tuple]:
-        n, E = self.n, self.E
+        E = self.E
         W_value = self.W.value
         if W_value is None:
             return None
@@ -290,23 +335,13 @@ class _Problem:
         M = M / mu  # homogeneous conditions: now lambda_max(E^T M E) = 1 (up to rounding, checked below)
         if float(np.linalg.eigvalsh(E.T @ M @ E).max()) > 1.0 + 1e-12:
             M = M / (1.0 + 1e-12)
+        if self.method == "vertices":
+            return _verified(self.lo, self.hi, self.b, self.d, K, M, rate, self.e_bound, self.v_bound,
+                             self.max_gain, None)
         if np.linalg.eigvalsh(M).min() <= 0:
             return None
-        if self.method == "vertices":
-            residual = vertex_residual(self.lo, self.hi, K, M, rate)
-        else:
-            residual = self._norm_bounded_residual(K, M, mu, rate)
-        if not residual <= 0:
-            return None
-        if self.max_gain is not None and np.linalg.norm(K, 2) > self.max_gain * (1 + 1e-6):
-            return None
-        level = self.d / rate
-        Wf = np.linalg.inv(M)
-        tight = np.array([level * math.sqrt(max(float(K[j] @ Wf @ K[j]), 0.0)) for j in range(n)])
-        e_r = level * math.sqrt(max(float(np.linalg.eigvalsh(Wf[:n, :n]).max()), 0.0))
-        v_r = level * math.sqrt(max(float(np.linalg.eigvalsh(Wf[n:, n:]).max()), 0.0))
-        worst = max(float(np.max(tight / self.b)), e_r / self.e_bound, v_r / self.v_bound)
-        return worst, K, M, residual, tight, level, rate
+        return _verified(self.lo, self.hi, self.b, self.d, K, M, rate, self.e_bound, self.v_bound, self.max_gain,
+                         self._norm_bounded_residual(K, M, mu, rate))
 
     def _norm_bounded_residual(self, K, M, mu, rate) -> float:
         """The S-procedure condition rebuilt from the final ``W = M^-1`` and a rescaled multiplier."""
@@ -390,16 +425,167 @@ def synthesize(lo, hi, half_range, disturbance_bound: float, *, e_bound: float =
         why = (f"no rate lambda in [{RATE_MIN:g}, {RATE_MAX:g}] gives a verified certificate: the LMIs have no "
                f"solution on this enclosure ({problem.vertices} vertices, {problem.method} form)")
         return LmiResult(False, None, why, scan, len(values), elapsed)
-    worst, K, M, residual, tight, level, rate = solved[chosen]
+    return _result(solved[chosen], problem.method, problem.vertices, scan, len(values), elapsed)
+
+
+def _result(verified: tuple, method: str, vertices: int, scan: tuple, solves: int, seconds: float) -> LmiResult:
+    """The certified :class:`LmiResult` of a checked certificate (see :func:`_verified`)."""
+    worst, K, M, residual, tight, level, rate = verified
     W = np.linalg.inv(M)
-    n = lo.shape[0]
+    n = K.shape[0]
     cert = LmiCertificate(
         K=_rows(K), M=_rows(M), rate=float(rate), level=float(level), tightening=tuple(float(x) for x in tight),
         e_radius=float(level * math.sqrt(np.linalg.eigvalsh(W[:n, :n]).max())),
         v_radius=float(level * math.sqrt(np.linalg.eigvalsh(W[n:, n:]).max())),
-        gain_norm=float(np.linalg.norm(K, 2)), method=problem.method, vertices=problem.vertices,
+        gain_norm=float(np.linalg.norm(K, 2)), method=method, vertices=vertices,
         residual=float(residual))
-    return LmiResult(True, cert, "certified", scan, len(values), elapsed, float(worst))
+    return LmiResult(True, cert, "certified", scan, solves, seconds, float(worst))
+
+
+def restore(lo, hi, half_range, disturbance_bound: float, K, M, rate: float, *, e_bound: float = math.inf,
+            v_bound: float = math.inf, max_gain: Optional[float] = None, max_vertices: int = MAX_VERTICES,
+            scan: tuple = (), solves: int = 0) -> Optional[LmiResult]:
+    """The result of a vertex-form certificate ``(K, M, rate)`` found before, checked as a fresh one is.
+
+    Every condition is checked again on ``[lo, hi]`` and the tube derived again from ``K``, ``M``
+    and ``rate`` by the code that checks a fresh solution, so the result is the one
+    :func:`synthesize` gave for the same numbers, and nothing of it is taken on trust. ``scan`` and
+    ``solves`` only report how it was found. None when a condition fails or the box needs the
+    norm-bounded form.
+    """
+    started = time.perf_counter()
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    K, M = np.asarray(K, float), np.asarray(M, float)
+    n = lo.shape[0]
+    if K.shape != (n, 2 * n) or M.shape != (2 * n, 2 * n) or not np.array_equal(M, M.T):
+        return None
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        return None
+    vertices = 2 ** len(_split(lo, hi)[1])
+    if vertices > max_vertices:
+        return None
+    verified = _verified(lo, hi, np.asarray(half_range, float), float(disturbance_bound), K, M, float(rate),
+                         float(e_bound), float(v_bound), max_gain, None)
+    if verified is None:
+        return None
+    return _result(verified, "vertices", vertices, tuple(scan), int(solves), time.perf_counter() - started)
+
+
+def synthesize_cached(lo, hi, half_range, disturbance_bound: float, *, e_bound: float = math.inf,
+                      v_bound: float = math.inf, max_gain: Optional[float] = None,
+                      max_vertices: int = MAX_VERTICES, folder: Optional[Path] = None) -> LmiResult:
+    """:func:`synthesize`, with each vertex-form certificate kept on disk and checked again when read.
+
+    The scan of rates solves dozens of SDPs (about a second and a half for the paper's dynamics,
+    most of a ``tubeplan check``); the certificate it finds is written to
+    ``folder/<key>.json`` (default: ``lmi`` in the user's cache, which ``TUBEPLAN_CACHE``
+    moves), keyed by a hash of every input, the scan's constants and the versions of tubeplan,
+    cvxpy, Clarabel and numpy. A later call with the same inputs reads ``K``, ``M`` and the rate
+    and hands them to :func:`restore`, which checks every condition again and derives the tube
+    again: the same result as the scan's, without the scan. An entry that cannot be read, does not
+    match its key or checksum, or fails a check is computed again and replaced. A cache that cannot
+    be written is left alone.
+    """
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    inputs = {"lo": lo.tolist(), "hi": hi.tolist(), "half_range": [float(x) for x in half_range],
+              "disturbance_bound": float(disturbance_bound), "e_bound": _finite_or_text(e_bound),
+              "v_bound": _finite_or_text(v_bound), "max_gain": max_gain, "max_vertices": max_vertices,
+              "constants": [KNEE, POINT_WIDTH, RATE_SLACK, RATE_MIN, RATE_MAX], "versions": _versions()}
+    try:
+        key = hashlib.sha256(json.dumps(inputs, sort_keys=True, allow_nan=False).encode()).hexdigest()[:32]
+    except (TypeError, ValueError):  # not finite or not a number: no key, no cache
+        return synthesize(lo, hi, half_range, disturbance_bound, e_bound=e_bound, v_bound=v_bound,
+                          max_gain=max_gain, max_vertices=max_vertices)
+    path = (folder if folder is not None else cache_root() / "lmi") / f"{key}.json"
+    entry = _read_entry(path, key)
+    if entry is not None:
+        found = restore(lo, hi, half_range, disturbance_bound, entry["K"], entry["M"], entry["rate"],
+                        e_bound=e_bound, v_bound=v_bound, max_gain=max_gain, max_vertices=max_vertices,
+                        scan=entry["scan"], solves=entry["solves"])
+        if found is not None:
+            return found
+        log.info("the cached LMI certificate %s fails its check; computing it again", path)
+    result = synthesize(lo, hi, half_range, disturbance_bound, e_bound=e_bound, v_bound=v_bound,
+                        max_gain=max_gain, max_vertices=max_vertices)
+    if result.success and result.certificate is not None and result.certificate.method == "vertices":
+        _write_entry(path, key, result)
+    return result
+
+
+def _finite_or_text(x: float):
+    return float(x) if math.isfinite(x) else repr(float(x))
+
+
+def _versions() -> dict:
+    versions: dict[str, Optional[str]] = {}
+    for name in ("tubeplan", "cvxpy", "clarabel", "numpy"):
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = None
+    return versions
+
+
+def _checksum(entry: dict) -> str:
+    body = {k: v for k, v in entry.items() if k != "checksum"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+
+
+def _read_entry(path: Path, key: str) -> Optional[dict]:
+    """The entry at ``path`` when it is whole, of this format and key, with the right checksum; else None."""
+    try:
+        entry = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        log.info("the cached LMI certificate %s cannot be read (%s); computing it again", path, exc)
+        return None
+    fields = {"format", "key", "K", "M", "rate", "scan", "solves", "checksum"}
+    if not isinstance(entry, dict) or set(entry) != fields or entry["format"] != CACHE_FORMAT \
+            or entry["key"] != key or entry["checksum"] != _checksum(entry):
+        log.info("the cached LMI certificate %s is not a whole entry for these inputs; computing it again", path)
+        return None
+    try:
+        scan = tuple((float(r), math.inf if v is None else float(v)) for r, v in entry["scan"])
+        matrices = [np.array(entry[name], dtype=float) for name in ("K", "M")]
+        rate, solves = float(entry["rate"]), int(entry["solves"])
+    except (TypeError, ValueError):
+        return None
+    if any(m.ndim != 2 for m in matrices) or isinstance(entry["rate"], bool):
+        return None
+    return {"K": matrices[0], "M": matrices[1], "rate": rate, "scan": scan, "solves": solves}
+
+
+def _write_entry(path: Path, key: str, result: LmiResult) -> None:
+    cert = result.certificate
+    assert cert is not None
+    entry = {"format": CACHE_FORMAT, "key": key, "K": [list(r) for r in cert.K], "M": [list(r) for r in cert.M],
+             "rate": cert.rate, "scan": [[r, v if math.isfinite(v) else None] for r, v in result.scan],
+             "solves": result.solves}
+    entry["checksum"] = _checksum(entry)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale(path.parent)
+        write_atomic(path, json.dumps(entry) + "\n")
+        _trim(path.parent)
+    except OSError as exc:
+        log.info("the LMI certificate is not cached (%s)", exc)
+
+
+def _trim(folder: Path) -> None:
+    """Remove the oldest entries of ``folder`` beyond :data:`CACHE_ENTRIES`."""
+    entries = []
+    for item in folder.iterdir():
+        if item.suffix == ".json" and not item.name.startswith("."):
+            try:
+                entries.append((item.stat().st_mtime, item))
+            except OSError:
+                pass  # removed meanwhile
+    for _, item in sorted(entries)[:max(len(entries) - CACHE_ENTRIES, 0)]:
+        try:
+            item.unlink()
+        except OSError:
+            pass
 
 
 def _rows(a: np.ndarray) -> tuple:

@@ -49,7 +49,7 @@ import numpy as np
 
 from tubeplan.decimals import finite_or_none
 from tubeplan.interval import Enclosure, entry_name, jacobian_enclosure
-from tubeplan.lmi import LmiResult, synthesize
+from tubeplan.lmi import LmiResult, synthesize_cached
 from tubeplan.mission import AUTO, Auto, Box, Mission
 
 __all__ = [
@@ -570,7 +570,7 @@ def tube_room(mission: Mission) -> tuple:
 @functools.lru_cache(maxsize=64)
 def _synthesize(enc: Enclosure, half: tuple, d: float, max_gain: Optional[float], e_room: float,
                 v_room: float) -> LmiResult:
-    return synthesize(enc.lo, enc.hi, half, d, max_gain=max_gain, e_bound=e_room, v_bound=v_room)
+    return synthesize_cached(enc.lo, enc.hi, half, d, max_gain=max_gain, e_bound=e_room, v_bound=v_room)
 
 
 def lemma_tube(mission: Mission, estimate: Optional[JacobianBounds] = None) -> Tube:
