@@ -3,7 +3,7 @@
 
 For one mission (default ``missions/paper-feasible.yaml``) it measures, in this process:
 
-- **check**: the tube certification (:func:`tubeplan.tube.compute_tube`);
+- **check**: the tube certification (:func:`tubeplan.tube.compute_tube`, from an empty cache: the LMI scan);
 - **compile**: building the solver with an empty solver cache (the C compile of the FHOCP) against
   loading it from the cache;
 - every pair simulated one after the other with the compiled solver, the time split into
