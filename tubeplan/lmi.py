@@ -53,6 +53,10 @@ so that ``lambda_max(E^T M E) = 1`` exactly (the conditions are homogeneous in `
 taken slightly below the one solved for, and every condition is checked again in floating point
 with a margin that covers the eigenvalue solver's error and the Jacobian entries treated as
 constant (widths below :data:`POINT_WIDTH`). A ``lambda`` whose check fails is not used.
+
+Cache. :func:`synthesize_cached` keeps a vertex-form certificate on disk; reading it back,
+:func:`restore` checks it again with the same code as a fresh solver answer, so a cached tube is as
+certified as a computed one and equal to it to the last bit.
 """
 from __future__ import annotations
 
