@@ -60,6 +60,7 @@ certified as a computed one and equal to it to the last bit.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.metadata
 import itertools
@@ -520,7 +521,9 @@ def _finite_or_text(x: float):
     return float(x) if math.isfinite(x) else repr(float(x))
 
 
+@functools.cache
 def _versions() -> dict:
+    """The versions that enter the cache key, looked up once per process (the advice solves many)."""
     versions: dict[str, Optional[str]] = {}
     for name in ("tubeplan", "cvxpy", "clarabel", "numpy"):
         try:
