@@ -45,3 +45,13 @@ def test_python_m_tubeplan_and_version():
     helped = subprocess.run([sys.executable, "-m", "tubeplan", "--help"], capture_output=True, text=True, check=True)
     for command in ("check", "abstract", "synth", "execute", "evaluate", "run", "schema", "init"):
         assert f"  {command}" in helped.stdout
+
+
+def test_the_installed_tubeplan_command_runs():
+    script = Path(sys.executable).with_name("tubeplan")
+    if not script.is_file():
+        pytest.skip("no tubeplan script beside this interpreter (tubeplan is not installed in its environment)")
+    out = subprocess.run([str(script), "--version"], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == f"tubeplan, version {tubeplan.__version__}"
+    res = subprocess.run([str(script), "schema", "nonsense"], capture_output=True, text=True)
+    assert res.returncode == 2 and res.stderr.startswith("error: ") and "Traceback" not in res.stderr

@@ -116,13 +116,13 @@ def optimised(ctx: MissionContext, grid_t: np.ndarray, nominal: np.ndarray, nomi
         x0 = rng.normal(size=(n, count))
         x0 = bound * x0 / np.linalg.norm(x0, axis=0, keepdims=True)
         try:
-            with deferred_sigint():  # a Ctrl-C inside IPOPT surfaces after it
+            with deferred_sigint():  # a Ctrl-C inside IPOPT, or converting its results, surfaces after it
                 sol = solver(x0=x0.ravel(order="F"), lbg=0, ubg=bound ** 2)
+                value, x = -float(sol["f"]), np.array(sol["x"])
         except RuntimeError:
             continue
-        value = -float(sol["f"])
         if best is None or value > best[0]:
-            best = (value, np.array(sol["x"]).reshape((n, count), order="F"))
+            best = (value, x.reshape((n, count), order="F"))
     if best is None:
         best = (0.0, np.zeros((n, count)))
     values, pieces = best[1], best[1].shape[1]

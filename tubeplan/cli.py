@@ -12,6 +12,7 @@ import os
 import re
 import signal
 import sys
+import threading
 
 import click
 
@@ -55,6 +56,30 @@ def _in_command(message: str) -> str:
 def _stderr(line: str) -> None:
     """One line on stderr; a stderr that cannot take it is an :class:`OutputError` (exit status 2)."""
     write_stream(sys.stderr, line + "\n", STDERR)
+
+
+_RESEND_DELAY = 0.05  # s
+
+
+def _is_interrupt(exc: BaseException) -> bool:
+    """Whether ``exc`` is a Ctrl-C: a ``KeyboardInterrupt``, or an error raised because of one, as
+    CPython does when it lands inside a compiled call (``SystemError``: a solver library's call),
+    inside the initialisation of a compiled module (``ImportError``) or of a class
+    (``RuntimeError`` from ``__set_name__``)."""
+    return isinstance(exc, KeyboardInterrupt) or isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt)
+
+
+def _interrupt_again(unraisable) -> None:
+    """``sys.unraisablehook``: a Ctrl-C that Python could not raise, because it landed in a callback
+    whose exceptions are ignored (the import system's lock clean-up, a finaliser), is sent again a
+    moment later, when the code that was interrupted runs again; anything else is reported as Python
+    does. (Sent at once, it would land in this hook, whose exceptions are ignored too.)"""
+    if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
+        again = threading.Timer(_RESEND_DELAY, os.kill, (os.getpid(), signal.SIGINT))
+        again.daemon = True
+        again.start()
+    else:
+        sys.__unraisablehook__(unraisable)
 
 
 def _exit_interrupted():
@@ -177,8 +202,8 @@ def command(group, name=None, **kwargs):
                 if settings.debug:
                     raise
                 _exit_with_error(_in_command(str(exc)), exc.exit_status)
-            except KeyboardInterrupt:
-                if settings.debug:
+            except (KeyboardInterrupt, Exception) as exc:  # not SystemExit
+                if settings.debug or not _is_interrupt(exc):
                     raise
                 _exit_interrupted()
 
@@ -221,14 +246,14 @@ def main():
         sys.stdout = _CheckedStream(sys.stdout, STDOUT)
     if sys.stderr is not None:
         sys.stderr = _CheckedStream(sys.stderr, STDERR)
+    sys.unraisablehook = _interrupt_again
     try:
         cli(prog_name="tubeplan")
     except OutputError as exc:  # click's own text (help, version, usage) could not be written
         _exit_with_error(str(exc), 2)
-    except (KeyboardInterrupt, ImportError) as exc:
-        # a Ctrl-C between a command's own handler and the exit, or inside the import of a compiled
-        # module (which turns it into "ImportError: initialization failed")
-        if isinstance(exc, ImportError) and not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
+    except (KeyboardInterrupt, Exception) as exc:  # not SystemExit
+        # a Ctrl-C between a command's own handler and the exit, or in an import
+        if not _is_interrupt(exc):
             raise
         _exit_interrupted()
     finally:

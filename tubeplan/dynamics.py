@@ -141,16 +141,17 @@ def holding_input(mission: Mission, point, box: Box) -> tuple[float, tuple, tupl
     solver, acc = _hold_solver(mission.dynamics)
     lower, upper = np.array(box.lower), np.array(box.upper)
     centre = (lower + upper) / 2
-    a = np.array(acc(list(point), centre)).ravel()
+    with deferred_sigint():  # the call and the conversion of its DM result
+        a = np.array(acc(list(point), centre)).ravel()
     if not np.isfinite(a).all():  # f is undefined here (e.g. log of a negative number): nothing to solve
         return math.inf, tuple(float(x) for x in centre), tuple(float(x) for x in a)
     starts = [centre] + [centre + 0.5 * (np.array(c) - centre) for c in itertools.product(*zip(lower, upper))]
     best = None
     for start in starts[: 1 + 2 ** min(mission.n, 3)]:
-        with deferred_sigint():  # a Ctrl-C inside IPOPT surfaces after it
+        with deferred_sigint():  # a Ctrl-C inside IPOPT, or converting its results, surfaces after it
             sol = solver(x0=start, p=list(point), lbx=lower, ubx=upper)
-        u = np.clip(np.array(sol["x"]).ravel(), lower, upper)
-        a = np.array(acc(list(point), u)).ravel()
+            u = np.clip(np.array(sol["x"]).ravel(), lower, upper)
+            a = np.array(acc(list(point), u)).ravel()
         residual = float(np.linalg.norm(a))
         if best is None or residual < best[0]:
             best = (residual, tuple(float(x) for x in u), tuple(float(x) for x in a))

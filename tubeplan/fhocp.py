@@ -222,7 +222,8 @@ def terminal_weight(f: ca.Function, n: int, h: float, Q: np.ndarray, R: np.ndarr
     u = ca.SX.sym("u", n)
     jac = ca.Function("linearisation", [x, u], [ca.jacobian(Phi(x, u), x), ca.jacobian(Phi(x, u), u)])
     x_eq = np.concatenate([np.asarray(target, float), np.zeros(n)])
-    A, B = (np.array(m) for m in jac(x_eq, np.asarray(u_ref, float)))
+    with deferred_sigint():  # the call and the conversion of its DM results
+        A, B = (np.array(m) for m in jac(x_eq, np.asarray(u_ref, float)))
     return discrete_lqr(A, B, h * np.asarray(Q, float), h * np.asarray(R, float))
 
 
@@ -547,7 +548,8 @@ class IpoptBackend(_NlpBackend):
             args["lam_g0"], args["lam_x0"] = start.lam_g, start.lam_x
         with _IPOPT_LOCK, deferred_sigint():
             raw = solver(**args)
-        return {k: np.array(v).ravel() for k, v in raw.items()}, solver.stats()
+            out = {k: np.array(v).ravel() for k, v in raw.items()}
+        return out, solver.stats()
 
 
 class FatropBackend(_NlpBackend):
