@@ -76,13 +76,15 @@ def test_a_ctrl_c_inside_a_solve_lets_it_finish_and_is_raised_after():
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
-def run_schema_command_with(body: str) -> subprocess.CompletedProcess:
+def run_schema_command_with(body: str, prelude: str = "") -> subprocess.CompletedProcess:
     """``tubeplan schema mission`` in a fresh interpreter, with the library's ``schema_text`` replaced by
-    ``def schema_text(name): BODY``: a command whose library call does what BODY does."""
+    ``def schema_text(name): BODY``: a command whose library call does what BODY does. PRELUDE runs
+    first."""
     script = "\n".join([
         "import sys, time, weakref",
         "import tubeplan.schema",
         "from tubeplan.cli import main",
+        textwrap.dedent(prelude),
         "def schema_text(name):",
         textwrap.indent(textwrap.dedent(body), "    "),
         "tubeplan.schema.schema_text = schema_text",
@@ -99,6 +101,17 @@ def test_a_ctrl_c_that_python_turns_into_a_system_error_is_an_interrupt():
             raise KeyboardInterrupt
         except KeyboardInterrupt as exc:
             raise SystemError("<function DM.__array__> returned a result with an exception set") from exc
+    """)
+    assert (res.returncode, res.stdout, res.stderr) == (130, "", "interrupted\n")
+
+
+def test_a_ctrl_c_while_click_reads_the_command_line_is_an_interrupt_too():
+    # without the group's own handling, click prints "Aborted!" and exits 1
+    res = run_schema_command_with("return 'finished\\n'", prelude="""
+        import click
+        def interrupted(self, ctx, value):
+            raise KeyboardInterrupt
+        click.Argument.process_value = interrupted
     """)
     assert (res.returncode, res.stdout, res.stderr) == (130, "", "interrupted\n")
 

@@ -212,7 +212,28 @@ def command(group, name=None, **kwargs):
     return decorate
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class _Commands(click.Group):
+    """The group of commands: a Ctrl-C while click reads the command line, or on the way into or out
+    of a command, ends as one inside a command does (click alone would print "Aborted!" and exit 1)."""
+
+    def make_context(self, *args, **kwargs):
+        try:
+            return super().make_context(*args, **kwargs)
+        except (KeyboardInterrupt, Exception) as exc:  # not SystemExit
+            if not _is_interrupt(exc):
+                raise
+            _exit_interrupted()
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except (KeyboardInterrupt, Exception) as exc:  # not SystemExit
+            if not _is_interrupt(exc):
+                raise
+            _exit_interrupted()
+
+
+@click.group(cls=_Commands, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, "--version", prog_name="tubeplan")
 @common_options
 @click.pass_context
