@@ -176,3 +176,62 @@ def test_a_ctrl_c_while_the_command_line_is_imported_ends_without_a_traceback(tm
         if status == 130:
             assert err.endswith("interrupted\n"), (delay, err)
     assert sum(status != 0 for _, status, _ in outcomes) >= 20, outcomes
+
+
+def test_blocks_nest_and_a_decorated_function_holds_back_every_call_of_its_own():
+    done, ctrl_c = [], [True]
+
+    @deferred_sigint()
+    def build(depth):
+        if depth > 0:
+            build(depth - 1)
+        elif ctrl_c.pop():
+            signal.raise_signal(signal.SIGINT)  # deep inside: held back by every enclosing call
+        done.append(depth)
+
+    try:
+        build(3)
+        raised = False
+    except KeyboardInterrupt:
+        raised = True
+    assert raised and done == [0, 1, 2, 3]  # every level finished, then the interrupt came
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    ctrl_c.append(False)
+    build(2)  # nothing stale is left pending: a call without a Ctrl-C raises nothing
+    assert done[-3:] == [0, 1, 2]
+
+
+def test_every_casadi_call_of_a_whole_run_holds_ctrl_c_back(tmp_path, monkeypatch):
+    """``tubeplan run --workers 1 --trials 4`` in this process with CasADi's entry points watched:
+    none is called from the main thread while a Ctrl-C would be raised inside it."""
+    import threading
+
+    from click.testing import CliRunner
+
+    from tubeplan import dynamics, mission, tube
+    from tubeplan.cli import cli
+
+    unheld = []
+
+    def watched(owner, name):
+        original = getattr(owner, name)
+
+        def call(*args, **kwargs):
+            handler = signal.getsignal(signal.SIGINT)
+            if threading.current_thread() is threading.main_thread() and not isinstance(
+                    getattr(handler, "__self__", None), deferred_sigint):
+                unheld.append(f"{getattr(owner, '__name__', owner)}.{name}")
+            return original(*args, **kwargs)
+
+        monkeypatch.setattr(owner, name, call)
+
+    for owner, name in [(ca.Function, "__call__"), (ca.Function, "__init__"), (ca.Function, "map"),
+                        (ca.DM, "__init__"), (ca.DM, "__array__"), (ca.DM, "full"), (ca, "nlpsol")]:
+        watched(owner, name)
+    for cached in (mission._dynamics_functions, dynamics._hold_solver, tube._jacobian_map):
+        cached.cache_clear()  # built again here, not taken from an earlier test
+    patrol = Path(__file__).parent.parent / "missions" / "patrol.yaml"
+    res = CliRunner().invoke(cli, ["run", "-q", str(patrol), "--out", str(tmp_path / "out"), "--workers", "1",
+                                   "--trials", "4"])
+    assert res.exit_code == 0, res.output
+    assert not unheld, sorted(set(unheld))

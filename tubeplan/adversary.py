@@ -38,6 +38,7 @@ def _feedback_inputs(n: int) -> tuple:
     return ca.SX.sym("t"), ca.SX.sym("z", 4 * n), ca.SX.sym("u", n)
 
 
+@deferred_sigint()
 def worst_direction(n: int, bound: float, P: np.ndarray, start: float = 0.0,
                     kick: Optional[np.ndarray] = None) -> tuple:
     """``d(t, z, u) = d~ g / |g|`` with ``g = E^T P delta``, from time ``start`` on (zero before).
@@ -54,6 +55,7 @@ def worst_direction(n: int, bound: float, P: np.ndarray, start: float = 0.0,
     return ca.Function("d_worst", [t, z, u], [d]), label
 
 
+@deferred_sigint()
 def sign_feedback(n: int, bound: float, P: np.ndarray) -> tuple:
     """``d = d~ sign(E^T P delta) / sqrt(n)``: bang-bang in every component, norm ``d~``."""
     t, z, u = _feedback_inputs(n)
@@ -63,6 +65,7 @@ def sign_feedback(n: int, bound: float, P: np.ndarray) -> tuple:
     return ca.Function("d_sign", [t, z, u], [d]), "bang-bang, sign of the tube's gradient"
 
 
+@deferred_sigint()
 def bang_bang(n: int, bound: float, rng: np.random.Generator, duration: float) -> tuple:
     """Full-norm disturbance that jumps between random directions at random times (0.1-1.5 s)."""
     t = ca.SX.sym("t")
@@ -93,24 +96,25 @@ def optimised(ctx: MissionContext, grid_t: np.ndarray, nominal: np.ndarray, nomi
     bound = m.dynamics.disturbance_bound
     begin = max(0, end - window)
     count = end - begin
-    z = ca.SX.sym("z", 4 * n)
-    ub = ca.SX.sym("u_bar", n)
-    dk = ca.SX.sym("d", n)
-    t0 = ca.SX.sym("t0")
-    Z, _ = interval_expressions(ctx, z, ub, t0, lambda t, zz, u: dk)
-    step = ca.Function("adv_step", [z, ub, dk, t0], [Z[:, -1]])
-    D = ca.MX.sym("D", n, count)
-    state = ca.DM(np.concatenate([nominal[begin], nominal[begin]]))
-    zz: Union[ca.DM, ca.MX] = state
-    for k in range(count):
-        zz = step(zz, ca.DM(nominal_inputs[begin + k]), D[:, k], float(grid_t[begin + k]))
-    delta = zz[:2 * n] - zz[2 * n:]
-    objective = -ca.bilin(ca.DM(P), delta, delta)
-    norms = ca.sum1(D ** 2).T
-    options: dict[str, Union[bool, int, float, str]] = {"ipopt.print_level": 0, "ipopt.sb": "yes",
-                                                        "print_time": False, "ipopt.max_iter": 200,
-                                                        "ipopt.tol": 1e-8}
-    solver = ca.nlpsol("adversary", "ipopt", {"x": ca.vec(D), "f": objective, "g": norms}, options)
+    with deferred_sigint():  # building the problem (CasADi calls; each solve below holds it too)
+        z = ca.SX.sym("z", 4 * n)
+        ub = ca.SX.sym("u_bar", n)
+        dk = ca.SX.sym("d", n)
+        t0 = ca.SX.sym("t0")
+        Z, _ = interval_expressions(ctx, z, ub, t0, lambda t, zz, u: dk)
+        step = ca.Function("adv_step", [z, ub, dk, t0], [Z[:, -1]])
+        D = ca.MX.sym("D", n, count)
+        state = ca.DM(np.concatenate([nominal[begin], nominal[begin]]))
+        zz: Union[ca.DM, ca.MX] = state
+        for k in range(count):
+            zz = step(zz, ca.DM(nominal_inputs[begin + k]), D[:, k], float(grid_t[begin + k]))
+        delta = zz[:2 * n] - zz[2 * n:]
+        objective = -ca.bilin(ca.DM(P), delta, delta)
+        norms = ca.sum1(D ** 2).T
+        options: dict[str, Union[bool, int, float, str]] = {"ipopt.print_level": 0, "ipopt.sb": "yes",
+                                                            "print_time": False, "ipopt.max_iter": 200,
+                                                            "ipopt.tol": 1e-8}
+        solver = ca.nlpsol("adversary", "ipopt", {"x": ca.vec(D), "f": objective, "g": norms}, options)
     best: Optional[tuple] = None
     for _ in range(starts):
         x0 = rng.normal(size=(n, count))
@@ -129,9 +133,10 @@ def optimised(ctx: MissionContext, grid_t: np.ndarray, nominal: np.ndarray, nomi
     # never more than d~: scale any piece the solver left a hair outside its ball
     scale = np.minimum(1.0, bound / np.maximum(np.linalg.norm(values, axis=0), 1e-300))
     values = values * scale
-    t = ca.SX.sym("t")
-    chi, v, u = ca.SX.sym("chi", n), ca.SX.sym("v", n), ca.SX.sym("u", n)
     breaks = [float(x) for x in grid_t[begin:end + 1]]
-    comps = [ca.pw_const(t, ca.DM(breaks), ca.DM([0.0] + list(values[i]) + [0.0])) for i in range(n)]
     label = f"optimised over {breaks[0]:.1f}-{breaks[-1]:.1f} s ({pieces} pieces)"
-    return ca.Function("d_opt", [t, chi, v, u], [ca.vertcat(*comps)]), label, best[0]
+    with deferred_sigint():
+        t = ca.SX.sym("t")
+        chi, v, u = ca.SX.sym("chi", n), ca.SX.sym("v", n), ca.SX.sym("u", n)
+        comps = [ca.pw_const(t, ca.DM(breaks), ca.DM([0.0] + list(values[i]) + [0.0])) for i in range(n)]
+        return ca.Function("d_opt", [t, chi, v, u], [ca.vertcat(*comps)]), label, best[0]

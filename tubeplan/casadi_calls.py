@@ -1,6 +1,7 @@
 """Calling CasADi functions from the loops: Ctrl-C held back during a call, and buffered evaluation."""
 from __future__ import annotations
 
+import contextlib
 import signal
 import threading
 
@@ -10,17 +11,24 @@ import numpy as np
 __all__ = ["deferred_sigint", "BufferedFunction"]
 
 
-class deferred_sigint:
-    """Context manager: a Ctrl-C (SIGINT) arriving inside is held back until the block ends.
+class deferred_sigint(contextlib.ContextDecorator):
+    """Context manager (or, as ``@deferred_sigint()``, decorator): a Ctrl-C (SIGINT) arriving inside
+    is held back until the block ends.
 
-    CasADi checks for interrupts inside its calls; a KeyboardInterrupt raised there leaves the call
-    returning a result with an exception set (``SystemError``). Within the block, in the main
-    thread, SIGINT only records that it came; on leaving, the previous handler is back and gets the
-    signal (by default: ``KeyboardInterrupt`` raised here, outside CasADi). Elsewhere, and where
-    SIGINT is ignored, the block changes nothing.
+    A KeyboardInterrupt raised inside a CasADi call is mishandled there: a solver stops as if it
+    had failed and the interrupt is lost; a call returns a result with the exception set
+    (``SystemError``); or the argument conversion takes it for a wrong argument type
+    (``NotImplementedError``) and the interrupt is lost. So every CasADi call, symbolic ones
+    included, runs in such a block. Within it, in the main thread, SIGINT only records that it
+    came; on leaving, the previous handler is back and gets the signal (by default:
+    ``KeyboardInterrupt`` raised here, outside CasADi). Blocks nest. Elsewhere, and where SIGINT
+    is ignored, the block changes nothing.
     """
 
     __slots__ = ("_previous", "_pending")
+
+    def _recreate_cm(self):
+        return type(self)()  # a fresh block for every call of a decorated function (calls may nest)
 
     def __enter__(self):
         self._previous = None
@@ -49,6 +57,7 @@ class deferred_sigint:
 class BufferedFunction:
     """A CasADi function evaluated through persistent numpy buffers (no per-call conversion)."""
 
+    @deferred_sigint()
     def __init__(self, fn: ca.Function):
         self.fn = fn
         self._buf, self._eval = fn.buffer()

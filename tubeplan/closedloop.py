@@ -41,7 +41,7 @@ from typing import NamedTuple, Optional, Union
 import casadi as ca
 import numpy as np
 
-from tubeplan.casadi_calls import BufferedFunction
+from tubeplan.casadi_calls import BufferedFunction, deferred_sigint
 from tubeplan.decimals import format_number
 from tubeplan.dynamics import ball_inside, holding_input, region_clearance, rk4, workspace_clearance
 from tubeplan.errors import InfeasibleError, InputError
@@ -248,6 +248,7 @@ class MissionContext:
         return self.steps_fn[key]
 
 
+@deferred_sigint()
 def _interval_function(ctx: MissionContext, d: Optional[ca.Function]) -> ca.Function:
     """``interval(z, u_bar, t0) -> (Z, U)``: real and nominal systems over one sampling interval.
 
@@ -273,6 +274,7 @@ def _interval_function(ctx: MissionContext, d: Optional[ca.Function]) -> ca.Func
     return ca.Function("interval", [z, ub, t0], [Z, U], ["z", "u_bar", "t0"], ["Z", "U"])
 
 
+@deferred_sigint()
 def interval_expressions(ctx: MissionContext, z, ub, t0, dist) -> tuple:
     """The closed loop over one sampling interval as CasADi expressions ``(Z, U)``.
 

@@ -72,6 +72,7 @@ def rk4(rhs: Callable, z, t, dt: float, steps: int) -> list:
     return states
 
 
+@deferred_sigint()
 def rk4_step(f: ca.Function, n: int, h: float, substeps: int = 1) -> ca.Function:
     """``Phi(x, u)``: RK4 over ``h`` (in ``substeps`` steps) of ``chi' = v, v' = f(chi, v, u)``.
 
@@ -106,6 +107,7 @@ def rk4_step(f: ca.Function, n: int, h: float, substeps: int = 1) -> ca.Function
 
 
 @functools.lru_cache(maxsize=16)
+@deferred_sigint()
 def _hold_solver(dynamics: Dynamics):
     n = dynamics.n
     u = ca.SX.sym("u", n)

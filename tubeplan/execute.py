@@ -39,6 +39,7 @@ import casadi as ca
 import numpy as np
 
 from tubeplan import __version__
+from tubeplan.casadi_calls import deferred_sigint
 from tubeplan.closedloop import MissionContext, TransitionResult, build_context, simulate_dwell, simulate_transition
 from tubeplan.dynamics import ball_inside, inside_by_clearance, region_clearance, workspace_clearance
 from tubeplan.errors import InputError, SpecSyntaxError, printable
@@ -108,6 +109,7 @@ REPORT_FORMAT = "tubeplan-report/1"
 # disturbances
 
 
+@deferred_sigint()
 def random_disturbance(n: int, bound: float, rng: np.random.Generator, duration: float) -> tuple:
     """A random admissible disturbance ``d(t)`` with ``|d(t)| <= bound``, and its description.
 

@@ -209,6 +209,7 @@ def _doubling(Ak, Gk, Hk, eye, tol, max_iter):
     raise ValueError("the discrete Riccati equation has no stabilising solution (not stabilisable?)")
 
 
+@deferred_sigint()
 def terminal_weight(f: ca.Function, n: int, h: float, Q: np.ndarray, R: np.ndarray, target,
                     u_ref) -> np.ndarray:
     """``P: auto``: the LQR cost-to-go of the RK4 discretisation linearised at rest at ``target``.
@@ -222,8 +223,7 @@ def terminal_weight(f: ca.Function, n: int, h: float, Q: np.ndarray, R: np.ndarr
     u = ca.SX.sym("u", n)
     jac = ca.Function("linearisation", [x, u], [ca.jacobian(Phi(x, u), x), ca.jacobian(Phi(x, u), u)])
     x_eq = np.concatenate([np.asarray(target, float), np.zeros(n)])
-    with deferred_sigint():  # the call and the conversion of its DM results
-        A, B = (np.array(m) for m in jac(x_eq, np.asarray(u_ref, float)))
+    A, B = (np.array(m) for m in jac(x_eq, np.asarray(u_ref, float)))
     return discrete_lqr(A, B, h * np.asarray(Q, float), h * np.asarray(R, float))
 
 
@@ -382,6 +382,7 @@ class FhocpNlp:
     translate between the loop's states and plans and the NLP's vectors.
     """
 
+    @deferred_sigint()
     def __init__(self, data: OcpData):
         self.data = data
         par = _parameters(data)
@@ -542,7 +543,8 @@ class IpoptBackend(_NlpBackend):
         if self._solver is None:
             opts: dict = {"print_time": False, "expand": True, "ipopt": self.options.ipopt_options(self.fallback),
                     "error_on_fail": False}
-            self._solver = ca.nlpsol("fhocp_ipopt", "ipopt", self.nlp.nlp, opts)
+            with deferred_sigint():
+                self._solver = ca.nlpsol("fhocp_ipopt", "ipopt", self.nlp.nlp, opts)
         solver = self._solver
         if start.lam_g is not None:
             args["lam_g0"], args["lam_x0"] = start.lam_g, start.lam_x
@@ -581,7 +583,8 @@ class FatropBackend(_NlpBackend):
             solver = self._compiled(opts, background)
         self.compiled = solver is not None
         if solver is None:
-            solver = ca.nlpsol("fhocp_fatrop", "fatrop", nlp.nlp, opts)
+            with deferred_sigint():
+                solver = ca.nlpsol("fhocp_fatrop", "fatrop", nlp.nlp, opts)
         self._solver = BufferedFunction(solver)
 
     def _solver_options(self) -> dict:
@@ -631,8 +634,9 @@ class FatropBackend(_NlpBackend):
         """
         nlp = self.nlp.nlp
         flags = tuple(self.options.jit_flags)
-        fn = ca.Function("fhocp_nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]], ["x", "p"], ["f", "g"])
-        serialized = fn.serialize()
+        with deferred_sigint():
+            fn = ca.Function("fhocp_nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]], ["x", "p"], ["f", "g"])
+            serialized = fn.serialize()
         text = serialized + repr(sorted(opts.items())) + repr(flags) + _LAYOUT + _CASADI_VERSION
         key = hashlib.sha256(text.encode()).hexdigest()[:24]
         store = _solver_store(self.cache_dir)
@@ -920,7 +924,8 @@ def _load_solver(path: Path):
     if not path.exists():
         return None
     try:
-        return ca.Function.load(str(path))
+        with deferred_sigint():
+            return ca.Function.load(str(path))
     except (RuntimeError, OSError):
         log.info("ignoring unreadable compiled solver %s", path)
         return None

@@ -62,6 +62,7 @@ import numpy as np
 import yaml
 
 from tubeplan import mitl
+from tubeplan.casadi_calls import deferred_sigint
 from tubeplan.decimals import format_vector
 from tubeplan.errors import MissionError, SpecSyntaxError
 from tubeplan.expr import RESERVED, compile_expr, parse_expr, undeclared
@@ -168,6 +169,7 @@ class Robot:
 
 
 @functools.lru_cache(maxsize=64)
+@deferred_sigint()
 def _dynamics_functions(position, velocity, inputs, f_text, disturbance_text):
     n = len(position)
     chi = casadi.SX.sym("chi", n)

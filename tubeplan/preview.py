@@ -27,6 +27,7 @@ from matplotlib.layout_engine import ConstrainedLayoutEngine
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Rectangle
 
+from tubeplan.casadi_calls import deferred_sigint
 from tubeplan.check import HOLD_TOLERANCE, CheckReport
 from tubeplan.errors import InputError, OutputError, printable
 from tubeplan.formats import open_output
@@ -42,6 +43,7 @@ SAFE = "tab:blue"
 HELD = "tab:green"
 
 
+@deferred_sigint()
 def least_residuals(mission: Mission, points: np.ndarray, box: Box, iterations: int = 30) -> np.ndarray:
     """The least ``||f(chi, 0, u)||_2`` over ``u`` in ``box`` at each row ``chi`` of ``points``.
 

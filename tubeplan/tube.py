@@ -47,6 +47,7 @@ from typing import Optional, Union
 import casadi
 import numpy as np
 
+from tubeplan.casadi_calls import deferred_sigint
 from tubeplan.decimals import finite_or_none
 from tubeplan.interval import Enclosure, entry_name, jacobian_enclosure
 from tubeplan.lmi import LmiResult, synthesize_cached
@@ -355,6 +356,7 @@ def best_rho_for_k(L: float, J: float, k: float) -> Optional[float]:
 
 
 @functools.lru_cache(maxsize=16)
+@deferred_sigint()
 def _jacobian_map(dynamics, count: int):
     f = dynamics.f_function()
     n = dynamics.n
@@ -384,6 +386,7 @@ def sample_points(mission: Mission, random_samples: int = RANDOM_SAMPLES, grid_b
     return np.hstack([grid, rand])
 
 
+@deferred_sigint()
 def estimate_bounds(mission: Mission, random_samples: int = RANDOM_SAMPLES,
                     grid_budget: int = GRID_BUDGET) -> JacobianBounds:
     """Sampled ``L_chi = max ||df/dchi||_2``, ``L_v = max ||df/dv||_2``, ``J_lower = min lambda_min(sym df/du)``."""
