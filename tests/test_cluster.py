@@ -431,13 +431,16 @@ PATROL_RUN = {"format": "tubeplan-run/1", "satisfiable": True, "formula": "G !ob
 
 
 def interrupt_at_timings(args, cwd, count=8):
-    """Run ``tubeplan ARGS`` to time it (after a first run that may compile the solver), then ``count``
-    times with a SIGINT spread over the run."""
+    """Run ``tubeplan ARGS`` to time it (the fastest of two runs, after a first that may compile the
+    solver), then ``count`` times with a SIGINT spread over the run."""
     subprocess.run([*TUBEPLAN, *args], cwd=cwd, capture_output=True, timeout=300)
-    t0 = time.monotonic()
-    first = subprocess.run([*TUBEPLAN, *args], cwd=cwd, capture_output=True, text=True, timeout=300)
-    total = time.monotonic() - t0
-    assert first.returncode == 0, first.stderr
+    timings = []
+    for _ in range(2):
+        t0 = time.monotonic()
+        first = subprocess.run([*TUBEPLAN, *args], cwd=cwd, capture_output=True, text=True, timeout=300)
+        timings.append(time.monotonic() - t0)
+        assert first.returncode == 0, first.stderr
+    total = min(timings)
     outcomes = []
     for delay in np.linspace(0.3, 0.95, count) * total:
         proc = subprocess.Popen([*TUBEPLAN, *args], cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
