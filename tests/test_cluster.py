@@ -447,20 +447,23 @@ def interrupt_at_timings(args, cwd, count=8):
                                 text=True)
         time.sleep(delay)
         proc.send_signal(signal.SIGINT)
+        sent = time.monotonic()
         _, err = proc.communicate(timeout=300)
-        outcomes.append((round(delay, 2), proc.returncode, err))
+        outcomes.append((round(delay, 2), proc.returncode, err, time.monotonic() - sent))
     return outcomes
 
 
 def check_interrupted(outcomes):
     """Every run ends by the interrupt (status 130, or killed by SIGINT, which a shell also reports as
-    130: CPython does that after an interrupt inside an import), or had finished (0); never a traceback."""
-    for delay, status, err in outcomes:
+    130: CPython does that after an interrupt inside an import), or had finished (0); never a traceback,
+    and soon (an interrupted Dask client used to wait a minute at exit)."""
+    for delay, status, err, after in outcomes:
         assert "SystemError" not in err and "Traceback" not in err, (delay, err)
+        assert after < 20, (delay, after, err)
         assert status in (0, 130, -signal.SIGINT), (delay, status, err)
         if status == 130:
             assert err.endswith("interrupted\n"), (delay, err)
-    assert sum(status != 0 for _, status, _ in outcomes) >= len(outcomes) // 2, outcomes
+    assert sum(status != 0 for _, status, _, _ in outcomes) >= len(outcomes) // 2, outcomes
 
 
 @pytest.mark.slow
@@ -472,6 +475,14 @@ def test_ctrl_c_in_execute_exits_130_at_any_moment(tmp_path):
 @pytest.mark.slow
 def test_ctrl_c_in_abstract_exits_130_at_any_moment(tmp_path):
     check_interrupted(interrupt_at_timings(["abstract", "-q", str(FIVE), "--workers", "1", "-o", "w.json"], tmp_path))
+
+
+@pytest.mark.slow
+def test_ctrl_c_in_abstract_on_a_dask_cluster_exits_130_at_any_moment(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as lc:
+        check_interrupted(interrupt_at_timings(["abstract", "-q", str(FIVE), "--scheduler", lc.scheduler_address,
+                                                "-o", "w.json"], tmp_path, count=12))
 
 
 # -- 17: the pair count and time before a long abstraction; a limit ------------------------------

@@ -49,6 +49,7 @@ import casadi as ca
 import numpy as np
 
 from tubeplan import __version__
+from tubeplan.casadi_calls import deferred_sigint
 from tubeplan.closedloop import MissionContext, build_context, pair_obstacles, simulate_dwell, simulate_transition
 from tubeplan.decimals import decimal_number, format_number
 from tubeplan.dynamics import HOLD_TOLERANCE, region_clearance
@@ -807,21 +808,27 @@ def _run_dask(address, mission, tube, settings, todo, done, *, connect_timeout: 
         raise InputError("`scheduler` needs Dask distributed: pip install 'tubeplan[dask]'") from None
     _check_address(address)
     _probe(address, connect_timeout)
+    # Ctrl-C is held back during the client's own calls, which are bounded by a timeout: interrupted,
+    # a call can leave the client unable to close (then it waits a minute at exit) or make Dask
+    # print a traceback of its own. It is taken while the pairs are awaited.
     try:
-        client = Client(address, timeout=connect_timeout, set_as_default=False)
+        with deferred_sigint():
+            client = Client(address, timeout=connect_timeout, set_as_default=False)
     except (OSError, TimeoutError, ValueError) as exc:
         raise InputError(f"`scheduler`: cannot connect to {address}: {_first_line(exc)}") from None
     futures = []
     try:
-        estimate.slots = _threads(client, connect_timeout) or estimate.slots
         finished: queue.Queue = queue.Queue()
-        futures = [client.submit(_dask_run, mission, tube, settings, task, pure=False) for task in todo]
-        for fut in futures:
-            fut.add_done_callback(finished.put)
+        with deferred_sigint():
+            estimate.slots = _threads(client, connect_timeout) or estimate.slots
+            futures = [client.submit(_dask_run, mission, tube, settings, task, pure=False) for task in todo]
+            for fut in futures:
+                fut.add_done_callback(finished.put)
         for count in range(len(futures)):
             try:
                 fut = finished.get(timeout=stall_timeout)
-                outcome = fut.result(timeout=stall_timeout)
+                with deferred_sigint():  # the future is done: its result comes at once
+                    outcome = fut.result(timeout=stall_timeout)
             except (queue.Empty, TimeoutError):
                 raise ClusterError(_stalled(client, stall_timeout, count, len(futures), cached)) from None
             except Exception as exc:  # noqa: BLE001 - a task that failed or a lost scheduler
@@ -834,13 +841,15 @@ def _run_dask(address, mission, tube, settings, todo, done, *, connect_timeout: 
             done(outcome)
     except BaseException:
         try:
-            client.cancel(futures)
+            with deferred_sigint():
+                client.cancel(futures)
         except Exception:  # noqa: BLE001 - best effort while stopping
             pass
         raise
     finally:
         try:
-            client.close(timeout=min(connect_timeout, 10))
+            with deferred_sigint():
+                client.close(timeout=min(connect_timeout, 10))
         except Exception:  # noqa: BLE001 - the scheduler may be gone
             pass
 

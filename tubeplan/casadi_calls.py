@@ -1,4 +1,4 @@
-"""Calling CasADi functions from the loops: Ctrl-C held back during a call, and buffered evaluation."""
+"""Calling CasADi functions: Ctrl-C held back during a call (also used for Dask's client), and buffered evaluation."""
 from __future__ import annotations
 
 import contextlib
