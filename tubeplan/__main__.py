@@ -3,6 +3,7 @@ import signal
 
 
 def _end_by_the_signal():
+    """End the process by SIGINT, as the default action does (a shell reports status 130)."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)
     signal.raise_signal(signal.SIGINT)
 

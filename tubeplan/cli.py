@@ -6,6 +6,7 @@ Commands import their library modules lazily so that ``tubeplan --help`` stays f
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
 import os
@@ -89,6 +90,18 @@ def _exit_interrupted():
     except OutputError:
         pass
     sys.exit(130)
+
+
+@contextlib.contextmanager
+def _interrupt_exits(debug: bool = False):
+    """A Ctrl-C inside the block (see :func:`_is_interrupt`) exits 130 (:func:`_exit_interrupted`);
+    with ``debug`` it propagates, and so does any other exception."""
+    try:
+        yield
+    except (KeyboardInterrupt, Exception) as exc:  # not SystemExit
+        if debug or not _is_interrupt(exc):
+            raise
+        _exit_interrupted()
 
 
 _PARAMETER = re.compile(r"`([a-z][a-z0-9_]*)`")
@@ -197,15 +210,12 @@ def command(group, name=None, **kwargs):
             settings = click.get_current_context().ensure_object(Settings)
             _configure_logging(settings)
             try:
-                return fn(settings, *args, **kw)
+                with _interrupt_exits(settings.debug):
+                    return fn(settings, *args, **kw)
             except TubeplanError as exc:
                 if settings.debug:
                     raise
                 _exit_with_error(_in_command(str(exc)), exc.exit_status)
-            except (KeyboardInterrupt, Exception) as exc:  # not SystemExit
-                if settings.debug or not _is_interrupt(exc):
-                    raise
-                _exit_interrupted()
 
         return group.command(name, **kwargs)(common_options(wrapper))
 
@@ -217,20 +227,12 @@ class _Commands(click.Group):
     of a command, ends as one inside a command does (click alone would print "Aborted!" and exit 1)."""
 
     def make_context(self, *args, **kwargs):
-        try:
+        with _interrupt_exits():
             return super().make_context(*args, **kwargs)
-        except (KeyboardInterrupt, Exception) as exc:  # not SystemExit
-            if not _is_interrupt(exc):
-                raise
-            _exit_interrupted()
 
     def invoke(self, ctx):
-        try:
+        with _interrupt_exits():
             return super().invoke(ctx)
-        except (KeyboardInterrupt, Exception) as exc:  # not SystemExit
-            if not _is_interrupt(exc):
-                raise
-            _exit_interrupted()
 
 
 @click.group(cls=_Commands, context_settings={"help_option_names": ["-h", "--help"]})
@@ -269,14 +271,10 @@ def main():
         sys.stderr = _CheckedStream(sys.stderr, STDERR)
     sys.unraisablehook = _interrupt_again
     try:
-        cli(prog_name="tubeplan")
+        with _interrupt_exits():  # a Ctrl-C between a command's own handler and the exit
+            cli(prog_name="tubeplan")
     except OutputError as exc:  # click's own text (help, version, usage) could not be written
         _exit_with_error(str(exc), 2)
-    except (KeyboardInterrupt, Exception) as exc:  # not SystemExit
-        # a Ctrl-C between a command's own handler and the exit, or in an import
-        if not _is_interrupt(exc):
-            raise
-        _exit_interrupted()
     finally:
         # the command is over: a late Ctrl-C ends the process by the signal (status 130 in a
         # shell), not by a KeyboardInterrupt in the interpreter's shutdown
