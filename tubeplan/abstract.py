@@ -85,7 +85,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = 3
+CACHE_VERSION = 4
 
 #: Most pairs one run simulates (``--max-pairs``): 200 regions make 39,800 pairs, hours of work.
 MAX_PAIRS = 10_000

@@ -43,13 +43,21 @@ import numpy as np
 
 from tubeplan.casadi_calls import BufferedFunction, deferred_sigint
 from tubeplan.decimals import format_number
+from tubeplan.docking import DockingProblem
 from tubeplan.dynamics import ball_inside, holding_input, region_clearance, rk4, workspace_clearance
 from tubeplan.errors import InfeasibleError, InputError
 from tubeplan.fhocp import FhocpBackend, FhocpResult, OcpData, WarmStart, build_backend, terminal_weight
 from tubeplan.mission import Mission, Region
+from tubeplan.motionbounds import (
+    MotionBounds,
+    motion_bounds,
+    path_box_clearance,
+    path_region_clearance,
+    velocity_box_excess,
+)
 from tubeplan.settings import BACKENDS, LoopSettings
-from tubeplan.tolerances import GEOMETRY_TOL, steps_covering, steps_within
-from tubeplan.tube import Tube, compute_tube, tightened_sets
+from tubeplan.tolerances import FHOCP_MARGIN, GEOMETRY_TOL, SOLVER_TOL, steps_covering, steps_within
+from tubeplan.tube import TightenedSets, Tube, compute_tube, tightened_sets
 
 __all__ = [
     "MissionContext",
@@ -140,6 +148,10 @@ class TransitionResult:
     margins: Margins  # the extremes of the certified quantities along the loop
     ended_inside_target: bool
     start: tuple = ()
+    settled: Optional[int] = None  # the step at which Algorithm 1's test held (0 for a dwell held open loop)
+    dock_steps: int = 0  # the sampling steps of the docking at rest at the target's centre
+    entry_offset: Optional[float] = None  # how far the nominal ends from rest at the centre (tube metric)
+    entry_budget: Optional[float] = None  # how far it may (None: no LMI rate to bound it)
 
     def stats(self) -> dict:
         """Per-pair statistics as plain JSON numbers (what the WTS keeps under ``stats``)."""
@@ -181,6 +193,9 @@ class MissionContext:
     hold: dict  # region id -> (holding input, residual)
     P: dict  # region id -> terminal weight
     P_label: str
+    sets: Optional[TightenedSets] = None  # the tightened sets the nominal must keep to
+    motion: Optional[MotionBounds] = None  # bounds on the nominal's motion between samples
+    docking: Optional[DockingProblem] = None  # how a move ends at rest at the centre (None: nominal_reset)
     steps_fn: dict = field(default_factory=dict)  # "mission" / "none" -> BufferedFunction
     custom_step: Optional[tuple] = None  # (a caller's disturbance function, its BufferedFunction)
 
@@ -352,15 +367,26 @@ def build_context(mission: Mission, tube: Optional[Tube] = None, *, settings: Op
     n = mission.n
     f = mission.dynamics.f_function()
     Q, R = np.array(nm.Q, float), np.array(nm.R, float)
+    motion = motion_bounds(mission)
+    h = nm.sampling_time
+    # The FHOCP constrains its nodes only; the nominal's path between them may bend outwards by
+    # sup|chi''| h^2 / 8 (positions) and sup|v''| h^2 / 8 (velocities), and its chord may cut a
+    # grown obstacle by up to (h |v| / 2)^2 in squared distance (the chord term of the FHOCP's
+    # obstacle rows). These margins, and FHOCP_MARGIN above the solver's tolerance, keep the
+    # nominal away from the limits the closed loop checks on the continuous path (Loop.certify).
+    bend = motion.accel * h * h / 8 if motion.finite else 0.0
+    v_bend = np.array([j * h * h / 8 for j in motion.jerk]) if motion.finite else np.zeros(n)
+    p_margin = bend + FHOCP_MARGIN
+    v_margin = v_bend + FHOCP_MARGIN
     ocp = OcpData(
-        n=n, f=f, h=nm.sampling_time, N=nm.steps, Q=Q, R=R,
-        position_bounds=(sets.workspace.lower, sets.workspace.upper),
-        velocity_bounds=(sets.velocity.lower, sets.velocity.upper),
-        input_bounds=(sets.input.lower, sets.input.upper),
+        n=n, f=f, h=h, N=nm.steps, Q=Q, R=R,
+        position_bounds=(np.asarray(sets.workspace.lower) + p_margin, np.asarray(sets.workspace.upper) - p_margin),
+        velocity_bounds=(np.asarray(sets.velocity.lower) + v_margin, np.asarray(sets.velocity.upper) - v_margin),
+        input_bounds=(np.asarray(sets.input.lower) + FHOCP_MARGIN, np.asarray(sets.input.upper) - FHOCP_MARGIN),
         centers=np.array([r.center for r in mission.regions], float).reshape(-1, n),
         radii=np.array([r.radius for r in mission.regions], float),
-        margin=sets.obstacle_margin, epsilon=nm.terminal_epsilon, terminal=nm.terminal,
-        terminal_penalty=settings.terminal_penalty, slots=settings.obstacle_slots)
+        margin=sets.obstacle_margin + p_margin, epsilon=nm.terminal_epsilon, terminal=nm.terminal,
+        terminal_penalty=settings.terminal_penalty, slots=settings.obstacle_slots, chord=True)
     hold = {}  # region id -> (input holding the robot at rest at its centre, residual): as `check` finds it
     for r in mission.regions:
         residual, u, _ = holding_input(mission, r.center, sets.input)
@@ -379,7 +405,11 @@ def build_context(mission: Mission, tube: Optional[Tube] = None, *, settings: Op
         for r in mission.regions:
             P[r.id] = np.array(nm.P, float)
     backend = build_backend(ocp, settings.solver, background=background_compile)
-    return MissionContext(mission, tube, ocp, backend, settings, hold, P, label)
+    docking = None
+    if not nm.nominal_reset:
+        docking = DockingProblem(f, n, h, settings.substeps, steps_within(settings.dock_horizon, h),
+                                 ocp.velocity_bounds, ocp.input_bounds)
+    return MissionContext(mission, tube, ocp, backend, settings, hold, P, label, sets, motion, docking)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -440,6 +470,13 @@ class Margins:
     max_tube_ratio: float = 0.0  # 1 on the tube's boundary
     min_obstacle_clearance: float = math.inf
     min_workspace_clearance: float = math.inf
+    #: the nominal's continuous path, its ball grown by the tube: least clearance to the other regions
+    #: and to the workspace's boundary, and the largest excess of its velocity and input over their
+    #: tightened boxes (negative: inside)
+    min_nominal_clearance: float = math.inf
+    min_nominal_workspace: float = math.inf
+    max_velocity_excess: float = -math.inf
+    max_input_excess: float = -math.inf
 
 
 @dataclass(frozen=True)
@@ -464,6 +501,11 @@ class LoopState:
     intervals: tuple = ()
     accepted: Optional[bool] = None
     reason: str = ""
+    #: the nominal inputs still to apply open loop (docking, then holding), None while the NMPC runs
+    script: Optional[tuple] = None
+    settled: Optional[int] = None  # the step at which Algorithm 1's test held
+    dock_steps: int = 0
+    dock_tries: int = 0
 
     @property
     def running(self) -> bool:
@@ -570,6 +612,11 @@ class Loop:
     Built by :func:`simulate_transition` and :func:`simulate_dwell`; holds what does not change
     along the loop (target, terminal weight, obstacles, the interval function, the tests).
 
+    A move runs the NMPC until Algorithm 1's test holds; then (without ``nominal_reset``) the
+    nominal is docked at rest at the target's centre (:mod:`tubeplan.docking`) and, when
+    ``hold_until`` asks for it, held there until that step: the inputs of both are applied open
+    loop (:attr:`LoopState.script`). A dwell from rest at the centre holds it there open loop.
+
     Parameters
     ----------
     ctx : MissionContext
@@ -584,15 +631,21 @@ class Loop:
         As for :func:`simulate_transition`.
     fallback : PlanTail, optional
         What to do after a failed solve (default: ``PlanTail(ctx.settings.max_consecutive_failures)``).
+    hold_until : int, optional
+        The step the move must end at (a plan's timing): a move that docks earlier holds the
+        nominal at rest at the centre until then.
     """
 
     def __init__(self, ctx: MissionContext, source_id: str, target_id: str, goal, t0: float = 0.0,
-                 disturbance: Union[str, ca.Function, None] = "mission", fallback: Optional[PlanTail] = None):
+                 disturbance: Union[str, ca.Function, None] = "mission", fallback: Optional[PlanTail] = None,
+                 hold_until: Optional[int] = None):
         m = ctx.mission
         self.ctx, self.source, self.target, self.goal, self.t0 = ctx, source_id, target_id, goal, t0
+        self.hold_until = hold_until
         self.n = m.n
         self.region = m.region(target_id)
         self.chi_d = np.asarray(self.region.center, float)
+        self.rest = np.concatenate([self.chi_d, np.zeros(self.n)])
         self.u_ref = ctx.hold[target_id][0]
         self.P = ctx.P[target_id]
         self.active = ctx.obstacle_mask(source_id, target_id)
@@ -612,14 +665,43 @@ class Loop:
         if tube.metric is not None and tube.level is not None:
             self._metric, self._level2 = np.asarray(tube.metric, float), float(tube.level) ** 2
         self._ratio_limit = 1.0 + ctx.settings.fill_tolerance
+        # the nominal's checks (the robust criterion): its ball grown by the tube, its tightened boxes
+        sets = ctx.sets if ctx.sets is not None else tightened_sets(m, tube)
+        self._grown = m.robot.radius + tube.e_radius
+        self._ws_nominal = (np.array(sets.workspace.lower, float) - m.robot.radius - tube.e_radius,
+                            np.array(sets.workspace.upper, float) + m.robot.radius + tube.e_radius)
+        self._vel_nominal = (np.array(sets.velocity.lower, float), np.array(sets.velocity.upper, float))
+        self._in_nominal = (np.array(sets.input.lower, float), np.array(sets.input.upper, float))
+        motion = ctx.motion
+        finite = motion is not None and motion.finite
+        self._accel = float(motion.accel) if finite and motion is not None else 0.0
+        self._jerk = np.asarray(motion.jerk, float) if finite and motion is not None else np.zeros(self.n)
+        # the bounds hold while the path stays in the domain they were computed on: over one
+        # substep a sample moves at most |v|_max dt in position and f_max_j dt in velocity j
+        self._reach = (float(np.linalg.norm(motion.v_max)) * ctx.h / ctx.substeps,
+                       np.asarray(motion.f_max, float) * ctx.h / ctx.substeps) if finite and motion is not None \
+            else (0.0, np.zeros(self.n))
+        self._domain_v = (np.array(m.velocity.lower, float), np.array(m.velocity.upper, float))
+        self._dt = ctx.h / ctx.substeps
+        # where the docking keeps the nominal: its grown ball inside the target
+        self._inner = self.region.radius - self._grown - GEOMETRY_TOL
 
     # -- the state ----------------------------------------------------------------------------
     def start(self, start_state, nominal_start=None) -> LoopState:
-        """The state at ``t0``: the real state ``start_state``, the nominal one ``nominal_start`` (or the same)."""
+        """The state at ``t0``: the real state ``start_state``, the nominal one ``nominal_start`` (or the same).
+
+        A dwell whose nominal starts at rest at the centre holds it there open loop.
+        """
         z = self._vector(start_state)
         reset = self.ctx.mission.nmpc.nominal_reset
         zbar = z.copy() if nominal_start is None or reset else self._vector(nominal_start)
+        if isinstance(self.goal, Hold) and self.at_rest(zbar):
+            return LoopState(0, z, zbar, script=(self.u_ref,) * self.goal.steps, settled=0)
         return LoopState(0, z, zbar)
+
+    def at_rest(self, zbar: np.ndarray) -> bool:
+        """Whether the nominal state is at rest at the target's centre (a canonical start), open loop holding it."""
+        return bool(self.ctx.docking is not None and np.max(np.abs(zbar - self.rest)) <= 1e-12)
 
     def _vector(self, state) -> np.ndarray:
         z = np.asarray(state, float).ravel()
@@ -634,16 +716,31 @@ class Loop:
         return state
 
     def step(self, state: LoopState) -> LoopState:
-        """One sampling time: the end test, an FHOCP solve (or the plan's tail), one interval, its certificate."""
+        """One sampling time: the end test, an FHOCP solve (or the plan's tail, or the script), one interval."""
         ctx, n = self.ctx, self.n
         h = ctx.h
         t_k = self.t0 + state.k * h
         reset = ctx.mission.nmpc.nominal_reset
         zbar = state.z.copy() if reset else state.zbar
+        if state.script is not None:
+            if not state.script:
+                return state.stop(True)
+            return self._advance(state, zbar, np.asarray(state.script[0], float), state.plan, state.plan_age,
+                                 state.consecutive, state.solving, state.script[1:])
         if self.goal.reached(state.k, zbar, self.chi_d, n):
-            return state.stop(True)
+            if ctx.docking is None or isinstance(self.goal, Hold):
+                return state.stop(True)
+            docked = self._dock(state, zbar)
+            if docked is not None:
+                script, steps = docked
+                return self.step(dataclasses.replace(state, script=script, settled=state.k, dock_steps=steps,
+                                                     dock_tries=state.dock_tries + 1))
+            state = dataclasses.replace(state, dock_tries=state.dock_tries + 1)  # the NMPC runs on; dock later
         overdue = self.goal.overdue(state.k)
         if overdue:
+            if state.dock_tries:
+                overdue += (f"; Algorithm 1's test held but the nominal could not be docked at rest at the centre "
+                            f"of {self.target} within {ctx.settings.dock_horizon:g} s ({state.dock_tries} tries)")
             return state.stop(False, overdue)
         res = ctx.solver.solve(zbar, self.chi_d, self.u_ref, self.P, ctx.nearest_obstacles(self.active, zbar[:n]),
                                state.warm)
@@ -653,17 +750,43 @@ class Loop:
             return dataclasses.replace(state, solving=solving, accepted=False, reason=choice.reason)
         plan = choice.plan
         assert plan is not None  # a choice without a reason to stop has a plan to follow
-        u_bar = plan.u[choice.age]
+        return self._advance(state, zbar, plan.u[choice.age], plan, choice.age, choice.consecutive, solving, None)
+
+    def _dock(self, state: LoopState, zbar: np.ndarray) -> Optional[tuple]:
+        """``(script, docking steps)``: the docking inputs from ``zbar``, then the holding input until
+        ``hold_until``; None when no docking within the horizon exists."""
+        docking = self.ctx.docking
+        assert docking is not None  # only called without nominal_reset
+        plan, _ = docking.plan(zbar, self.chi_d, self.u_ref, self._inner)
+        if plan is None:
+            return None
+        script = tuple(np.asarray(u, float) for u in plan.u)
+        if self.hold_until is not None:
+            script += (self.u_ref,) * max(0, self.hold_until - state.k - len(script))
+        return script, plan.steps
+
+    def _advance(self, state: LoopState, zbar: np.ndarray, u_bar: np.ndarray, plan, age: int, consecutive: int,
+                 solving: SolveLog, script: Optional[tuple]) -> LoopState:
+        """One interval under the nominal input ``u_bar``, its certificate, the next state."""
+        ctx, n = self.ctx, self.n
+        t_k = self.t0 + state.k * ctx.h
+        reset = ctx.mission.nmpc.nominal_reset
         out = self.interval(z=np.concatenate([state.z, zbar]), u_bar=u_bar, t0=t_k)
         Z = out["Z"].reshape(-1, 4 * n)  # column-major (4n x S+1) -> rows are substeps
-        interval = Interval(t_k, Z[:, :2 * n].copy(), Z[:, 2 * n:].copy(), out["U"].reshape(-1, n).copy(), u_bar)
+        interval = Interval(t_k, Z[:, :2 * n].copy(), Z[:, 2 * n:].copy(), out["U"].reshape(-1, n).copy(),
+                            np.asarray(u_bar, float).copy())
         margins, gaps = self.measure(interval, state.margins)
+        margins, nominal_reason = self.measure_nominal(interval, margins, state.k + 1)
         k = state.k + 1
         z, zbar_next = interval.real[-1].copy(), interval.nominal[-1].copy()
-        reason = self.certify(interval, margins, gaps, k)
-        warm = None if reason is not None else ctx.solver.shift(plan, z if reset else zbar_next)
-        return LoopState(k, z, zbar_next, plan, choice.age, choice.consecutive, warm, solving, margins,
-                         state.intervals + (interval,), None if reason is None else False, reason or "")
+        reason = self.certify(interval, margins, gaps, k) or nominal_reason
+        warm = None
+        if reason is None and script is None and plan is not None:
+            warm = ctx.solver.shift(plan, z if reset else zbar_next)
+        return dataclasses.replace(
+            state, k=k, z=z, zbar=zbar_next, plan=plan, plan_age=age, consecutive=consecutive, warm=warm,
+            solving=solving, margins=margins, intervals=state.intervals + (interval,),
+            accepted=None if reason is None else False, reason=reason or "", script=script)
 
     # -- the certificate ------------------------------------------------------------------------
     def measure(self, interval: Interval, margins: Margins) -> tuple:
@@ -686,15 +809,81 @@ class Loop:
             clear_obs = min(clear_obs, float(gaps.min()))
         lo, hi = self.ws
         clear_ws = float(np.minimum(chi - lo, hi - chi).min()) - r
-        return Margins(max(margins.max_e_deviation, e_dev), max(margins.max_v_deviation, v_dev),
-                       max(margins.max_tube_ratio, ratio), clear_obs,
-                       min(margins.min_workspace_clearance, clear_ws)), gaps
+        return dataclasses.replace(
+            margins, max_e_deviation=max(margins.max_e_deviation, e_dev),
+            max_v_deviation=max(margins.max_v_deviation, v_dev), max_tube_ratio=max(margins.max_tube_ratio, ratio),
+            min_obstacle_clearance=clear_obs,
+            min_workspace_clearance=min(margins.min_workspace_clearance, clear_ws)), gaps
+
+    def measure_nominal(self, interval: Interval, margins: Margins, k: int) -> tuple:
+        """The robust criterion on one interval: ``margins`` extended, and why it fails (None: it holds).
+
+        On the nominal's continuous path over the interval (:mod:`tubeplan.motionbounds` bounds the
+        motion between substeps): its ball grown by the tube keeps clear of every other region and
+        inside the workspace, its velocity keeps to the tightened velocity box and its input to the
+        tightened input box, both within :data:`~tubeplan.tolerances.SOLVER_TOL`. Then the real
+        robot meets the mission's constraints for every admissible disturbance (docs/method.md).
+        """
+        n, dt = self.n, self._dt
+        nom = interval.nominal
+        chi, v = nom[:, :n], nom[:, n:]
+        gaps = path_region_clearance(chi, dt, self._accel, self.other_centers, self.other_radii, self._grown)
+        ws = path_box_clearance(chi, dt, self._accel, *self._ws_nominal) - self._grown
+        vex = velocity_box_excess(v, dt, self._jerk, *self._vel_nominal)
+        lo, hi = self._in_nominal
+        uex = float(np.max(np.maximum(interval.u_bar - hi, lo - interval.u_bar)))
+        # the domain of the motion bounds: every sample far enough inside it that the path cannot
+        # leave it within a substep (if it did, the bounds would hold up to the exit: contradiction)
+        p_room = np.min(np.minimum(chi - self.ws[0], self.ws[1] - chi), axis=1)
+        v_room = np.min(np.minimum(v - self._domain_v[0], self._domain_v[1] - v) - self._reach[1], axis=1)
+        in_domain = bool(np.all(p_room[:-1] > self._reach[0]) and np.all(v_room[:-1] > 0))
+        clear = float(gaps.min()) if gaps.size else math.inf
+        ws_min = float(ws.min()) if ws.size else math.inf
+        v_max = float(vex.max()) if vex.size else -math.inf
+        margins = dataclasses.replace(
+            margins, min_nominal_clearance=min(margins.min_nominal_clearance, clear),
+            min_nominal_workspace=min(margins.min_nominal_workspace, ws_min),
+            max_velocity_excess=max(margins.max_velocity_excess, v_max),
+            max_input_excess=max(margins.max_input_excess, uex))
+        h = self.ctx.h
+        t_start = self.t0 + (k - 1) * h
+        grown = f"r + e = {self._grown:.4g}"
+        if clear < -GEOMETRY_TOL:
+            row, col = (int(x) for x in np.unravel_index(int(np.argmin(gaps)), gaps.shape))
+            hit = self.others[col]
+            return margins, (
+                f"the nominal path, its ball grown by the tube ({grown}), comes {-clear:.3g} into region {hit.id} "
+                f"at t = {t_start + (row + 0.5) * dt:.2f} s: for every disturbance the robot could touch it; "
+                f"give the route more room (move {hit.id} or shrink it), or lower nmpc.sampling_time")
+        if ws_min < -GEOMETRY_TOL:
+            at = int(np.argmin(ws))
+            return margins, (
+                f"the nominal path, its ball grown by the tube ({grown}), leaves the workspace by {-ws_min:.3g} at "
+                f"t = {t_start + (at + 0.5) * dt:.2f} s: move the regions near the boundary inwards, or enlarge "
+                "the workspace")
+        if v_max > SOLVER_TOL:
+            at = int(np.argmax(vex))
+            return margins, (
+                f"the nominal velocity leaves the tightened velocity box by {v_max:.3g} at "
+                f"t = {t_start + (at + 0.5) * dt:.2f} s (allowed: the solver's tolerance {SOLVER_TOL:g}): "
+                "raise constraints.velocity, or lower nmpc.sampling_time")
+        if not in_domain:
+            return margins, (
+                f"the nominal comes so close to the edge of the workspace or velocity box at t = {t_start:.2f} s "
+                "that the bounds on its motion between samples may not hold: raise constraints.velocity, or "
+                "keep the regions further from the workspace's boundary")
+        if uex > SOLVER_TOL:
+            return margins, (
+                f"the nominal input leaves the tightened input box by {uex:.3g} at t = {t_start:.2f} s (allowed: "
+                f"the solver's tolerance {SOLVER_TOL:g}): raise constraints.input, or lower the disturbance bound")
+        return margins, None
 
     def certify(self, interval: Interval, margins: Margins, gaps: np.ndarray, k: int) -> Optional[str]:
         """Why the loop cannot be certified after ``interval`` (the ``k``-th), or None when it can.
 
-        Checked at every substep: finite states, inside the tube, clear of every other region and
-        of the workspace's boundary, inside the velocity box, and for a dwell inside the region.
+        Checked on the real trajectory at every substep: finite states, inside the tube, clear of
+        every other region and of the workspace's boundary, inside the velocity box, and for a
+        dwell inside the region.
         """
         n, tube = self.n, self.ctx.tube
         real = interval.real
@@ -723,6 +912,28 @@ class Loop:
         radius = np.array([self.region.radius])
         return ball_inside(chi, self.chi_d[None, :], radius, self.ctx.mission.robot.radius)[:, 0]
 
+    def entry_budget(self, steps: int) -> Optional[float]:
+        """How far (in the tube's metric) the nominal may end from rest at the centre, after ``steps`` steps.
+
+        The next move's nominal starts at rest at the centre; the real robot, within the tube's
+        level ``c_in`` of this move's nominal, is then within ``c_in`` of the next one's as long as
+        the offset is at most ``(c_in - c) (1 - exp(-lambda D))`` (docs/method.md). None without
+        an LMI certificate's rate.
+        """
+        tube = self.ctx.tube
+        if tube.metric is None or tube.level is None or not tube.rate or not tube.entry_margin:
+            return None
+        c_in = float(tube.level)
+        c = c_in / (1 + tube.entry_margin)
+        return (c_in - c) * (1 - math.exp(-float(tube.rate) * steps * self.ctx.h))
+
+    def entry_offset(self, zbar_end: np.ndarray) -> float:
+        """The offset of the nominal's end from rest at the centre, in the tube's metric (or its max norm)."""
+        o = np.asarray(zbar_end, float) - self.rest
+        if self._metric is not None:
+            return float(math.sqrt(max(0.0, float(o @ self._metric @ o))))
+        return float(np.max(np.abs(o)))
+
     # -- the result -----------------------------------------------------------------------------
     def result(self, state: LoopState, start_state) -> TransitionResult:
         """The :class:`TransitionResult` of a stopped loop: trajectories, the final check, statistics."""
@@ -738,12 +949,28 @@ class Loop:
         end = real[-1, :n]
         inside_end = bool(self._inside(end[None, :])[0])
         accepted, reason = bool(state.accepted), state.reason
+        when = format_number(state.k * self.ctx.step)
         if accepted and not inside_end:
             accepted = False
-            when = format_number(state.k * self.ctx.step)
             reason = (f"Algorithm 1's test held at t = {when} s but the robot's ball is "
                       f"not wholly inside {self.target} (distance {np.linalg.norm(end - self.chi_d):.4g} + r "
                       f"{self.ctx.mission.robot.radius:g} > radius {self.region.radius:g})")
+        nominal_end = nominal[-1, :n]
+        gap = self.region.radius - self._grown - float(np.linalg.norm(nominal_end - self.chi_d))
+        if accepted and gap < -GEOMETRY_TOL:
+            accepted = False
+            reason = (f"the nominal ends at t = {when} s {-gap:.3g} too far from the centre of {self.target} for the "
+                      f"robot's ball grown by the tube (r + e = {self._grown:.4g}) to lie inside it: enlarge "
+                      f"{self.target} or lower nmpc.terminal_epsilon")
+        offset, budget = None, None
+        if accepted and self.ctx.docking is not None:
+            offset = self.entry_offset(state.zbar)
+            budget = self.entry_budget(state.k)
+            if budget is not None and offset > budget:
+                accepted = False
+                reason = (f"the nominal ends {offset:.3g} (in the tube's metric) from rest at the centre of "
+                          f"{self.target}, more than the tube's entry margin allows ({budget:.3g}): the next "
+                          "transition could not start inside the tube")
         if accepted:
             reason = "accepted"
         log_, mg = state.solving, state.margins
@@ -751,12 +978,13 @@ class Loop:
             source=self.source, target=self.target, accepted=accepted, reason=reason,
             duration=state.k * self.ctx.step if accepted else None, steps=state.k, t=np.array(ts), real=real,
             nominal=nominal, inputs=inputs, nominal_inputs=nominal_inputs, solving=log_, margins=mg,
-            ended_inside_target=inside_end, start=tuple(float(x) for x in np.asarray(start_state, float).ravel()))
+            ended_inside_target=inside_end, start=tuple(float(x) for x in np.asarray(start_state, float).ravel()),
+            settled=state.settled, dock_steps=state.dock_steps, entry_offset=offset, entry_budget=budget)
 
 
 def simulate_transition(ctx: MissionContext, start_state, source_id: str, target_id: str,
                         t0: float = 0.0, disturbance: Union[str, ca.Function, None] = "mission",
-                        *, nominal_start=None) -> TransitionResult:
+                        *, nominal_start=None, hold_until: Optional[int] = None) -> TransitionResult:
     """Run the tube-based NMPC from ``start_state = (chi, v)`` in ``source_id`` to ``target_id``.
 
     Parameters
@@ -775,7 +1003,11 @@ def simulate_transition(ctx: MissionContext, start_state, source_id: str, target
         Where the nominal system starts (default: at the real state). A replay of several
         transitions without ``nominal_reset`` passes the previous nominal end state, so that the
         nominal trajectory, and with it Algorithm 1's arrival times, does not depend on the
-        disturbance.
+        disturbance. Without ``nominal_reset`` a move of a plan starts its nominal at rest at the
+        source's centre, where every docked move ends (docs/method.md).
+    hold_until : int, optional
+        The sampling step at which the move must end (a plan's timing): after docking, the nominal
+        is held at rest at the target's centre until then.
 
     Returns
     -------
@@ -784,7 +1016,7 @@ def simulate_transition(ctx: MissionContext, start_state, source_id: str, target
     """
     nm = ctx.mission.nmpc
     goal = Arrival(ctx.terminal_radius(target_id), steps_within(nm.max_transition_time, ctx.h), nm.max_transition_time)
-    loop = Loop(ctx, source_id, target_id, goal, t0, disturbance)
+    loop = Loop(ctx, source_id, target_id, goal, t0, disturbance, hold_until=hold_until)
     return loop.result(loop.run(loop.start(start_state, nominal_start)), start_state)
 
 
@@ -800,6 +1032,23 @@ def simulate_dwell(ctx: MissionContext, start_state, region_id: str, duration: f
     TransitionResult
         Accepted with the rounded duration, or rejected with the reason.
     """
-    goal = Hold(max(1, steps_covering(duration, ctx.h)))
+    steps = max(1, steps_covering(duration, ctx.h))
+    goal = Hold(steps)
     loop = Loop(ctx, region_id, region_id, goal, t0, disturbance)
-    return loop.result(loop.run(loop.start(start_state, nominal_start)), start_state)
+    state = loop.start(start_state, nominal_start)
+    if ctx.docking is not None and state.script is None:
+        # a nominal not at rest at the centre (the robot's initial state): docked there, then held
+        nm = ctx.mission.nmpc
+        arrive = Arrival(ctx.terminal_radius(region_id), steps, nm.max_transition_time)
+        loop = Loop(ctx, region_id, region_id, arrive, t0, disturbance, hold_until=steps)
+        result = loop.result(loop.run(loop.start(start_state, nominal_start)), start_state)
+        if result.accepted and result.steps > steps:
+            return dataclasses.replace(result, accepted=False, duration=None, reason=(
+                f"from this start the nominal needs {format_number(result.steps * ctx.step)} s to come to rest at "
+                f"the centre of {region_id}, longer than the stay ({format_number(steps * ctx.step)} s)"))
+        if not result.accepted and result.reason.startswith("not settled"):
+            return dataclasses.replace(result, reason=(
+                f"from this start the nominal cannot come to rest at the centre of {region_id} within the stay "
+                f"({format_number(steps * ctx.step)} s)"))
+        return result
+    return loop.result(loop.run(state), start_state)

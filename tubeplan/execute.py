@@ -41,7 +41,8 @@ import numpy as np
 from tubeplan import __version__
 from tubeplan.casadi_calls import deferred_sigint
 from tubeplan.closedloop import MissionContext, TransitionResult, build_context, simulate_dwell, simulate_transition
-from tubeplan.dynamics import ball_inside, inside_by_clearance, region_clearance, workspace_clearance
+from tubeplan.decimals import format_number
+from tubeplan.dynamics import inside_by_clearance, region_clearance, workspace_clearance
 from tubeplan.errors import InputError, SpecSyntaxError, printable
 from tubeplan.evaluator import evaluate
 from tubeplan.formats import Run, RunStep, where
@@ -68,12 +69,9 @@ from tubeplan.mitl import (
     format_formula,
     formula_horizon,
     parse,
-    propositions,
-    split_polarities,
 )
 from tubeplan.provenance import check_provenance
-from tubeplan.tolerances import GEOMETRY_TOL, TIME_TOL
-from tubeplan.tube import tightened_sets
+from tubeplan.tolerances import GEOMETRY_TOL
 
 __all__ = [
     "REPORT_FORMAT",
@@ -269,18 +267,27 @@ def replay_run(ctx: MissionContext, run: Run, formula: Formula, *, cycles: Optio
                 raise InputError(f"{where(run, f'{key}[{i}].state')}: run state {step.state!r} is not a region "
                                  f"of mission {m.name!r}")
     z = np.array(list(m.robot.initial_position) + list(m.robot.initial_velocity), float)
-    zbar = None  # without nominal_reset the nominal runs on across transitions
+    zbar: Optional[np.ndarray] = None  # with nominal_reset: the nominal runs on across transitions
+    docked = ctx.docking is not None
     t = Fraction(0)  # exact: a sum of whole numbers of sampling times
     segments = []
     failure = None
     total = len(steps) - 1
     for i in range(total):
         (src, p0), (dst, p1) = steps[i], steps[i + 1]
+        planned = _planned_steps_of(p1 - p0, ctx.step)
+        if docked:
+            # every move of the plan starts its nominal at rest at the source's centre, where every
+            # docked move ends; only the first starts where the robot really is (docs/method.md)
+            nominal: Optional[np.ndarray] = z.copy() if i == 0 else _rest(m, src)
+        else:
+            nominal = zbar
         if src == dst:
             result = simulate_dwell(ctx, z, src, float(p1 - p0), t0=float(t), disturbance=disturbance,
-                                    nominal_start=zbar)
+                                    nominal_start=nominal)
         else:
-            result = simulate_transition(ctx, z, src, dst, t0=float(t), disturbance=disturbance, nominal_start=zbar)
+            result = simulate_transition(ctx, z, src, dst, t0=float(t), disturbance=disturbance,
+                                         nominal_start=nominal, hold_until=planned if docked else None)
         segments.append(Segment(src, dst, p0, p1, float(t), result, t))
         if progress:
             progress(i + 1, total)
@@ -294,6 +301,16 @@ def replay_run(ctx: MissionContext, run: Run, formula: Formula, *, cycles: Optio
         zbar = result.nominal[-1].copy()
     prefix_steps = len(run.prefix)
     return Replay(tuple(segments), prefix_steps, len(run.cycle), reps, failure)
+
+
+def _rest(mission: Mission, region_id: str) -> np.ndarray:
+    """Rest at the centre of a region: where every docked move ends and the next one's nominal starts."""
+    return np.concatenate([np.asarray(mission.region(region_id).center, float), np.zeros(mission.n)])
+
+
+def _planned_steps_of(duration: Fraction, step: Fraction) -> int:
+    """The sampling steps a planned leg lasts (rounded up: a leg off the grid is held to the next step)."""
+    return max(1, math.ceil(Fraction(duration) / step))
 
 
 def _exact(x) -> Fraction:
@@ -693,7 +710,9 @@ class Verdicts:
 
     @property
     def satisfied(self) -> bool:
-        return self.timed_run.satisfied and self.trajectory.satisfied and self.tube.satisfied
+        """The formula on the timed run (its semantics, docs/mitl.md) and the tube; the sampled
+        trajectory's reading is reported beside them, and does not decide."""
+        return self.timed_run.satisfied and self.tube.satisfied
 
     def items(self) -> list:
         return [("timed_run", self.timed_run), ("trajectory", self.trajectory), ("tube", self.tube)]
@@ -745,99 +764,50 @@ def _tube_verdict(deviations: tuple, tube) -> VerdictRecord:
     return VerdictRecord(False, explanation="left the tube: " + "; ".join(which))
 
 
-#: The nominal input may exceed its tightened bound by this much (the FHOCP solver's tolerance).
-INPUT_TOLERANCE = 1e-6
+def schedule(replay: Replay) -> list:
+    """The legs whose real arrival differs from the plan's: ``(segment, planned end, real end)``."""
+    late = []
+    for seg in replay.segments:
+        end = seg.exact_end
+        if end is not None and end != seg.planned_end:
+            late.append((seg, seg.planned_end, end))
+    return late
 
 
-def robust_verdict(replay: Replay, mission: Mission, tube, formula: Formula) -> dict:
-    """Whether the nominal run meets the formula with every clearance shrunk by the tube.
+def robust_verdict(replay: Replay, mission: Mission, tube, formula: Formula, realised: Optional[Run] = None) -> dict:
+    """Whether the planned timed word is what the robot does for every admissible disturbance.
 
-    The real position stays within ``e_radius`` of the nominal one whatever the admissible
-    disturbance when the tube is certified; so a proposition certainly holds for the real robot
-    where it holds for the nominal ball grown by ``e_radius``, and certainly fails where it fails
-    for the nominal ball shrunk by ``e_radius`` (inside a region), or grown (touching an avoided
-    one). The formula is judged on the nominal trajectory with those lower bounds in its positive
-    and upper bounds in its negative occurrences (:func:`split_polarities`). Also required: the
-    nominal keeps to the tightened workspace and velocity box at every substep and its input to the
-    tightened input box (so that the real state stays in the domain the tube's certificate covers
-    and the feedback is never clipped), and every arrival holds for the real ball: the nominal end
-    lies within ``radius - r - e_radius`` of the target's centre.
+    The argument of docs/method.md ("Plans that hold"): every leg was accepted by the closed
+    loop's criterion on its nominal (its ball grown by the tube clear of every other region and
+    inside the workspace along the continuous path, its velocity and input inside their tightened
+    boxes, its end docked at rest at the target's centre within the tube's entry margin), which
+    does not depend on the disturbance; so for every admissible disturbance the real robot stays
+    in the tube, touches no other region, and its ball lies inside each target when the leg ends.
+    Each leg ends at its planned time (the executor holds the robot at the target until then), so
+    the timed run is the planned one, whatever the disturbance, and the verdict is the formula's on
+    it. Needed as well: ``nominal_reset`` off (otherwise the nominal, and the times, depend on the
+    disturbance).
     """
     if not replay.complete or not replay.segments:
         return {"satisfied": False, "explanation": replay.failure or "the replay did not complete"}
-    t, _, nominal, _ = replay.trajectory()
-    n = mission.n
-    e, r = tube.e_radius, mission.robot.radius
-    sets = tightened_sets(mission, tube)
     problems = []
-    ws = workspace_clearance(nominal[:, :n], np.array(mission.workspace.lower), np.array(mission.workspace.upper),
-                             r + e)
-    if ws.min() < -GEOMETRY_TOL:
-        i = int(np.argmin(ws))
-        problems.append(f"the nominal leaves the tightened workspace at t = {t[i]:.2f} s (by {-ws[i]:.3g})")
-    v_lo, v_hi = np.array(sets.velocity.lower), np.array(sets.velocity.upper)
-    over_v = np.maximum(nominal[:, n:] - v_hi, v_lo - nominal[:, n:]).max(axis=1)
-    if over_v.max() > GEOMETRY_TOL:
-        i = int(np.argmax(over_v))
-        problems.append(f"the nominal velocity leaves the tightened velocity box at t = {t[i]:.2f} s "
-                        f"(by {over_v[i]:.3g})")
-    u_bar = (np.concatenate([seg.result.nominal_inputs for seg in replay.segments]) if replay.segments
-             else np.zeros((0, n)))
-    if len(u_bar):
-        u_lo, u_hi = np.array(sets.input.lower), np.array(sets.input.upper)
-        over_u = np.maximum(u_bar - u_hi, u_lo - u_bar).max()
-        if over_u > INPUT_TOLERANCE:
-            problems.append(f"the nominal input exceeds the tightened input box by {over_u:.3g}")
-    for seg in replay.segments:
-        target = mission.region(seg.target)
-        end = seg.result.nominal[-1, :n]
-        gap = target.radius - r - e - float(np.linalg.norm(end - np.asarray(target.center, float)))
-        if gap < -GEOMETRY_TOL:
-            problems.append(f"{seg.source} -> {seg.target}: the nominal ends {-gap:.3g} too far from {seg.target}'s "
-                            "centre for the real ball to be inside whatever the disturbance")
-            break
-    centers = np.array([g.center for g in mission.regions], float)
-    radii = np.array([g.radius for g in mission.regions], float)
-    dist = np.linalg.norm(nominal[:, None, :n] - centers[None, :, :], axis=2) - radii[None, :]
-    avoid = avoided_propositions(formula)
-    props = sorted({p for g in mission.regions for p in g.labels})
-    taken = set(props) | set(propositions(formula))
-    tag = "_"
-    while any(f"{p}{tag}lo" in taken or f"{p}{tag}hi" in taken for p in taken):
-        tag += "_"
-
-    def lower(p):
-        return f"{p}{tag}lo"
-
-    def upper(p):
-        return f"{p}{tag}hi"
-
-    labels: list[set] = [set() for _ in range(len(t))]
-    for p in props:
-        carriers = [j for j, g in enumerate(mission.regions) if p in g.labels]
-        d = dist[:, carriers]
-        if p in avoid:  # holds while the ball touches a carrier
-            lower_holds, upper_holds = (d + e < r).any(axis=1), (d - e < r).any(axis=1)
-        else:  # holds while the ball lies inside a carrier
-            lower_holds, upper_holds = (
-                ball_inside(nominal[:, :n], centers[carriers], radii[carriers], r + s).any(axis=1) for s in (e, -e))
-        for k in np.flatnonzero(lower_holds):
-            labels[int(k)].add(lower(p))
-        for k in np.flatnonzero(upper_holds):
-            labels[int(k)].add(upper(p))
-    cycle_start_seg = replay.prefix_steps + (replay.repetitions - 1) * replay.cycle_len
-    cycle_index = int(np.searchsorted(t, replay.segments[cycle_start_seg].start - TIME_TOL))
-    run = _lasso([("x", t[i], labels[i]) for i in range(len(t))], cycle_index)
-    v = evaluate(split_polarities(formula, lower, upper), run)
-    if not v.satisfied:
-        problems.append("the formula fails on the nominal run with every clearance shrunk by the tube"
-                        + (f": {v.explanation}" if v.explanation else ""))
+    for seg, planned, real in schedule(replay):
+        problems.append(f"{seg.source} -> {seg.target} arrives at {format_number(real)} s, planned at "
+                        f"{format_number(planned)} s: the plan was made for other transitions (run abstract "
+                        "and synth again)")
+        break
+    run = realised if realised is not None else realised_run(replay, mission)
+    if run.satisfiable:
+        v = evaluate(formula, run)
+        if not v.satisfied:
+            why = f": {v.explanation}" if v.explanation else ""
+            problems.append(f"the timed run does not satisfy the formula{why}")
     if problems:
         return {"satisfied": False, "explanation": "; ".join(problems)}
     return {"satisfied": True}
 
 
-def guarantee(mission: Mission, tube, verdicts: Verdicts, robust: dict) -> dict:
+def guarantee(mission: Mission, tube, verdicts: Verdicts, robust: dict, replay: Optional[Replay] = None) -> dict:
     """For which disturbances the verdict holds: every admissible one, or the simulated one only.
 
     Every admissible disturbance when the tube is certified, ``nominal_reset`` is off (so the
@@ -851,19 +821,53 @@ def guarantee(mission: Mission, tube, verdicts: Verdicts, robust: dict) -> dict:
         why = "; ".join(tube.problems) or "no certificate"
         reasons.append(f"the tube is not certified ({why})")
     if mission.nmpc.nominal_reset:
-        reasons.append("nmpc.nominal_reset is true: the nominal trajectory, and Algorithm 1's times, depend on the "
-                       "disturbance")
-    if not verdicts.timed_run.satisfied:
-        reasons.append("the timed run does not satisfy the formula")
+        reasons.append("nmpc.nominal_reset is true: the nominal trajectory, and with it every arrival time, depends "
+                       "on the disturbance (set nmpc.nominal_reset: false)")
     if not robust["satisfied"]:
         reasons.append(robust["explanation"])
-    premises = [p.to_dict() for p in tube.premises] + [
+    premises = [p.to_dict() for p in tube.premises] + _plan_premises(mission, tube, replay) + [
         {"statement": f"the real disturbance has norm at most d~ = {d:g} at all times", "proven": False,
          "basis": "an assumption about the robot's environment (dynamics.disturbance_bound)"},
     ]
     scope = "all admissible disturbances" if not reasons else "the simulated disturbance only"
     return {"scope": scope, "disturbance_bound": d, "certificate": tube.certificate, "robust": robust,
             "premises": premises, "reasons": reasons}
+
+
+def _plan_premises(mission: Mission, tube, replay: Optional[Replay]) -> list:
+    """The premises of the plan's guarantee beyond the tube's own (docs/method.md, "Plans that hold")."""
+    out = []
+    segments = replay.segments if replay is not None else ()
+    offsets = [(s.result.entry_offset, s.result.entry_budget) for s in segments
+               if s.result.entry_offset is not None and s.result.entry_budget is not None]
+    if mission.nmpc.nominal_reset:
+        out.append({"statement": "the transitions of the plan compose", "proven": False,
+                    "basis": "nmpc.nominal_reset: the nominal is reset to the measured state, no docking"})
+    elif tube.metric is None or not tube.entry_margin:
+        out.append({"statement": "the transitions of the plan compose: each starts inside the tube around its "
+                                 "nominal, which starts at rest at the source's centre", "proven": False,
+                    "basis": "the tube has no certified decay rate to absorb the docking's residual "
+                             "(only the LMI tube has one)"})
+    else:
+        worst = max(offsets, key=lambda ob: ob[0] / ob[1] if ob[1] else math.inf, default=None)
+        figure = "" if worst is None else f"; largest residual {worst[0]:.3g} of its budget {worst[1]:.3g}"
+        out.append({"statement": "the transitions of the plan compose: each starts inside the tube around its "
+                                 "nominal, which starts at rest at the source's centre", "proven": True,
+                    "basis": "every transition's nominal is docked at rest at its target's centre, within "
+                             f"(c_in - c)(1 - exp(-lambda D)) in the tube's metric, c_in = {1 + tube.entry_margin:g} c"
+                             + figure})
+    out.append({"statement": "the nominal's path between its samples keeps the clearances measured at them, up to "
+                             "the bound on its motion", "proven": True,
+                "basis": "interval enclosures of f and its derivatives over workspace x velocity box x input box "
+                         "bound |chi''| and |v''|; the path then lies within sup|chi''| dt^2 / 8 of its chords"})
+    out.append({"statement": "the ancillary feedback u = u_bar + K delta acts continuously in time", "proven": False,
+                "basis": "an assumption about the controller's implementation: the certificate is for continuous "
+                         "feedback, and the simulation applies it at every RK4 stage "
+                         f"({mission.nmpc.sampling_time:g} s / substeps)"})
+    out.append({"statement": "the nominal trajectory is the RK4 solution of the nominal dynamics", "proven": False,
+                "basis": "the nominal is defined by the integrator both planning and execution use; its distance "
+                         "from the exact solution (RK4's error) is not bounded"})
+    return out
 
 
 @dataclass(frozen=True)
@@ -897,7 +901,7 @@ def judge_replay(replay: Replay, mission: Mission, tube, formula: Formula) -> Ju
         measured=bool(measured), **{k: v for k, v in measured.items() if k != "tube"},
         tube={**measured.get("tube", {}), "max_ratio": _round(largest, 6)},
         windows=window_slacks(formula, realised) if realised is not None else None)
-    return Judgement(realised, verdicts, margins, robust_verdict(replay, mission, tube, formula))
+    return Judgement(realised, verdicts, margins, robust_verdict(replay, mission, tube, formula, realised))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1076,7 +1080,7 @@ def execute_run(mission: Mission, run: Run, *, formula: Optional[Formula] = None
             "cycle": [_step_dict(s) for s in realised.cycle],
             "period": float(realised.period)},
         "margins": margins,
-        "guarantee": guarantee(mission, ctx.tube, judged.verdicts, judged.robust),
+        "guarantee": guarantee(mission, ctx.tube, judged.verdicts, judged.robust, rp),
         "provenance": provenance,
         "tube": ctx.tube.to_dict(),
         "plots": [],  # the figures written (filled in by the caller that writes them)

@@ -116,6 +116,9 @@ class OcpData:
     terminal: str = "soft"
     terminal_penalty: float = 1e3
     slots: Optional[int] = None
+    #: obstacle rows of the chord: ``|chi_k - c|^2 >= (radius + margin)^2 + (h |v_k| / 2)^2``, so that
+    #: the segment to the next node (about ``h |v_k|`` long) clears the grown obstacle too
+    chord: bool = False
 
     @property
     def nx(self) -> int:
@@ -343,7 +346,8 @@ def _constraints(d: OcpData, par: _Parameters, xs: list, us: list, sN, terminal_
     Phi = rk4_step(d.f, n, d.h)
 
     def obstacles(xk):
-        return [par.rad2[j] - ca.sumsqr(xk[:n] - par.centers[:, j]) for j in range(d.n_slots)]
+        reach = (d.h / 2) ** 2 * ca.sumsqr(xk[n:]) if d.chord else 0
+        return [par.rad2[j] + reach - ca.sumsqr(xk[:n] - par.centers[:, j]) for j in range(d.n_slots)]
 
     rows = _Rows()
     rows.equal(xs[0] - par.x0)

@@ -120,6 +120,10 @@ class LoopSettings:
         Slack of the tube test ``ratio <= 1``: room for the rounding of the RK4 states.
     terminal_penalty : float
         Weight of the slack of the soft terminal set in the FHOCP's cost.
+    dock_horizon : float
+        The longest a move's docking may take, in seconds (:mod:`tubeplan.docking`): after
+        Algorithm 1's test holds, the nominal is brought to rest at the target's centre within
+        this time, or the loop runs on and tries again at the next sampling time.
     solver : SolverOptions
         Which NLP solver and how.
     """
@@ -130,6 +134,7 @@ class LoopSettings:
     max_consecutive_failures: int = 5
     fill_tolerance: float = 1e-6
     terminal_penalty: float = 1e3
+    dock_horizon: float = 3.0
     solver: SolverOptions = field(default_factory=SolverOptions)
 
     def with_solver(self, **changes) -> "LoopSettings":

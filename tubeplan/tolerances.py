@@ -5,15 +5,21 @@ the distances made of them) leaves for the rounding of the integrated states: a 
 ``-GEOMETRY_TOL`` still counts as clear, a ball sticking out of a region by less still counts as
 inside. ``TIME_TOL`` is the same for times, in seconds or in sampling steps: a duration that far
 from the sampling grid counts as on it.
+
+``SOLVER_TOL`` is the one tolerance of the solvers that a check of the nominal admits: its velocity
+and input may exceed their tightened bounds by this much. The FHOCP and the docking keep
+``FHOCP_MARGIN`` (a hundred times more) inside those bounds, so that the tolerance never decides.
 """
 from __future__ import annotations
 
 import math
 
-__all__ = ["GEOMETRY_TOL", "TIME_TOL", "steps_within", "steps_covering"]
+__all__ = ["GEOMETRY_TOL", "TIME_TOL", "SOLVER_TOL", "FHOCP_MARGIN", "steps_within", "steps_covering"]
 
 GEOMETRY_TOL = 1e-9
 TIME_TOL = 1e-9
+SOLVER_TOL = 1e-6
+FHOCP_MARGIN = 1e-4
 
 
 def steps_within(duration: float, h: float) -> int:

@@ -77,6 +77,9 @@ __all__ = [
     "tightened_sets",
 ]
 
+#: The LMI tube's level is this much above the invariant level c = d~/lambda (a fraction of c).
+ENTRY_MARGIN = 0.01
+
 SAMPLE_SEED = 20190101
 RANDOM_SAMPLES = 2000
 GRID_BUDGET = 20000
@@ -130,6 +133,9 @@ class Tube:
     notes: tuple = ()
     #: why the tube is not certified (empty when it is)
     problems: tuple = ()
+    #: the level is ``(1 + entry_margin)`` times the invariant level ``d~/lambda``: room for the
+    #: offset at which a transition's nominal ends from rest at its target's centre (docs/method.md)
+    entry_margin: float = 0.0
 
     @property
     def certified(self) -> bool:
@@ -551,9 +557,13 @@ def lmi_tube(mission: Mission) -> Tube:
     gain = f", |K| <= {mission.tube.max_gain:g}" if mission.tube.max_gain is not None else ""
     note = (f"LMI tube: lambda = {cert.rate:.4g}, c = d~/lambda = {cert.level:.4g}, |K|_2 = {cert.gain_norm:.4g}"
             f"{gain}; {cert.method} form, {cert.vertices} vertices; {result.solves} SDPs")
-    return Tube("lmi", cert.K, cert.e_radius, cert.v_radius, cert.tightening, d, certificate="lmi",
-                premises=premises, metric=cert.M, rate=cert.rate, level=cert.level, method=cert.method,
-                residual=cert.residual, enclosure=enc, notes=(note,))
+    # the tube used is the sublevel set of level (1 + ENTRY_MARGIN) c: invariant as every level above c
+    # is, and the room above c absorbs where a docked transition's nominal ends (docs/method.md)
+    grow = 1.0 + ENTRY_MARGIN
+    note += f"; the tube's level is {grow:g} c = {grow * cert.level:.4g} (room for the transitions' entry offsets)"
+    return Tube("lmi", cert.K, grow * cert.e_radius, grow * cert.v_radius, tuple(grow * t for t in cert.tightening), d,
+                certificate="lmi", premises=premises, metric=cert.M, rate=cert.rate, level=grow * cert.level,
+                method=cert.method, residual=cert.residual, enclosure=enc, notes=(note,), entry_margin=ENTRY_MARGIN)
 
 
 def tube_room(mission: Mission) -> tuple:
