@@ -34,7 +34,7 @@ def test_paper_check_exits_1_and_explains_each_infeasibility():
     start = next(line for line in errors if "[start-not-holdable]" in line)
     assert line_starts_error(start)
     assert "the robot cannot stay at its start (-3.8, 3.8)" in start
-    assert "v1' >= 1.998 > 0" in start  # 0.25 * 3.8^2 - 1.612: the tightened bound
+    assert "v1' >= 2.003 > 0" in start  # 0.25 * 3.8^2 - 1.607: the tightened bound
     assert "not even the full input box can hold it" in start
     held = [line for line in errors if "[region-not-holdable]" in line]
     assert any("region R1 cannot be held" in line for line in held)
@@ -76,15 +76,16 @@ def test_paper_check_json(paper):
     # what anyone needs to re-verify the certificate without tubeplan
     K, M = np.array(tube["gain"]), np.array(tube["M"])
     assert K.shape == (2, 4) and M.shape == (4, 4)
-    assert tube["c"] == pytest.approx(0.25 / tube["lambda"])
+    # the level is 1.01 times the invariant one, d~ / lambda: room for the transitions' entry offsets
+    assert tube["c"] == pytest.approx(1.01 * 0.25 / tube["lambda"])
     assert tube["enclosure"]["vertices"] == 16 and tube["enclosure"]["varying_entries"] == 4
     assert all(p["proven"] for p in tube["premises"])
     assert data["tightened"]["input"]["empty"] is False
     holds = {h["name"]: h for h in data["holdability"]}
     assert holds["start"]["holdable"] is False and holds["start"]["input_set"] == "tightened"
-    # with inputs in +-1.612 only |x| <= 2.54 can be held; of the paper's centres that leaves the inner four
+    # with inputs in +-1.607 only |x| <= 2.54 can be held; of the paper's centres that leaves the inner four
     held = {name.split()[1] for name, h in holds.items() if h["holdable"]}
-    expected = {r.id for r in paper.regions if 0.25 * r.center[0] ** 2 <= 1.612 and abs(r.center[1]) <= 2.8}
+    expected = {r.id for r in paper.regions if 0.25 * r.center[0] ** 2 <= 1.607 and abs(r.center[1]) <= 2.8}
     assert held == expected == {"R4", "R7", "R8", "R14"}
 
 

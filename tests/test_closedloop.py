@@ -34,22 +34,27 @@ def test_goes_around_an_obstacle_on_the_straight_line(corridor):
     assert res.ended_inside_target
 
 
-def test_duration_is_algorithm_1_on_the_sampling_grid(corridor):
+def test_a_move_ends_docked_at_rest_at_the_centre_on_the_sampling_grid(corridor):
     res = simulate_transition(corridor, rest(corridor, "A"), "A", "D")
     assert res.accepted, res.reason
     S = corridor.substeps
     # exactly steps x h, h the decimal the mission states (0.1 is 1/10, not the nearest double)
     assert res.duration == res.steps * Fraction(1, 10) and isinstance(res.duration, Fraction)
-    # recompute Algorithm 1 from the recorded nominal states at the sampling times (no reset by default)
     assert not corridor.mission.nmpc.nominal_reset
-    eps = corridor.mission.nmpc.terminal_epsilon
-    lam = np.linalg.eigvalsh(corridor.P["D"]).min()
-    bound = eps / math.sqrt(lam)
-    centre = np.array(corridor.mission.region("D").center)
-    first = next(k for k in range(1, res.steps + 1)
-                 if np.linalg.norm(res.nominal[k * S, :2] - centre) <= bound + 1e-9
-                 and np.linalg.norm(res.nominal[k * S, 2:]) <= bound + 1e-9)
-    assert first == res.steps
+    m = corridor.mission
+    centre = np.array(m.region("D").center)
+    inner = m.region("D").radius - m.robot.radius - corridor.tube.e_radius
+    # docking is tried from the first sampling time at which the grown ball lies inside D
+    first = next(k for k in range(1, res.steps + 1) if np.linalg.norm(res.nominal[k * S, :2] - centre) <= inner)
+    assert res.settled >= first and res.dock_steps > 0 and res.steps == res.settled + res.dock_steps
+    # the move ends with the nominal at rest at the centre, and not before
+    rest_state = np.concatenate([centre, [0, 0]])
+    assert np.max(np.abs(res.nominal[-1] - rest_state)) < 1e-12
+    assert np.max(np.abs(res.nominal[(res.steps - 1) * S] - rest_state)) > 1e-6
+    assert res.entry_offset is not None and res.entry_offset < 1e-9
+    # so Algorithm 1's test holds at the end, with room to spare
+    eps = m.nmpc.terminal_epsilon
+    assert np.linalg.norm(res.nominal[-1, :2] - centre) <= eps / math.sqrt(np.linalg.eigvalsh(corridor.P["D"]).min())
     assert res.t[-1] == pytest.approx(res.duration)
 
 

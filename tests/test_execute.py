@@ -21,11 +21,13 @@ def mission():
     return load_mission_text(MISSION, "hand-built")
 
 
-def _replay(mission, duration, path, offset=None):
-    """Prefix A -> G in ``duration``, then a 1 s dwell cycle at G, as execute would replay it."""
+def _replay(mission, duration, path, offset=None, planned=None):
+    """Prefix A -> G in ``duration`` (planned: the same, or ``planned``), then a 1 s dwell cycle at G,
+    as execute would replay it."""
     go = transition_result("A", "G", 0.0, duration, path, offset=offset)
     stay = transition_result("G", "G", duration, 1.0, lambda s: (3.0, 0.0))
-    segs = (Segment("A", "G", 0, 3, 0.0, go), Segment("G", "G", 3, 4, duration, stay))
+    end = duration if planned is None else planned
+    segs = (Segment("A", "G", 0, end, 0.0, go), Segment("G", "G", end, end + 1, duration, stay))
     return Replay(segs, prefix_steps=1, cycle_len=1, repetitions=1)
 
 
@@ -68,12 +70,14 @@ def test_goal_reached_too_late(mission):
 
 def test_touching_an_avoided_region(mission):
     j = _judge(mission, _replay(mission, 3.0, grazing))
-    # the timed run only visits A and G, so it satisfies the formula; the trajectory touched O
-    assert j.verdicts.timed_run.satisfied
+    # the timed run only arrives at A and G, but the robot touched O on the way: a visit it does not record
+    assert not j.verdicts.timed_run.satisfied
+    assert "touched region O on the way, at t = 1.5" in j.verdicts.timed_run.explanation
     assert not j.verdicts.trajectory.satisfied
     assert j.verdicts.trajectory.failing == "G !obs"
     assert j.margins.avoided_region_clearance["O"] == pytest.approx(-0.05, abs=1e-4)  # reported to 4 decimals
     assert not j.satisfied
+    assert not j.robust["satisfied"] and "comes 0.15 into region O" in j.robust["explanation"]
 
 
 def test_leaving_the_tube(mission):
@@ -117,13 +121,23 @@ def test_robust_verdict_fails_where_the_tube_could_touch_an_avoided_region(missi
     assert j.satisfied  # the simulated robot kept clear...
     assert j.margins.avoided_region_clearance["O"] == pytest.approx(0.05, abs=1e-3)
     assert not j.robust["satisfied"]  # ...but a robot 0.1 away from the nominal one might not
-    assert "every clearance shrunk by the tube" in j.robust["explanation"]
+    assert "A -> G: the nominal path, its ball grown by the tube (r + e = 0.2), comes 0.05 into region O at t = 1.49 s" \
+        in j.robust["explanation"]
+    assert "move O or shrink it" in j.robust["explanation"]
 
 
-def test_robust_verdict_fails_when_a_window_is_only_met_by_the_simulated_robot(mission):
-    # arriving at 4.0 s meets F[2,4] goal; the nominal test, on the same times, agrees (times are exact)
+def test_robust_verdict_holds_on_a_window_met_at_its_last_instant(mission):
+    # arriving at 4.0 s meets F[2,4] goal; the robust verdict, on the same exact times, agrees
     j = _judge(mission, _replay(mission, 4.0, straight))
     assert j.satisfied and j.robust["satisfied"]
+
+
+def test_robust_verdict_fails_on_a_leg_off_its_schedule(mission):
+    # planned to arrive at 3 s, arrived at 4 s: the timed run still meets F[2,4] goal, but it is not the plan
+    j = _judge(mission, _replay(mission, 4.0, straight, planned=3.0))
+    assert j.satisfied
+    assert not j.robust["satisfied"]
+    assert "A -> G arrives at 4 s, planned at 3 s" in j.robust["explanation"]
 
 
 def test_guarantee_of_a_given_tube_is_the_simulated_disturbance_only(mission):

@@ -10,10 +10,11 @@ from tubeplan.cli import cli
 from tubeplan.init import TEMPLATE, example_names, example_text
 
 REPO = Path(__file__).resolve().parent.parent
-EXAMPLES = ["deadline", "paper", "paper-feasible", "patrol", "unreachable"]
+EXAMPLES = ["crossing", "deadline", "paper", "paper-feasible", "patrol", "unreachable", "warehouse"]
 # `tubeplan check` statuses: only paper.yaml is infeasible as stated (its start cannot be held);
 # unreachable.yaml is well-posed, and fails later, in synth (missions/expected.txt lists run's statuses).
-CHECK_STATUS = {"paper": 1, "paper-feasible": 0, "patrol": 0, "deadline": 0, "unreachable": 0}
+CHECK_STATUS = {"paper": 1, "paper-feasible": 0, "patrol": 0, "deadline": 0, "unreachable": 0, "crossing": 0,
+                "warehouse": 0}
 
 
 def invoke(*args):
@@ -90,8 +91,8 @@ def test_an_unknown_example_is_refused_with_the_known_names(tmp_path):
     target = tmp_path / "mission.yaml"
     result = invoke("init", target, "--example", "petrol")
     assert result.exit_code == 2
-    assert result.stderr == ("error: unknown example 'petrol'; known: deadline, paper, paper-feasible, patrol, "
-                             "unreachable\n")
+    assert result.stderr == ("error: unknown example 'petrol'; known: crossing, deadline, paper, paper-feasible, "
+                             "patrol, unreachable, warehouse\n")
     assert not target.exists()
 
 

@@ -81,7 +81,9 @@ def test_failed_solves_are_replaced_by_the_tail_of_the_last_plan_and_counted(cor
     fake = Failing(corridor.solver, lambda i: i in (2, 3))
     res = simulate_transition(with_(corridor, fake), rest(corridor, "A"), "A", "C")
     assert res.accepted, res.reason
-    assert (res.solving.failures, res.solving.tail_steps, res.solving.solves) == (2, 2, res.steps)
+    # one solve per sampling time until Algorithm 1's test holds; the docking after it solves no FHOCP
+    assert (res.solving.failures, res.solving.tail_steps, res.solving.solves) == (2, 2, res.settled)
+    assert res.steps == res.settled + res.dock_steps
     assert res.stats()["failures"] == 2 and res.stats()["tail_steps"] == 2
     S, plan = corridor.substeps, fake.results[1]  # the last successful plan before the failures
     np.testing.assert_array_equal(res.nominal_inputs[2 * S], plan.u[1])
@@ -130,13 +132,22 @@ def test_a_diverging_simulation_is_rejected(corridor):
 
 
 def test_the_velocity_box_is_enforced(corridor):
-    # with no disturbance the real robot is the nominal one: only the velocity box stops it
+    # with no disturbance the real robot is the nominal one: the velocity box stops it, the tightened
+    # box (2 - v_radius) first, on the nominal's continuous path
     up = corridor.ocp.input_bounds[1][1]
     res = simulate_transition(with_(corridor, Constant([0.0, up], corridor.ocp.N)), rest(corridor, "A"), "A", "C",
                               disturbance="none")
+    tight = 2.0 - corridor.tube.v_radius
+    k = math.ceil(tight / up / corridor.h - 1e-9)  # the interval in which v = up t passes the tightened bound
+    excess = up * k * corridor.h - tight
+    assert res.reason.startswith(f"the nominal velocity leaves the tightened velocity box by {excess:.3g} at t = ")
+    assert res.steps == k and res.margins.max_velocity_excess == pytest.approx(excess, rel=1e-6)
+    assert res.margins.max_tube_ratio == 0.0
+    # without the criterion (as with nominal_reset) the real velocity box stops it, at the bound 2
+    bare = dataclasses.replace(with_(corridor, Constant([0.0, up], corridor.ocp.N)), criterion=None)
+    res = simulate_transition(bare, rest(corridor, "A"), "A", "C", disturbance="none")
     when = math.ceil(2.0 / up / corridor.h - 1e-9) * corridor.h  # v = up t reaches the bound 2
     assert res.reason == f"left the velocity box at t = {round(when, 10):g} s"
-    assert res.margins.max_tube_ratio == 0.0
 
 
 def test_a_move_past_max_transition_time_is_rejected(corridor):
@@ -144,7 +155,8 @@ def test_a_move_past_max_transition_time_is_rejected(corridor):
     short = dataclasses.replace(corridor, mission=dataclasses.replace(
         m, nmpc=dataclasses.replace(m.nmpc, max_transition_time=1.0)), solver=Constant([0.0, 0.0], corridor.ocp.N))
     res = simulate_transition(short, rest(corridor, "A"), "A", "C")
-    assert res.reason == "not settled in the target after max_transition_time = 1 s (Algorithm 1's test never held)"
+    assert res.reason == ("not docked at rest at the centre of C after max_transition_time = 1 s (the nominal never "
+                          "came within 0.35 of the centre)")
     assert res.steps == 10 and res.solving.solves == 10
 
 
@@ -165,10 +177,20 @@ def test_leaving_the_workspace_is_rejected(corridor):
 
 
 def test_a_dwell_must_keep_the_ball_inside_the_region(corridor):
-    res = simulate_dwell(with_(corridor, Constant([0.0, 1.0], corridor.ocp.N)), rest(corridor, "C"), "C", 3.0,
-                         disturbance="none")
+    # an FHOCP-driven dwell (no docking: as with nominal_reset) whose plan pushes the robot out
+    ctx = dataclasses.replace(with_(corridor, Constant([0.0, 1.0], corridor.ocp.N)), docking=None, criterion=None)
+    res = simulate_dwell(ctx, rest(corridor, "C"), "C", 3.0, disturbance="none")
     # the ball (r = 0.1) leaves C (radius 0.5) once y = t^2 / 2 exceeds 0.4
     assert res.reason == f"could not stay inside C (at t = {round(math.ceil(math.sqrt(0.8) / 0.1) * 0.1, 10):g} s)"
+
+
+def test_a_dwell_from_rest_at_the_centre_holds_it_there_without_solving(corridor):
+    fake = Constant([0.0, 1.0], corridor.ocp.N)  # would push the robot out, if it were asked
+    res = simulate_dwell(with_(corridor, fake), rest(corridor, "C"), "C", 3.0)
+    assert res.accepted and res.duration == 3 and fake.calls == 0
+    centre = np.concatenate([corridor.mission.region("C").center, [0, 0]])
+    assert np.max(np.abs(res.nominal - centre)) < 1e-12  # the nominal rests at the centre throughout
+    assert res.margins.max_tube_ratio <= 1 and res.ended_inside_target
 
 
 def test_step_maps_a_frozen_state_to_the_next(corridor):

@@ -189,10 +189,10 @@ def test_mode_auto_takes_the_certified_lmi_tube_of_the_paper(paper):
     assert tube.mode == "lmi" and tube.certified and tube.certificate == "lmi"
     assert max(tube.tightening) <= 0.6 and tube.input_tightening < 17.27 / 30
     assert any("mode auto" in n for n in tube.notes)
-    # the gain is the matrix of kappa = K delta, M its metric, c = d~ / lambda
+    # the gain is the matrix of kappa = K delta, M its metric, the level 1.01 c with c = d~ / lambda
     K, M = np.array(tube.gain), np.array(tube.metric)
     assert K.shape == (2, 4) and M.shape == (4, 4) and np.all(np.linalg.eigvalsh(M) > 0)
-    assert tube.level == pytest.approx(0.25 / tube.rate)
+    assert tube.entry_margin == 0.01 and tube.level == pytest.approx(1.01 * 0.25 / tube.rate)
     # the radii are the ellipsoid's projections
     W = np.linalg.inv(M) * tube.level ** 2
     assert tube.e_radius == pytest.approx(np.sqrt(np.linalg.eigvalsh(W[:2, :2]).max()), rel=1e-9)

@@ -1,4 +1,4 @@
-"""The closed loop of one transition: tube-based NMPC on the uncertain system, and Algorithm 1.
+"""The closed loop of one transition: tube-based NMPC on the uncertain system, its end, and its criterion.
 
 At every sampling time ``t_k`` the FHOCP (18) is solved for the nominal system from the nominal
 state (with ``nominal_reset``, 18b, the nominal state is first reset to the measured one, so that
@@ -8,18 +8,26 @@ nominal system and the real system gets ``u = u_bar + kappa`` with the tube's an
 ``K = -k [I I]``, the paper's ``-k (e - e_bar) - k (v - v_bar)``), clipped to the input box; both are
 integrated together (RK4, ``substeps`` steps per ``h``) with the disturbance acting on the real one.
 
-A move ends (:class:`Arrival`) at the first sampling time with ``|chi_bar - chi_d| <= eps /
-sqrt(lambda_min(P))`` and ``|v_bar| <= eps / sqrt(lambda_min(P))`` (Algorithm 1); the transition
-time is the number of elapsed steps times ``h``, an exact decimal on the sampling grid. A dwell
-(:class:`Hold`) ends after a given number of steps, the ball inside the region throughout.
+How a move ends (:class:`Arrival`): without ``nominal_reset`` (the default), at every sampling time
+at which the nominal lies where its ball grown by the tube is inside the target, the loop tries to
+dock the nominal at rest at the target's centre (:mod:`tubeplan.docking`); once a docking plan is
+found the nominal follows it open loop, and the move ends when the nominal is at rest at the
+centre. So every move ends in one known nominal state per region, and the next one starts there:
+transitions compose (docs/method.md). With ``nominal_reset`` a move ends at Algorithm 1's test,
+``|chi_bar - chi_d| <= eps / sqrt(lambda_min(P))`` and ``|v_bar| <= eps / sqrt(lambda_min(P))``.
+The transition time is the number of elapsed steps times ``h``, an exact decimal on the sampling
+grid. A dwell (:class:`Hold`) ends after a given number of steps, the ball inside the region
+throughout; from rest at the centre the nominal is held there open loop.
 
 The FHOCP of a pair treats as obstacles the regions near the segment between source and target
-(:func:`pair_obstacles`). A transition is accepted only when it can be certified along the real
-trajectory (checked at every substep, :meth:`Loop.certify`): the real state stayed inside the tube
-around the nominal one (:meth:`~tubeplan.tube.Tube.ratio` at most 1), the robot's ball touched no
-other region (obstacle of the FHOCP or not) and stayed inside the workspace, the velocity stayed in
-its box, and at the end the ball lies wholly inside the target region. Otherwise it is rejected
-with the reason.
+(:func:`pair_obstacles`). A transition is accepted only when its nominal meets the acceptance
+criterion of :mod:`tubeplan.criterion` (the one execute's robust verdict applies: the continuous
+path's grown ball clear of every other region and inside the workspace, velocity and input inside
+their tightened boxes, the end inside the target and docked within the tube's entry margin), and
+the simulated real trajectory is certified at every substep (:meth:`Loop.certify`): inside the
+tube around the nominal (:meth:`~tubeplan.tube.Tube.ratio` at most 1), clear of every other region
+(obstacle of the FHOCP or not), inside the workspace and the velocity box, and at the end wholly
+inside the target. Otherwise it is rejected with the reason.
 
 A failed FHOCP solve is replaced by the tail of the last successful plan (:class:`PlanTail`,
 counted); after ``max_consecutive_failures`` failures in a row, or when the plan's tail runs out,
@@ -42,6 +50,7 @@ import casadi as ca
 import numpy as np
 
 from tubeplan.casadi_calls import BufferedFunction, deferred_sigint
+from tubeplan.criterion import NominalCriterion
 from tubeplan.decimals import format_number
 from tubeplan.docking import DockingProblem
 from tubeplan.dynamics import ball_inside, holding_input, region_clearance, rk4, workspace_clearance
@@ -49,15 +58,11 @@ from tubeplan.errors import InfeasibleError, InputError
 from tubeplan.fhocp import FhocpBackend, FhocpResult, OcpData, WarmStart, build_backend, terminal_weight
 from tubeplan.mission import Mission, Region
 from tubeplan.motionbounds import (
-    MotionBounds,
     motion_bounds,
-    path_box_clearance,
-    path_region_clearance,
-    velocity_box_excess,
 )
 from tubeplan.settings import BACKENDS, LoopSettings
-from tubeplan.tolerances import FHOCP_MARGIN, GEOMETRY_TOL, SOLVER_TOL, steps_covering, steps_within
-from tubeplan.tube import TightenedSets, Tube, compute_tube, tightened_sets
+from tubeplan.tolerances import FHOCP_MARGIN, GEOMETRY_TOL, steps_covering, steps_within
+from tubeplan.tube import Tube, compute_tube, tightened_sets
 
 __all__ = [
     "MissionContext",
@@ -148,7 +153,7 @@ class TransitionResult:
     margins: Margins  # the extremes of the certified quantities along the loop
     ended_inside_target: bool
     start: tuple = ()
-    settled: Optional[int] = None  # the step at which Algorithm 1's test held (0 for a dwell held open loop)
+    settled: Optional[int] = None  # the step at which the docking began (0 for a dwell held open loop)
     dock_steps: int = 0  # the sampling steps of the docking at rest at the target's centre
     entry_offset: Optional[float] = None  # how far the nominal ends from rest at the centre (tube metric)
     entry_budget: Optional[float] = None  # how far it may (None: no LMI rate to bound it)
@@ -193,10 +198,9 @@ class MissionContext:
     hold: dict  # region id -> (holding input, residual)
     P: dict  # region id -> terminal weight
     P_label: str
-    sets: Optional[TightenedSets] = None  # the tightened sets the nominal must keep to
-    motion: Optional[MotionBounds] = None  # bounds on the nominal's motion between samples
+    criterion: Optional[NominalCriterion] = None  # the acceptance criterion on the nominal
     docking: Optional[DockingProblem] = None  # how a move ends at rest at the centre (None: nominal_reset)
-    steps_fn: dict = field(default_factory=dict)  # "mission" / "none" -> BufferedFunction
+    steps_fn: dict = field(default_factory=dict)  # "mission" / "none" -> BufferedFunction; "f_samples"
     custom_step: Optional[tuple] = None  # (a caller's disturbance function, its BufferedFunction)
 
     @property
@@ -409,7 +413,8 @@ def build_context(mission: Mission, tube: Optional[Tube] = None, *, settings: Op
     if not nm.nominal_reset:
         docking = DockingProblem(f, n, h, settings.substeps, steps_within(settings.dock_horizon, h),
                                  ocp.velocity_bounds, ocp.input_bounds)
-    return MissionContext(mission, tube, ocp, backend, settings, hold, P, label, sets, motion, docking)
+    criterion = NominalCriterion(mission, tube, sets=sets, motion=motion)
+    return MissionContext(mission, tube, ocp, backend, settings, hold, P, label, criterion, docking)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -503,7 +508,7 @@ class LoopState:
     reason: str = ""
     #: the nominal inputs still to apply open loop (docking, then holding), None while the NMPC runs
     script: Optional[tuple] = None
-    settled: Optional[int] = None  # the step at which Algorithm 1's test held
+    settled: Optional[int] = None  # the step at which the docking began
     dock_steps: int = 0
     dock_tries: int = 0
 
@@ -612,10 +617,13 @@ class Loop:
     Built by :func:`simulate_transition` and :func:`simulate_dwell`; holds what does not change
     along the loop (target, terminal weight, obstacles, the interval function, the tests).
 
-    A move runs the NMPC until Algorithm 1's test holds; then (without ``nominal_reset``) the
-    nominal is docked at rest at the target's centre (:mod:`tubeplan.docking`) and, when
-    ``hold_until`` asks for it, held there until that step: the inputs of both are applied open
-    loop (:attr:`LoopState.script`). A dwell from rest at the centre holds it there open loop.
+    Without ``nominal_reset`` a move runs the NMPC until the nominal can be docked at rest at the
+    target's centre (:mod:`tubeplan.docking`), tried at every sampling time at which the nominal
+    lies where its ball grown by the tube is inside the target; the move ends when it is docked
+    (so Algorithm 1's test holds then, exactly at its centre), and, when ``hold_until`` asks for it,
+    the nominal is held there until that step. The inputs of both are applied open loop
+    (:attr:`LoopState.script`). A dwell from rest at the centre holds it there open loop. With
+    ``nominal_reset`` a move ends at Algorithm 1's test, as in the paper.
 
     Parameters
     ----------
@@ -641,6 +649,7 @@ class Loop:
                  hold_until: Optional[int] = None):
         m = ctx.mission
         self.ctx, self.source, self.target, self.goal, self.t0 = ctx, source_id, target_id, goal, t0
+        self.stay = source_id == target_id  # a dwell: the ball must stay inside the region throughout
         self.hold_until = hold_until
         self.n = m.n
         self.region = m.region(target_id)
@@ -665,24 +674,11 @@ class Loop:
         if tube.metric is not None and tube.level is not None:
             self._metric, self._level2 = np.asarray(tube.metric, float), float(tube.level) ** 2
         self._ratio_limit = 1.0 + ctx.settings.fill_tolerance
-        # the nominal's checks (the robust criterion): its ball grown by the tube, its tightened boxes
-        sets = ctx.sets if ctx.sets is not None else tightened_sets(m, tube)
-        self._grown = m.robot.radius + tube.e_radius
-        self._ws_nominal = (np.array(sets.workspace.lower, float) - m.robot.radius - tube.e_radius,
-                            np.array(sets.workspace.upper, float) + m.robot.radius + tube.e_radius)
-        self._vel_nominal = (np.array(sets.velocity.lower, float), np.array(sets.velocity.upper, float))
-        self._in_nominal = (np.array(sets.input.lower, float), np.array(sets.input.upper, float))
-        motion = ctx.motion
-        finite = motion is not None and motion.finite
-        self._accel = float(motion.accel) if finite and motion is not None else 0.0
-        self._jerk = np.asarray(motion.jerk, float) if finite and motion is not None else np.zeros(self.n)
-        # the bounds hold while the path stays in the domain they were computed on: over one
-        # substep a sample moves at most |v|_max dt in position and f_max_j dt in velocity j
-        self._reach = (float(np.linalg.norm(motion.v_max)) * ctx.h / ctx.substeps,
-                       np.asarray(motion.f_max, float) * ctx.h / ctx.substeps) if finite and motion is not None \
-            else (0.0, np.zeros(self.n))
-        self._domain_v = (np.array(m.velocity.lower, float), np.array(m.velocity.upper, float))
+        # the acceptance criterion on the nominal (without nominal_reset: with it, the nominal is the real state)
+        self.criterion = ctx.criterion if not m.nmpc.nominal_reset else None
+        self._others = ctx.criterion.others(source_id, target_id) if ctx.criterion is not None else np.zeros(0, int)
         self._dt = ctx.h / ctx.substeps
+        self._grown = m.robot.radius + tube.e_radius
         # where the docking keeps the nominal: its grown ball inside the target
         self._inner = self.region.radius - self._grown - GEOMETRY_TOL
 
@@ -727,9 +723,10 @@ class Loop:
                 return state.stop(True)
             return self._advance(state, zbar, np.asarray(state.script[0], float), state.plan, state.plan_age,
                                  state.consecutive, state.solving, state.script[1:])
-        if self.goal.reached(state.k, zbar, self.chi_d, n):
-            if ctx.docking is None or isinstance(self.goal, Hold):
-                return state.stop(True)
+        docking = ctx.docking is not None and isinstance(self.goal, Arrival)
+        if not docking and self.goal.reached(state.k, zbar, self.chi_d, n):
+            return state.stop(True)
+        if docking and self.may_dock(state.k, zbar):
             docked = self._dock(state, zbar)
             if docked is not None:
                 script, steps = docked
@@ -739,8 +736,13 @@ class Loop:
         overdue = self.goal.overdue(state.k)
         if overdue:
             if state.dock_tries:
-                overdue += (f"; Algorithm 1's test held but the nominal could not be docked at rest at the centre "
-                            f"of {self.target} within {ctx.settings.dock_horizon:g} s ({state.dock_tries} tries)")
+                overdue = (f"not docked at rest at the centre of {self.target} after max_transition_time = "
+                           f"{self.goal.max_time:g} s: the nominal came near it, but no docking within "
+                           f"{ctx.settings.dock_horizon:g} s kept the tightened input and velocity boxes "
+                           f"({state.dock_tries} tries); give {self.target} more room or the inputs more authority")
+            elif ctx.docking is not None:
+                overdue = (f"not docked at rest at the centre of {self.target} after max_transition_time = "
+                           f"{self.goal.max_time:g} s (the nominal never came within {self._inner:.3g} of the centre)")
             return state.stop(False, overdue)
         res = ctx.solver.solve(zbar, self.chi_d, self.u_ref, self.P, ctx.nearest_obstacles(self.active, zbar[:n]),
                                state.warm)
@@ -751,6 +753,11 @@ class Loop:
         plan = choice.plan
         assert plan is not None  # a choice without a reason to stop has a plan to follow
         return self._advance(state, zbar, plan.u[choice.age], plan, choice.age, choice.consecutive, solving, None)
+
+    def may_dock(self, k: int, zbar: np.ndarray) -> bool:
+        """Whether to try docking at step ``k``: the nominal has moved and lies where its ball grown by
+        the tube is inside the target (docking keeps it there)."""
+        return bool(k > 0 and np.linalg.norm(zbar[:self.n] - self.chi_d) <= self._inner)
 
     def _dock(self, state: LoopState, zbar: np.ndarray) -> Optional[tuple]:
         """``(script, docking steps)``: the docking inputs from ``zbar``, then the holding input until
@@ -776,7 +783,7 @@ class Loop:
         interval = Interval(t_k, Z[:, :2 * n].copy(), Z[:, 2 * n:].copy(), out["U"].reshape(-1, n).copy(),
                             np.asarray(u_bar, float).copy())
         margins, gaps = self.measure(interval, state.margins)
-        margins, nominal_reason = self.measure_nominal(interval, margins, state.k + 1)
+        margins, nominal_reason = self.measure_nominal(interval, margins)
         k = state.k + 1
         z, zbar_next = interval.real[-1].copy(), interval.nominal[-1].copy()
         reason = self.certify(interval, margins, gaps, k) or nominal_reason
@@ -815,68 +822,19 @@ class Loop:
             min_obstacle_clearance=clear_obs,
             min_workspace_clearance=min(margins.min_workspace_clearance, clear_ws)), gaps
 
-    def measure_nominal(self, interval: Interval, margins: Margins, k: int) -> tuple:
-        """The robust criterion on one interval: ``margins`` extended, and why it fails (None: it holds).
-
-        On the nominal's continuous path over the interval (:mod:`tubeplan.motionbounds` bounds the
-        motion between substeps): its ball grown by the tube keeps clear of every other region and
-        inside the workspace, its velocity keeps to the tightened velocity box and its input to the
-        tightened input box, both within :data:`~tubeplan.tolerances.SOLVER_TOL`. Then the real
-        robot meets the mission's constraints for every admissible disturbance (docs/method.md).
-        """
-        n, dt = self.n, self._dt
-        nom = interval.nominal
-        chi, v = nom[:, :n], nom[:, n:]
-        gaps = path_region_clearance(chi, dt, self._accel, self.other_centers, self.other_radii, self._grown)
-        ws = path_box_clearance(chi, dt, self._accel, *self._ws_nominal) - self._grown
-        vex = velocity_box_excess(v, dt, self._jerk, *self._vel_nominal)
-        lo, hi = self._in_nominal
-        uex = float(np.max(np.maximum(interval.u_bar - hi, lo - interval.u_bar)))
-        # the domain of the motion bounds: every sample far enough inside it that the path cannot
-        # leave it within a substep (if it did, the bounds would hold up to the exit: contradiction)
-        p_room = np.min(np.minimum(chi - self.ws[0], self.ws[1] - chi), axis=1)
-        v_room = np.min(np.minimum(v - self._domain_v[0], self._domain_v[1] - v) - self._reach[1], axis=1)
-        in_domain = bool(np.all(p_room[:-1] > self._reach[0]) and np.all(v_room[:-1] > 0))
-        clear = float(gaps.min()) if gaps.size else math.inf
-        ws_min = float(ws.min()) if ws.size else math.inf
-        v_max = float(vex.max()) if vex.size else -math.inf
-        margins = dataclasses.replace(
-            margins, min_nominal_clearance=min(margins.min_nominal_clearance, clear),
-            min_nominal_workspace=min(margins.min_nominal_workspace, ws_min),
-            max_velocity_excess=max(margins.max_velocity_excess, v_max),
-            max_input_excess=max(margins.max_input_excess, uex))
-        h = self.ctx.h
-        t_start = self.t0 + (k - 1) * h
-        grown = f"r + e = {self._grown:.4g}"
-        if clear < -GEOMETRY_TOL:
-            row, col = (int(x) for x in np.unravel_index(int(np.argmin(gaps)), gaps.shape))
-            hit = self.others[col]
-            return margins, (
-                f"the nominal path, its ball grown by the tube ({grown}), comes {-clear:.3g} into region {hit.id} "
-                f"at t = {t_start + (row + 0.5) * dt:.2f} s: for every disturbance the robot could touch it; "
-                f"give the route more room (move {hit.id} or shrink it), or lower nmpc.sampling_time")
-        if ws_min < -GEOMETRY_TOL:
-            at = int(np.argmin(ws))
-            return margins, (
-                f"the nominal path, its ball grown by the tube ({grown}), leaves the workspace by {-ws_min:.3g} at "
-                f"t = {t_start + (at + 0.5) * dt:.2f} s: move the regions near the boundary inwards, or enlarge "
-                "the workspace")
-        if v_max > SOLVER_TOL:
-            at = int(np.argmax(vex))
-            return margins, (
-                f"the nominal velocity leaves the tightened velocity box by {v_max:.3g} at "
-                f"t = {t_start + (at + 0.5) * dt:.2f} s (allowed: the solver's tolerance {SOLVER_TOL:g}): "
-                "raise constraints.velocity, or lower nmpc.sampling_time")
-        if not in_domain:
-            return margins, (
-                f"the nominal comes so close to the edge of the workspace or velocity box at t = {t_start:.2f} s "
-                "that the bounds on its motion between samples may not hold: raise constraints.velocity, or "
-                "keep the regions further from the workspace's boundary")
-        if uex > SOLVER_TOL:
-            return margins, (
-                f"the nominal input leaves the tightened input box by {uex:.3g} at t = {t_start:.2f} s (allowed: "
-                f"the solver's tolerance {SOLVER_TOL:g}): raise constraints.input, or lower the disturbance bound")
-        return margins, None
+    def measure_nominal(self, interval: Interval, margins: Margins) -> tuple:
+        """The acceptance criterion on one interval's nominal (:mod:`tubeplan.criterion`):
+        ``margins`` extended, and why it fails (None: it holds, or there is no criterion)."""
+        if self.criterion is None:
+            return margins, None
+        S = self.ctx.substeps
+        t = interval.t_k + np.arange(S + 1) * self._dt
+        measure, reason = self.criterion.check(t, interval.nominal, np.tile(interval.u_bar, (S, 1)), self._others)
+        return dataclasses.replace(
+            margins, min_nominal_clearance=min(margins.min_nominal_clearance, measure.clearance),
+            min_nominal_workspace=min(margins.min_nominal_workspace, measure.workspace),
+            max_velocity_excess=max(margins.max_velocity_excess, measure.velocity_excess),
+            max_input_excess=max(margins.max_input_excess, measure.input_excess)), reason
 
     def certify(self, interval: Interval, margins: Margins, gaps: np.ndarray, k: int) -> Optional[str]:
         """Why the loop cannot be certified after ``interval`` (the ``k``-th), or None when it can.
@@ -904,35 +862,13 @@ class Loop:
         v = real[:, n:]
         if (v < self._vel_lo).any() or (v > self._vel_hi).any():
             return f"left the velocity box {when}"
-        if isinstance(self.goal, Hold) and not np.all(self._inside(real[:, :n])):
+        if self.stay and not np.all(self._inside(real[:, :n])):
             return f"could not stay inside {self.target} ({when})"
         return None
 
     def _inside(self, chi: np.ndarray) -> np.ndarray:
         radius = np.array([self.region.radius])
         return ball_inside(chi, self.chi_d[None, :], radius, self.ctx.mission.robot.radius)[:, 0]
-
-    def entry_budget(self, steps: int) -> Optional[float]:
-        """How far (in the tube's metric) the nominal may end from rest at the centre, after ``steps`` steps.
-
-        The next move's nominal starts at rest at the centre; the real robot, within the tube's
-        level ``c_in`` of this move's nominal, is then within ``c_in`` of the next one's as long as
-        the offset is at most ``(c_in - c) (1 - exp(-lambda D))`` (docs/method.md). None without
-        an LMI certificate's rate.
-        """
-        tube = self.ctx.tube
-        if tube.metric is None or tube.level is None or not tube.rate or not tube.entry_margin:
-            return None
-        c_in = float(tube.level)
-        c = c_in / (1 + tube.entry_margin)
-        return (c_in - c) * (1 - math.exp(-float(tube.rate) * steps * self.ctx.h))
-
-    def entry_offset(self, zbar_end: np.ndarray) -> float:
-        """The offset of the nominal's end from rest at the centre, in the tube's metric (or its max norm)."""
-        o = np.asarray(zbar_end, float) - self.rest
-        if self._metric is not None:
-            return float(math.sqrt(max(0.0, float(o @ self._metric @ o))))
-        return float(np.max(np.abs(o)))
 
     # -- the result -----------------------------------------------------------------------------
     def result(self, state: LoopState, start_state) -> TransitionResult:
@@ -955,22 +891,18 @@ class Loop:
             reason = (f"Algorithm 1's test held at t = {when} s but the robot's ball is "
                       f"not wholly inside {self.target} (distance {np.linalg.norm(end - self.chi_d):.4g} + r "
                       f"{self.ctx.mission.robot.radius:g} > radius {self.region.radius:g})")
-        nominal_end = nominal[-1, :n]
-        gap = self.region.radius - self._grown - float(np.linalg.norm(nominal_end - self.chi_d))
-        if accepted and gap < -GEOMETRY_TOL:
-            accepted = False
-            reason = (f"the nominal ends at t = {when} s {-gap:.3g} too far from the centre of {self.target} for the "
-                      f"robot's ball grown by the tube (r + e = {self._grown:.4g}) to lie inside it: enlarge "
-                      f"{self.target} or lower nmpc.terminal_epsilon")
         offset, budget = None, None
-        if accepted and self.ctx.docking is not None:
-            offset = self.entry_offset(state.zbar)
-            budget = self.entry_budget(state.k)
-            if budget is not None and offset > budget:
-                accepted = False
-                reason = (f"the nominal ends {offset:.3g} (in the tube's metric) from rest at the centre of "
-                          f"{self.target}, more than the tube's entry margin allows ({budget:.3g}): the next "
-                          "transition could not start inside the tube")
+        if accepted and self.criterion is not None:
+            reason = self.criterion.end(nominal[-1], self.target, when) or reason
+            accepted = reason == state.reason
+            if accepted and self.ctx.docking is not None:
+                offset = self.criterion.entry_offset(state.zbar, self.target)
+                budget = self.criterion.entry_budget(state.k * self.ctx.h)
+                if budget is not None and offset > budget:
+                    accepted = False
+                    reason = (f"the nominal ends {offset:.3g} (in the tube's metric) from rest at the centre of "
+                              f"{self.target}, more than the tube's entry margin allows ({budget:.3g}): the next "
+                              "transition could not start inside the tube")
         if accepted:
             reason = "accepted"
         log_, mg = state.solving, state.margins

@@ -41,6 +41,7 @@ import numpy as np
 from tubeplan import __version__
 from tubeplan.casadi_calls import deferred_sigint
 from tubeplan.closedloop import MissionContext, TransitionResult, build_context, simulate_dwell, simulate_transition
+from tubeplan.criterion import NominalCriterion
 from tubeplan.decimals import format_number
 from tubeplan.dynamics import inside_by_clearance, region_clearance, workspace_clearance
 from tubeplan.errors import InputError, SpecSyntaxError, printable
@@ -777,20 +778,30 @@ def schedule(replay: Replay) -> list:
 def robust_verdict(replay: Replay, mission: Mission, tube, formula: Formula, realised: Optional[Run] = None) -> dict:
     """Whether the planned timed word is what the robot does for every admissible disturbance.
 
-    The argument of docs/method.md ("Plans that hold"): every leg was accepted by the closed
-    loop's criterion on its nominal (its ball grown by the tube clear of every other region and
-    inside the workspace along the continuous path, its velocity and input inside their tightened
-    boxes, its end docked at rest at the target's centre within the tube's entry margin), which
-    does not depend on the disturbance; so for every admissible disturbance the real robot stays
-    in the tube, touches no other region, and its ball lies inside each target when the leg ends.
-    Each leg ends at its planned time (the executor holds the robot at the target until then), so
-    the timed run is the planned one, whatever the disturbance, and the verdict is the formula's on
-    it. Needed as well: ``nominal_reset`` off (otherwise the nominal, and the times, depend on the
-    disturbance).
+    The argument of docs/method.md ("Plans that hold"): every leg meets the acceptance criterion
+    of :mod:`tubeplan.criterion` on its nominal, the one ``abstract`` accepts transitions by (its
+    ball grown by the tube clear of every other region and inside the workspace along the
+    continuous path, its velocity and input inside their tightened boxes, its end inside the
+    target; the closed loop also checked that each docked move ends at rest at the target's
+    centre within the tube's entry margin), which does not depend on the disturbance; so for every
+    admissible disturbance the real robot stays in the tube, touches no other region, and its ball
+    lies inside each target when the leg ends. Each leg ends at its planned time (the executor
+    holds the robot at the target until then), so the timed run is the planned one, whatever the
+    disturbance, and the verdict is the formula's on it. Needed as well: ``nominal_reset`` off
+    (otherwise the nominal, and the times, depend on the disturbance).
     """
     if not replay.complete or not replay.segments:
         return {"satisfied": False, "explanation": replay.failure or "the replay did not complete"}
     problems = []
+    criterion = NominalCriterion(mission, tube)
+    for seg in replay.segments if not mission.nmpc.nominal_reset else ():
+        r = seg.result
+        _, why = criterion.check(r.t, r.nominal, r.nominal_inputs, criterion.others(seg.source, seg.target))
+        end = seg.exact_end
+        why = why or criterion.end(r.nominal[-1], seg.target, format_number(end) if end is not None else "?")
+        if why:
+            problems.append(f"{seg.source} -> {seg.target}: {why}")
+            break
     for seg, planned, real in schedule(replay):
         problems.append(f"{seg.source} -> {seg.target} arrives at {format_number(real)} s, planned at "
                         f"{format_number(planned)} s: the plan was made for other transitions (run abstract "
@@ -884,6 +895,30 @@ class Judgement:
         return self.verdicts.satisfied
 
 
+def _touched_between_arrivals(replay: Replay, mission: Mission) -> Optional[str]:
+    """Where the real robot's ball touched a region other than a leg's source and target, or None.
+
+    A timed run records the regions a robot arrives at; one it touched on the way is a visit the
+    run does not record (the WTS's transitions touch no other region, so the closed loop rejects
+    such a leg; a replay built by hand may hold one).
+    """
+    n, r = mission.n, mission.robot.radius
+    centers = np.array([g.center for g in mission.regions], float).reshape(-1, n)
+    radii = np.array([g.radius for g in mission.regions], float)
+    for seg in replay.segments:
+        others = [j for j, g in enumerate(mission.regions) if g.id not in (seg.source, seg.target)]
+        if not others:
+            continue
+        gaps = region_clearance(seg.result.real[:, :n], centers[others], radii[others], r)
+        if gaps.min() < -GEOMETRY_TOL:
+            i, j = np.unravel_index(int(np.argmin(gaps)), gaps.shape)
+            hit = mission.regions[others[int(j)]].id
+            return (f"{seg.source} -> {seg.target}: the robot touched region {hit} on the way, at "
+                    f"t = {float(seg.result.t[int(i)]):.2f} s (by {-float(gaps.min()):.3g}), a visit the timed run "
+                    "does not record")
+    return None
+
+
 def judge_replay(replay: Replay, mission: Mission, tube, formula: Formula) -> Judgement:
     """Judge a replay: the formula on the realised timed run and on the sampled trajectory, the tube.
 
@@ -893,8 +928,11 @@ def judge_replay(replay: Replay, mission: Mission, tube, formula: Formula) -> Ju
     dense = trajectory_run(replay, mission, formula)
     realised = timed if timed.satisfiable else None
     deviations = _deviations(replay, mission.n)
-    verdicts = Verdicts(_verdict(formula, realised, replay.failure), _verdict(formula, dense, replay.failure),
-                        _tube_verdict(deviations, tube))
+    touched = _touched_between_arrivals(replay, mission)
+    timed_verdict = _verdict(formula, realised, replay.failure)
+    if touched is not None and timed_verdict.satisfied:  # the run would not record a region the robot was in
+        timed_verdict = VerdictRecord(False, explanation=touched)
+    verdicts = Verdicts(timed_verdict, _verdict(formula, dense, replay.failure), _tube_verdict(deviations, tube))
     measured = _margins(replay, mission, tube, formula, deviations)
     largest = max((s.result.margins.max_tube_ratio for s in replay.segments), default=0.0)
     margins = ReplayMargins(

@@ -178,9 +178,10 @@ class Tube:
         ``max(e/e_radius, v/v_radius)^2``, with ``0/0`` read as 0. Monotone in both, so the largest
         ratio over substeps is the ratio of the largest deviations.
         """
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.nan_to_num(np.maximum(np.divide(e, self.e_radius), np.divide(v, self.v_radius)),
-                                 nan=0.0, posinf=math.inf) ** 2
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            r = np.nan_to_num(np.maximum(np.divide(e, self.e_radius), np.divide(v, self.v_radius)),
+                              nan=0.0, posinf=math.inf)
+            return r * r  # not ** 2: a numpy scalar's power and an array's square may differ in the last bit
 
     def push_metric(self) -> np.ndarray:
         """The quadratic form whose growth an adversary maximises: ``M / c^2``, or the radii's box."""
