@@ -10,12 +10,13 @@
 # - dynamics, boxes and NMPC as in missions/warehouse.yaml: a damped double integrator whose
 #   velocity box |v_i| <= 1 is active, so the detour costs time at top speed.
 # - north, a plain region 2.2 m north of the wall's centre, offers a way round through a region:
-#   home -> north -> goal (3.6 s + 3.6 s) is longer than the transition home -> goal that goes
-#   round the wall on its own (6.5 s), so the least-duration plan takes the latter. It also makes
+#   home -> north -> goal (4.2 s + 4.2 s) is longer than the transition home -> goal that goes
+#   round the wall on its own (7.2 s), so the least-duration plan takes the latter. It also makes
 #   the layout asymmetric: without it, the FHOCP started from rest on the wall's axis has no side to
-#   prefer, and at the time of writing it fails in front of the wall and both pairs are rejected.
-# - F[0,8] goal: room for the transition round the wall (met at 6.5 s, 1.5 s slack), so that the
-#   verdict turns on the geometry rather than on the clock.
+#   prefer, fails in front of the wall, and both pairs are rejected.
+# - F[0,8] goal: room for the transition round the wall (met at 7.2 s, 0.8 s slack), so that the
+#   verdict turns on the geometry rather than on the clock. Each leg passes the wall about 2 cm
+#   outside its tube-grown ball, and the plan holds for every admissible disturbance.
 # - the wall is an obstacle, never a source or target (abstraction.skip_labels): 6 pairs.
 tubeplan: 1
 name: crossing

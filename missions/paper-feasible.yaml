@@ -10,7 +10,7 @@
 # The tube is the certified LMI tube (tube.mode auto, the default): a quadratic incremental
 # Lyapunov function certified on a rigorous interval enclosure of the Jacobians of f over the whole
 # workspace, velocity box and input box. It keeps the position within about 0.005 and the velocity
-# within about 0.05 of the nominal ones and tightens each input by about 0.51, to +-1.61. (Lemma 1
+# within about 0.05 of the nominal ones and tightens each input by about 0.52, to +-1.61. (Lemma 1
 # cannot certify a usable tube here: its least input tightening, 17.3, exceeds the bound 2.125.)
 #
 # Changed, each for the reason given:

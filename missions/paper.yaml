@@ -11,7 +11,7 @@
 # `tubeplan check` reports this mission infeasible (exit status 1), for physical reasons only: the
 # start (-3.8, 3.8) and every region with |x| > 2.915 or |y| > ~3.5 cannot be held at rest even with
 # the full input box, and with the tube's input tightening the limit is |x| <= ~2.54. The tube itself
-# is certified: the LMI tube (mode: auto) tightens each input by about 0.51. Lemma 1, as in the
+# is certified: the LMI tube (mode: auto) tightens each input by about 0.52. Lemma 1, as in the
 # paper, cannot certify a usable tube here: its least input tightening, about 17.3, exceeds the input
 # bound 2.125 (`tube: {mode: lemma}` shows it).
 tubeplan: 1

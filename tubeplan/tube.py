@@ -556,7 +556,7 @@ def lmi_tube(mission: Mission) -> Tube:
                 True, f"checked in floating point with margins: largest eigenvalue {cert.residual:.3g} < 0"),
     )
     gain = f", |K| <= {mission.tube.max_gain:g}" if mission.tube.max_gain is not None else ""
-    note = (f"LMI tube: lambda = {cert.rate:.4g}, c = d~/lambda = {cert.level:.4g}, |K|_2 = {cert.gain_norm:.4g}"
+    note = (f"LMI tube: lambda = {cert.rate:.4g}, d~/lambda = {cert.level:.4g}, |K|_2 = {cert.gain_norm:.4g}"
             f"{gain}; {cert.method} form, {cert.vertices} vertices; {result.solves} SDPs")
     # the tube used is the sublevel set of level (1 + ENTRY_MARGIN) c: invariant as every level above c
     # is, and the room above c absorbs where a docked transition's nominal ends (docs/method.md)

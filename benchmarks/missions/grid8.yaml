@@ -1,7 +1,9 @@
 # Speed benchmark: 8 regions of radius 0.5 on a grid with spacing 2.5 (56 ordered pairs).
 # A mildly nonlinear double integrator whose rest states need no input (f(chi, 0, 0) = 0), so the
 # stage cost of tubeplan (deviation from the holding input) and the plain |u|_R of the yardstick
-# /work/shared/bench/naive_nmpc.py coincide and both solve the same FHOCP. A small given tube.
+# /work/shared/bench/naive_nmpc.py coincide and both solve the same FHOCP. The tube is the
+# certified LMI tube and the nominal is not reset (the defaults), so that a plan holds for every
+# admissible disturbance.
 tubeplan: 1
 name: grid8
 workspace: {lower: [-5, -5], upper: [5, 5]}
@@ -21,7 +23,7 @@ constraints:
   velocity: {lower: [-2, -2], upper: [2, 2]}
   input: {lower: [-2, -2], upper: [2, 2]}
 bounds: {lipschitz: 0.5, J_lower: 1.0}
-tube: {mode: given, k: 3, e_radius: 0.02, v_radius: 0.04}
+tube: {mode: auto}
 nmpc:
   sampling_time: 0.1
   horizon: 1.2
@@ -29,7 +31,7 @@ nmpc:
   R: [0.5, 0.5]
   P: [1, 1, 1, 1]
   terminal_epsilon: 0.15
-  nominal_reset: true
+  nominal_reset: false
   max_transition_time: 20
 abstraction: {dwell: null, skip_labels: []}
 regions:
