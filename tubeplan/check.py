@@ -241,7 +241,8 @@ def _check_tube(add: _Adder, m: Mission, tube: Tube, sampled: JacobianBounds) ->
                     "tube")
     elif tube.certified and tube.certificate == "lmi":
         add.info("tube", f"the LMI certifies the tube delta^T M delta <= c^2 with lambda = {tube.rate:.4g}, "
-                 f"c = {1 + tube.entry_margin:g} d~/lambda = {tube.level:.4g} (d~ = {d:g}) and the gain K of norm {tube.gain_norm:.4g}: "
+                 f"c = {1 + tube.entry_margin:g} d~/lambda = {tube.level:.4g} (d~ = {d:g}) and the gain K of norm "
+                 f"{tube.gain_norm:.4g}: "
                  f"position error within {tube.e_radius:.4g}, velocity error within {tube.v_radius:.4g}, "
                  f"input tightening {tight}\n{premises}", "tube")
     elif tube.certified:

@@ -28,7 +28,7 @@ from typing import Optional
 import casadi as ca
 import numpy as np
 
-from tubeplan.casadi_calls import deferred_sigint
+from tubeplan.casadi_calls import BufferedFunction, deferred_sigint
 from tubeplan.mission import Mission
 from tubeplan.motionbounds import (
     MotionBounds,
@@ -85,10 +85,26 @@ class NominalCriterion:
         self.index = {g.id: j for j, g in enumerate(mission.regions)}
         with deferred_sigint():
             self._f = mission.dynamics.f_function()
+        self._mapped: dict = {}  # samples -> f mapped over them (BufferedFunction)
 
     def others(self, source: str, target: str) -> np.ndarray:
         """The indices of the regions a leg ``source -> target`` must keep clear of."""
         return np.array([j for g, j in self.index.items() if g not in (source, target)], int)
+
+    def _accelerations(self, chi: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """``f`` at each sample (rows), through a buffered function mapped over that many samples."""
+        count = len(chi)
+        fn = self._mapped.get(count)
+        if fn is None:
+            with deferred_sigint():
+                mapped = self._f.map(count)
+                x, w, q = (ca.SX.sym(name, self.n, count) for name in ("chi", "v", "u"))
+                fn = BufferedFunction(ca.Function("f_samples", [x, w, q], [mapped(x, w, q)],
+                                                  ["chi", "v", "u"], ["f"]))
+            if len(self._mapped) < 64:
+                self._mapped[count] = fn
+        out = fn(chi=chi.T.ravel(order="F"), v=v.T.ravel(order="F"), u=u.T.ravel(order="F"))
+        return out["f"].reshape(count, self.n).copy()
 
     def _stays_in_domain(self, chi: np.ndarray, v: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
         """Per substep, whether the path from its first sample stays in workspace x velocity box.
@@ -100,8 +116,7 @@ class NominalCriterion:
         """
         if not self.finite or len(chi) == 0:
             return np.ones(len(chi), bool)
-        with deferred_sigint():
-            acc = np.array(self._f(ca.DM(chi.T), ca.DM(v.T), ca.DM(u.T))).T.reshape(len(chi), self.n)
+        acc = self._accelerations(chi, v, u)
         p2, v2 = self.accel * dt * dt / 2, self.jerk * dt * dt / 2
         p_lo, p_hi = chi + np.minimum(0.0, v * dt) - p2, chi + np.maximum(0.0, v * dt) + p2
         v_lo, v_hi = v + np.minimum(0.0, acc * dt) - v2, v + np.maximum(0.0, acc * dt) + v2

@@ -13,9 +13,10 @@ measured after the simulation and must fit in the tube's entry margin).
 The plan solves ``x_N(u_0, ..., u_{N-1}) = (c, 0)`` for the inputs by Gauss-Newton steps of least
 norm (the least change of the inputs from the holding input), with the closed loop's own nominal
 integrator (RK4 with ``substeps`` steps per ``h``, :func:`tubeplan.dynamics.rk4_step`), so that
-the simulated nominal reproduces the plan. For ``N = 2, 3, ...`` up to the horizon the first plan
-that keeps the tightened input and velocity boxes (with the loop's margins) and keeps the position
-within ``radius`` of the centre is taken: short, though not always the shortest possible docking.
+the simulated nominal reproduces the plan. A plan is admissible when it keeps the tightened input
+and velocity boxes (with the loop's margins) and the position within ``radius`` of the centre;
+the fewest steps are found by bisection between one step and the horizon: short, though not
+always the shortest possible docking.
 Each plan is checked by the closed loop like every other interval, never assumed.
 """
 from __future__ import annotations
@@ -125,16 +126,30 @@ class DockingProblem:
     def plan(self, x0, centre, uref, radius: float) -> tuple:
         """A short docking plan from ``x0`` to rest at ``centre``, and how many lengths were tried.
 
-        ``radius`` bounds the distance of every docking position from the centre. Returns
-        ``(None, tried)`` when no length up to the horizon gives an admissible plan.
+        ``radius`` bounds the distance of every docking position from the centre. The longest
+        length is tried first (where it fails, so would the others, nearly always: a longer
+        docking needs smaller inputs); then the shortest admissible length is found by bisection.
+        Returns ``(None, tried)`` when the longest gives no admissible plan.
         """
         x0, centre, uref = (np.asarray(a, float).ravel() for a in (x0, centre, uref))
         goal = np.concatenate([centre, np.zeros(self.n)])
-        tried = 0
-        for steps in range(1, self.N + 1):
-            tried += 1
+
+        def attempt(steps: int) -> Optional[DockPlan]:
             with deferred_sigint():
                 found = self._solve(x0, goal, uref, steps)
-            if found is not None and self._admissible(found, centre, radius):
-                return found, tried
-        return None, tried
+            return found if found is not None and self._admissible(found, centre, radius) else None
+
+        best = attempt(self.N)
+        tried = 1
+        if best is None:
+            return None, tried
+        lo, hi = 0, self.N  # no plan in lo steps (none in 0 from a state not at rest), one in hi
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            found = attempt(mid)
+            tried += 1
+            if found is None:
+                lo = mid
+            else:
+                hi, best = mid, found
+        return best, tried

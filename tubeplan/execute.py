@@ -981,8 +981,11 @@ class Execution:
         if prov.get("status") == "mismatch":
             lines.append("  warning: executed with `allow_mismatch`: " + "; ".join(prov["problems"]))
         for key, v in r["verdicts"].items():
+            note = ""
+            if key == "trajectory" and not v["satisfied"] and r["verdicts"]["timed_run"]["satisfied"]:
+                note = " [the sampled trajectory's reading; the verdict is the timed run's, see docs/mitl.md]"
             lines.append(f"  {key.replace('_', ' ')}: {'satisfied' if v['satisfied'] else 'violated'}"
-                         + ("" if v["satisfied"] else f" ({v['explanation']})"))
+                         + ("" if v["satisfied"] else f" ({v['explanation']})") + note)
         if r.get("failure"):
             lines.append(f"  stopped: {r['failure']}")
         g = r.get("guarantee")
@@ -1221,4 +1224,17 @@ def _segment_dict(s: Segment) -> dict:
             "duration": None if r.duration is None else float(r.duration), "accepted": r.accepted, "reason": r.reason,
             "max_e_deviation": _round(r.margins.max_e_deviation), "max_v_deviation": _round(r.margins.max_v_deviation),
             "min_obstacle_clearance": _round(r.margins.min_obstacle_clearance),
-            "ended_inside_target": r.ended_inside_target}
+            "ended_inside_target": r.ended_inside_target, "docking": _docking_dict(s)}
+
+
+def _docking_dict(s: Segment) -> Optional[dict]:
+    """How a replayed move ended: docked at rest at the target's centre, then held until its planned time."""
+    r = s.result
+    if r.settled is None or s.source == s.target:
+        return None
+    step = float(Fraction(r.duration) / r.steps) if r.duration is not None and r.steps else None
+    return {"began": None if step is None else _round(s.start + r.settled * step, 6),
+            "steps": r.dock_steps,
+            "held": None if step is None else _round((r.steps - r.settled - r.dock_steps) * step, 6),
+            "offset": _round(r.entry_offset, 12) if r.entry_offset is not None else None,
+            "budget": _round(r.entry_budget, 12) if r.entry_budget is not None else None}
