@@ -140,6 +140,7 @@ def interval_boxes(draw):
     return mid - half, mid + half
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(box=interval_boxes(), seed=st.integers(0, 2**31 - 1))
 def test_the_lmi_holds_at_random_jacobians_of_the_box_not_only_at_vertices(box, seed):

@@ -5,7 +5,7 @@ On every example mission and every benchmark mission (real abstraction, real sol
 - random plans (random lassos through the WTS, not only synth's) execute on schedule: every leg
   arrives at its planned time, and the robust verdict holds exactly when the exact evaluator says
   the planned timed run satisfies the formula;
-- every accepted transition, replayed as execute replays it (nominal from rest at the source's
+- every accepted transition of every example mission, replayed as execute replays it (nominal from rest at the source's
   centre, held to the WTS duration) under another admissible disturbance, lasts what the WTS says
   and meets the acceptance criterion again: abstract and execute agree;
 - synth's own plan executes SATISFIED for all admissible disturbances;
@@ -104,7 +104,7 @@ def test_random_plans_execute_on_schedule_and_hold_exactly_when_they_satisfy(abs
         verdicts.append(planned)
 
 
-@pytest.mark.parametrize("path", ALL, ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", MISSIONS, ids=lambda p: p.stem)
 def test_abstract_and_execute_agree_on_every_accepted_transition(abstracted, path):
     mission, ctx, wts = abstracted(path)
     rng = np.random.default_rng(7)

@@ -153,10 +153,11 @@ def loader_keys() -> dict:
         return None
 
     keys = {}
+    mappings = set(calls("mapping"))  # once: ast.walk over the whole module is not cheap
     for function in ast.walk(tree):
         if not isinstance(function, ast.FunctionDef) or function.name == "mapping":
             continue
-        for call in (c for c in ast.walk(function) if c in set(calls("mapping"))):
+        for call in (c for c in ast.walk(function) if c in mappings):
             required, optional = argument(call, 2, "required"), argument(call, 3, "optional")
             entry = (_names(required, constants) if required is not None else [],
                      _names(optional, constants) if optional is not None else [])
