@@ -52,8 +52,8 @@ def test_the_simulated_nominal_lands_at_rest_at_the_centre(double):
     assert np.all(np.abs(plan.u) <= 1.0) and np.all(np.abs(xs[:, 2:]) <= 2.0)
 
 
-def test_the_plan_is_the_shortest_admissible_one_a_linear_search_finds(double):
-    """Bisection against the plain search over every length (an independent oracle)."""
+def test_the_plan_is_the_shortest_admissible_one(double):
+    """Against the plain search over every length (an independent oracle)."""
     dock = problem(double)
     rng = np.random.default_rng(3)
     for _ in range(8):
@@ -63,7 +63,7 @@ def test_the_plan_is_the_shortest_admissible_one_a_linear_search_finds(double):
         lengths = [N for N in range(1, dock.N + 1)
                    if (p := dock._solve(x0, goal, np.zeros(2), N)) is not None and dock._admissible(p, np.zeros(2), 1.0)]
         assert plan is not None and plan.steps == lengths[0]
-        assert tried <= 1 + int(np.ceil(np.log2(dock.N)))
+        assert tried == 1 + plan.steps
 
 
 def test_a_state_too_fast_for_the_inputs_cannot_dock_within_the_horizon(double):

@@ -15,8 +15,8 @@ norm (the least change of the inputs from the holding input), with the closed lo
 integrator (RK4 with ``substeps`` steps per ``h``, :func:`tubeplan.dynamics.rk4_step`), so that
 the simulated nominal reproduces the plan. A plan is admissible when it keeps the tightened input
 and velocity boxes (with the loop's margins) and the position within ``radius`` of the centre;
-the fewest steps are found by bisection between one step and the horizon: short, though not
-always the shortest possible docking.
+the first admissible length from one step up is taken: short, though not always the shortest
+possible docking.
 Each plan is checked by the closed loop like every other interval, never assumed.
 """
 from __future__ import annotations
@@ -128,8 +128,9 @@ class DockingProblem:
 
         ``radius`` bounds the distance of every docking position from the centre. The longest
         length is tried first (where it fails, so would the others, nearly always: a longer
-        docking needs smaller inputs); then the shortest admissible length is found by bisection.
-        Returns ``(None, tried)`` when the longest gives no admissible plan.
+        docking needs smaller inputs), so that a state that cannot dock yet costs one attempt;
+        then the lengths from one step up, and the first admissible is taken. Returns
+        ``(None, tried)`` when the longest gives no admissible plan.
         """
         x0, centre, uref = (np.asarray(a, float).ravel() for a in (x0, centre, uref))
         goal = np.concatenate([centre, np.zeros(self.n)])
@@ -143,13 +144,9 @@ class DockingProblem:
         tried = 1
         if best is None:
             return None, tried
-        lo, hi = 0, self.N  # no plan in lo steps (none in 0 from a state not at rest), one in hi
-        while hi - lo > 1:
-            mid = (lo + hi) // 2
-            found = attempt(mid)
+        for steps in range(1, self.N):  # admissibility is not monotone in the length: the first that is
+            found = attempt(steps)
             tried += 1
-            if found is None:
-                lo = mid
-            else:
-                hi, best = mid, found
+            if found is not None:
+                return found, tried
         return best, tried
