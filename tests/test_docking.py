@@ -63,13 +63,12 @@ def test_the_plan_is_the_shortest_admissible_one(double):
         lengths = [N for N in range(1, dock.N + 1)
                    if (p := dock._solve(x0, goal, np.zeros(2), N)) is not None and dock._admissible(p, np.zeros(2), 1.0)]
         assert plan is not None and plan.steps == lengths[0]
-        assert tried == 1 + plan.steps
 
 
 def test_a_state_too_fast_for_the_inputs_cannot_dock_within_the_horizon(double):
     # 2 m/s with inputs of at most 1 m/s^2 needs 2 s to stop: not within a 1 s horizon
     plan, tried = problem(double, horizon=10).plan([0, 0, 2.0, 0], [0, 0], [0, 0], 5.0)
-    assert plan is None and tried == 1
+    assert plan is None and tried == 4  # probed at 10, 5, 2 and 1 steps
 
 
 def test_docking_never_leaves_the_radius(double):

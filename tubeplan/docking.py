@@ -126,11 +126,10 @@ class DockingProblem:
     def plan(self, x0, centre, uref, radius: float) -> tuple:
         """A short docking plan from ``x0`` to rest at ``centre``, and how many lengths were tried.
 
-        ``radius`` bounds the distance of every docking position from the centre. The longest
-        length is tried first (where it fails, so would the others, nearly always: a longer
-        docking needs smaller inputs), so that a state that cannot dock yet costs one attempt;
-        then the lengths from one step up, and the first admissible is taken. Returns
-        ``(None, tried)`` when the longest gives no admissible plan.
+        ``radius`` bounds the distance of every docking position from the centre. The horizon, its
+        half, its quarter, ... are probed first, so that a state that cannot dock yet costs a few
+        attempts; once one is admissible, the lengths from one step up are tried and the first
+        admissible is taken. Returns ``(None, tried)`` when no probe gives an admissible plan.
         """
         x0, centre, uref = (np.asarray(a, float).ravel() for a in (x0, centre, uref))
         goal = np.concatenate([centre, np.zeros(self.n)])
@@ -140,11 +139,17 @@ class DockingProblem:
                 found = self._solve(x0, goal, uref, steps)
             return found if found is not None and self._admissible(found, centre, radius) else None
 
-        best = attempt(self.N)
-        tried = 1
+        tried = 0
+        best = None
+        probe = self.N
+        while probe >= 1 and best is None:  # admissible lengths make an interval: a long docking may stray
+            best = attempt(probe)              # from the centre, a short one needs large inputs
+            tried += 1
+            if best is None:
+                probe //= 2
         if best is None:
             return None, tried
-        for steps in range(1, self.N):  # admissibility is not monotone in the length: the first that is
+        for steps in range(1, probe):  # the first admissible length from one step up
             found = attempt(steps)
             tried += 1
             if found is not None:
