@@ -25,7 +25,12 @@ class deferred_sigint(contextlib.ContextDecorator):
     is ignored, the block changes nothing.
     """
 
-    __slots__ = ("_previous", "_pending")
+    __slots__ = ("_previous", "_pending", "_inner")
+
+    #: the blocks open in the main thread; an inner block leaves the outer one's handler in place
+    #: (it would only hand a Ctrl-C on to it), so that nested calls cost no system call
+    _open = 0
+    _holding = None  # the handler of the outermost open block
 
     def _recreate_cm(self):
         return type(self)()  # a fresh block for every call of a decorated function (calls may nest)
@@ -33,21 +38,33 @@ class deferred_sigint(contextlib.ContextDecorator):
     def __enter__(self):
         self._previous = None
         self._pending = False
+        self._inner = False
         if threading.current_thread() is not threading.main_thread():
+            return self
+        if deferred_sigint._open and signal.getsignal(signal.SIGINT) == deferred_sigint._holding:
+            self._inner = True
+            deferred_sigint._open += 1
             return self
         previous = signal.getsignal(signal.SIGINT)
         if callable(previous):
             signal.signal(signal.SIGINT, self._hold)
             self._previous = previous
+            deferred_sigint._open += 1
+            deferred_sigint._holding = self._hold
         return self
 
     def _hold(self, signum, frame):
         self._pending = True
 
     def __exit__(self, exc_type, exc, tb):
+        if self._inner:
+            deferred_sigint._open -= 1
+            return False
         previous = self._previous
         if previous is None:
             return False
+        deferred_sigint._open -= 1
+        deferred_sigint._holding = None
         signal.signal(signal.SIGINT, previous)
         if self._pending:
             previous(signal.SIGINT, None)  # default_int_handler raises KeyboardInterrupt

@@ -80,6 +80,8 @@ class DockingProblem:
         A, B = ca.densify(ca.jacobian(nxt, x)), ca.densify(ca.jacobian(nxt, u))
         self._step = BufferedFunction(ca.Function("dock_step", [x, u], [nxt, A, B], ["x", "u"], ["next", "A", "B"]))
         self.vel = tuple(np.asarray(b, float) for b in velocity_bounds)
+        # x_N = goal is 2n equations in N n inputs: fewer than two steps cannot meet it, but by chance
+        self.first = min(2, self.N)
         self.inp = tuple(np.asarray(b, float) for b in input_bounds)
 
     def _rollout(self, x0: np.ndarray, U: np.ndarray) -> tuple:
@@ -96,13 +98,18 @@ class DockingProblem:
         """Gauss-Newton on the end state in exactly ``steps`` steps, from the holding input; None if it fails."""
         n = self.n
         U = np.tile(uref, (steps, 1))
+        previous = np.inf
         for _ in range(DOCK_ITERATIONS):
             xs, As, Bs = self._rollout(x0, U)
             r = xs[-1] - goal
             if not np.all(np.isfinite(r)):
                 return None
-            if float(np.max(np.abs(r))) <= DOCK_TOL:
-                return DockPlan(U, xs, float(np.max(np.abs(r))))
+            residual = float(np.max(np.abs(r)))
+            if residual <= DOCK_TOL:
+                return DockPlan(U, xs, residual)
+            if residual > 0.5 * previous:  # Newton's convergence is fast where a solution is near: none is
+                return None
+            previous = residual
             J = np.zeros((2 * n, steps * n))
             S = np.eye(2 * n)
             for k in range(steps - 1, -1, -1):
@@ -149,7 +156,7 @@ class DockingProblem:
                 probe //= 2
         if best is None:
             return None, tried
-        for steps in range(1, probe):  # the first admissible length from one step up
+        for steps in range(self.first, probe):  # the first admissible length from the fewest that can reach
             found = attempt(steps)
             tried += 1
             if found is not None:
