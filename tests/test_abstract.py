@@ -5,6 +5,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -262,3 +263,27 @@ def test_each_solver_gives_the_same_durations(solver):
     assert doc["nmpc"]["solver"] == solver
     assert [(t["source"], t["target"], t["duration"]) for t in doc["transitions"]] == \
         [(t["source"], t["target"], t["duration"]) for t in ref["transitions"]]
+
+
+def test_a_cached_pair_is_rejected_when_a_region_outside_its_corridor_now_meets_its_grown_nominal(corridor):
+    """Regions outside a pair's corridor are not in its key: the cached nominal path is checked against them,
+    with the tube's growth and between samples, as the acceptance criterion checks a fresh one."""
+    from tubeplan.abstract import PairOutcome, _recheck
+
+    m = corridor.mission
+    task = next(t for t in plan_pairs(m, corridor.tube, {r.id: True for r in m.regions})[0]
+                if (t.source, t.target) == ("A", "C"))
+    task = dataclasses.replace(task, obstacles=())  # as if B were outside the corridor
+    line = [(-2.5 + 5.0 * s, 0.8) for s in np.linspace(0, 1, 501)]  # passes 0.8 above B's centre
+    outcome = PairOutcome("A", "C", True, "accepted", 5, {}, task.key, (tuple(line),))
+    grown = m.robot.radius + corridor.tube.e_radius
+    # B (radius 0.6) clears the line by 0.2: kept; grown by 0.2 - grown + 0.01 more, it is rejected
+    assert _recheck(corridor, task, outcome).accepted
+    assert 0.8 - 0.6 > grown
+    bigger = dataclasses.replace(m, regions=tuple(dataclasses.replace(r, radius=0.8 - grown + 0.01) if r.id == "B"
+                                                  else r for r in m.regions))
+    ctx = dataclasses.replace(corridor, mission=bigger, criterion=type(corridor.criterion)(bigger, corridor.tube))
+    again = _recheck(ctx, task, outcome)
+    assert not again.accepted and again.duration is None
+    assert again.reason.startswith(f"the nominal path, its ball grown by the tube (r + e = {grown:.4g}), comes 0.01 "
+                                   "into region B (outside the FHOCP's obstacle corridor) at t = ")

@@ -19,8 +19,8 @@ dynamics, bounds, tube, NMPC settings, workspace, robot, the source and target r
 the pair's obstacle regions, the number of regions, every loop and solver setting
 (:class:`~tubeplan.settings.LoopSettings`), the solver and tubeplan versions), so an edit
 recomputes only the pairs it affects and an interrupted run keeps what it finished. A cached result
-is re-checked against the current regions outside its obstacle corridor (the stored real trajectory
-must still keep clear of them).
+is re-checked against the current regions outside its obstacle corridor (the stored nominal path,
+its ball grown by the tube, must still keep clear of them).
 
 The WTS is the same file for the same mission: keys sorted, transitions sorted by (source, target),
 everything that varies between runs (timings, cache hits) under ``stats``.
@@ -51,12 +51,13 @@ import numpy as np
 from tubeplan import __version__
 from tubeplan.casadi_calls import deferred_sigint
 from tubeplan.closedloop import MissionContext, build_context, pair_obstacles, simulate_dwell, simulate_transition
-from tubeplan.decimals import decimal_number, format_number
-from tubeplan.dynamics import HOLD_TOLERANCE, region_clearance
+from tubeplan.decimals import decimal_number
+from tubeplan.dynamics import HOLD_TOLERANCE
 from tubeplan.errors import ClusterError, InfeasibleError, InputError
 from tubeplan.fhocp import INACTIVE
 from tubeplan.formats import dumps, ensure_writable, sha256_text, write_text_atomic
 from tubeplan.mission import Mission
+from tubeplan.motionbounds import path_region_clearance
 from tubeplan.provenance import decision_hash
 from tubeplan.settings import LoopSettings
 from tubeplan.tempfiles import remove_stale, write_atomic
@@ -137,7 +138,7 @@ class PairOutcome:
     duration: Optional[Fraction]
     stats: dict
     key: str
-    trajectories: tuple = ()  # per start: list of real positions at the substeps
+    trajectories: tuple = ()  # per start: list of nominal positions at the substeps
     cached: bool = False
     solve_ms: tuple = ()  # every FHOCP solve time of this run (not cached, not written)
     wall_s: float = 0.0  # how long the simulation took (not cached, not written)
@@ -320,35 +321,37 @@ def _combine(task: PairTask, results: list) -> PairOutcome:
         stats["solver_fallbacks"] = sum(r.solving.fallbacks for _, r in results)
     stats["duration_by_start"] = {label: None if r.duration is None else decimal_number(r.duration)
                                   for label, r in results} if several else None
-    trajectories = tuple(tuple(tuple(float(x) for x in p) for p in r.real[:, :r.real.shape[1] // 2])
+    trajectories = tuple(tuple(tuple(float(x) for x in p) for p in r.nominal[:, :r.nominal.shape[1] // 2])
                          for _, r in results)
     solve_ms = tuple(ms for _, r in results for ms in r.solving.solve_ms)
     return PairOutcome(task.source, task.target, accepted, reason, duration, stats, task.key, trajectories,
                        solve_ms=solve_ms)
 
 
-def _recheck(mission: Mission, task: PairTask, outcome: PairOutcome, h: float, substeps: int) -> PairOutcome:
+def _recheck(ctx: MissionContext, task: PairTask, outcome: PairOutcome) -> PairOutcome:
     """A cached outcome against the current regions outside the pair's obstacle corridor.
 
-    Their geometry is not part of the key; the stored real trajectory must still keep clear of them,
-    otherwise the pair is rejected exactly as a fresh simulation would reject it.
+    Their geometry is not part of the key; the stored nominal path, its ball grown by the tube,
+    must still keep clear of them along the continuous path (the acceptance criterion of
+    :mod:`tubeplan.criterion`), otherwise the pair is rejected exactly as a fresh simulation would
+    reject it.
     """
-    if not outcome.accepted:
+    if not outcome.accepted or ctx.criterion is None:
         return outcome
-    outside = [r for r in mission.regions if r.id not in (task.source, task.target) and r.id not in task.obstacles]
-    centers = np.array([r.center for r in outside], float).reshape(len(outside), mission.n)
-    radii = np.array([r.radius for r in outside], float)
+    mission, criterion = ctx.mission, ctx.criterion
+    outside = np.array([j for j, r in enumerate(mission.regions) if r.id not in (task.source, task.target)
+                        and r.id not in task.obstacles], int)
+    dt = ctx.h / ctx.substeps
     for (label, _), traj in zip(task.starts, outcome.trajectories):
-        gaps = region_clearance(np.asarray(traj, float), centers, radii, mission.robot.radius)
-        for j, r in enumerate(outside):
-            clear = gaps[:, j]
-            hit = np.nonzero(clear < -GEOMETRY_TOL)[0]
-            if hit.size:
-                k = int(math.ceil(hit[0] / substeps))
-                when = format_number(k * Fraction(repr(h)))
-                why = (f"touched region {r.id} (outside the FHOCP's obstacle corridor) at t = {when} s "
-                       f"(clearance {float(clear[:k * substeps + 1].min()):.4g})")
-                return dataclasses.replace(outcome, accepted=False, reason=_from_start(task, label, why), duration=None)
+        gaps = path_region_clearance(np.asarray(traj, float).reshape(-1, mission.n), dt, criterion.accel,
+                                     criterion.centers[outside], criterion.radii[outside], criterion.grown)
+        if gaps.size and gaps.min() < -GEOMETRY_TOL:
+            row, col = (int(x) for x in np.unravel_index(int(np.argmin(gaps)), gaps.shape))
+            hit = mission.regions[int(outside[col])].id
+            why = (f"the nominal path, its ball grown by the tube (r + e = {criterion.grown:.4g}), comes "
+                   f"{-float(gaps.min()):.3g} into region {hit} (outside the FHOCP's obstacle corridor) at "
+                   f"t = {(row + 0.5) * dt:.2f} s: give the route more room (move {hit} or shrink it)")
+            return dataclasses.replace(outcome, accepted=False, reason=_from_start(task, label, why), duration=None)
     return outcome
 
 
@@ -613,7 +616,7 @@ def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = N
     for task in tasks:
         hit = cache.get(task, ctx.h, max_steps, mission.n)
         if hit is not None:
-            outcomes[(task.source, task.target)] = _recheck(mission, task, hit, ctx.h, ctx.substeps)
+            outcomes[(task.source, task.target)] = _recheck(ctx, task, hit)
         else:
             todo.append(task)
     if cache.invalid:
