@@ -12,6 +12,7 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
+import pytest
 
 from tubeplan.casadi_calls import deferred_sigint
 
@@ -201,6 +202,7 @@ def test_blocks_nest_and_a_decorated_function_holds_back_every_call_of_its_own()
     assert done[-3:] == [0, 1, 2]
 
 
+@pytest.mark.slow
 def test_every_casadi_call_of_a_whole_run_holds_ctrl_c_back(tmp_path, monkeypatch):
     """``tubeplan run --workers 1 --trials 4`` in this process with CasADi's entry points watched:
     none is called from the main thread while a Ctrl-C would be raised inside it."""

@@ -204,6 +204,7 @@ def test_an_unused_proposition_suggests_the_label_meant(tmp_path):
 # 2. run --out never keeps another run's results
 
 
+@pytest.mark.slow
 def test_a_run_that_stops_early_removes_the_previous_runs_results(tmp_path):
     out = tmp_path / "out"
     mission = tmp_path / "five.yaml"

@@ -3,8 +3,9 @@
 Algorithm 1 ends a move when the nominal state enters the terminal set around the target, and the
 state it enters at depends on where the move began. For transitions to compose, every move must
 begin from one known nominal state per region, so that the nominal trajectory of a transition, and
-with it its duration, is the same whichever transition came before (docs/method.md, "Transitions
-that compose"). Docking closes that gap: once Algorithm 1's test holds, an input sequence of a few
+with it its duration, is the same whichever transition came before (docs/method.md, "Plans that
+hold"). Docking closes that gap: once the nominal's ball grown by the tube lies inside
+the target (the closed loop tries at every sampling time from then on), an input sequence of a few
 sampling steps is found that takes the nominal system from where it is to rest at the target's
 centre ``(c, 0)``; the nominal then follows it open loop. The nominal system has no disturbance,
 so it lands where the plan says, up to the rounding of the Newton iteration (the residual left is

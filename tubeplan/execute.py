@@ -3,16 +3,18 @@
 The run of ``synth`` (docs/formats.md) is replayed transition by transition with the same
 closed loop as ``abstract`` (:func:`tubeplan.closedloop.simulate_transition`), each transition
 starting from the real state where the previous one ended, under the mission's disturbance (or
-a random admissible one in Monte Carlo trials). Without ``nominal_reset`` the nominal system also
-runs on from where it ended, so the nominal trajectory, and Algorithm 1's arrival times that are
-tested on it, are the same whatever the disturbance; the real robot follows within the tube. The
+a random admissible one in Monte Carlo trials). Without ``nominal_reset`` each transition's
+nominal starts at rest at its source's centre, where the previous one was docked (the first at
+the robot's initial state), exactly as ``abstract`` simulated it, and a move that docks early is
+held at its target until its planned time: the nominal trajectory, and with it every arrival
+time, is the same whatever the disturbance, and the real robot follows within the tube. The
 prefix is replayed once, then the cycle is repeated until every finite time bound of the formula
 has passed plus one period (or ``cycles`` times), and closed by one more step back to the cycle's
 first state.
 
 Two verdicts are given:
 
-* **timed run**: the arrival times measured by Algorithm 1 during the real execution make a
+* **timed run**: the times at which each leg ended during the real execution make a
   timed run; its last full repetition of the cycle is taken as the cycle of a lasso (the
   realised behaviour assumed to repeat) and the formula is checked with the reference
   evaluator (:mod:`tubeplan.evaluator`).
@@ -334,7 +336,7 @@ def _no_run(replay: Replay) -> Run:
 
 
 def realised_run(replay: Replay, mission: Mission) -> Run:
-    """The timed run of the real execution: arrival times by Algorithm 1, last cycle repetition as cycle.
+    """The timed run of the real execution: the legs' end times, last cycle repetition as cycle.
 
     A replay that stopped early gives no run (``satisfiable`` false, with the reason).
     """
@@ -822,9 +824,8 @@ def guarantee(mission: Mission, tube, verdicts: Verdicts, robust: dict, replay: 
     """For which disturbances the verdict holds: every admissible one, or the simulated one only.
 
     Every admissible disturbance when the tube is certified, ``nominal_reset`` is off (so the
-    nominal trajectory and Algorithm 1's times do not depend on the disturbance), the timed run
-    satisfies the formula and :func:`robust_verdict` holds. Otherwise the simulated disturbance
-    only, with each reason.
+    nominal trajectory and the arrival times do not depend on the disturbance) and
+    :func:`robust_verdict` holds. Otherwise the simulated disturbance only, with each reason.
     """
     d = mission.dynamics.disturbance_bound
     reasons = []

@@ -230,7 +230,7 @@ def render_html(ex, images: list, wts: Optional[dict] = None, warnings: Optional
     parts.append('<h2 id="plan">Plan</h2>')
     rows, classes = _plan_rows(ex)
     parts.append('<p class="note">Every replayed step: the planned arrival time (synth), the real one '
-                 "(Algorithm 1 during the replay) and the labels of the state reached. Shaded rows: the cycle "
+                 "(the leg's end during the replay) and the labels of the state reached. Shaded rows: the cycle "
                  "repetition taken as the realised lasso's cycle.</p>")
     parts.append('<div class="scroll">' + _table(["#", "state", "planned arrival [s]", "real arrival [s]", "labels",
                                                   "part"], rows, classes, numeric=(0, 2, 3)) + "</div>")

@@ -25,8 +25,8 @@ Defaults of the optional keys
   ``eps / sqrt(lambda_min(P))`` of Theorem 1 takes at most half of the room the robot has inside
   the smallest region, leaving the other half to the tube. With ``P: auto`` it is computed as if
   ``lambda_min(P) = 1``.
-- ``nmpc.nominal_reset``: false, so that the nominal trajectory, and with it Algorithm 1's
-  transition times, does not depend on the disturbance (``true`` is the paper's (18b), the nominal
+- ``nmpc.nominal_reset``: false, so that the nominal trajectory, and with it the transition
+  times, does not depend on the disturbance (``true`` is the paper's (18b), the nominal
   state reset to the measured one at every sampling time); ``nmpc.max_transition_time``: 30 (seconds);
   ``nmpc.terminal``: ``soft``; ``nmpc.solver``: ``auto``.
 - ``abstraction``: ``{dwell: null, skip_labels: []}``.

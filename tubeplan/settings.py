@@ -121,9 +121,9 @@ class LoopSettings:
     terminal_penalty : float
         Weight of the slack of the soft terminal set in the FHOCP's cost.
     dock_horizon : float
-        The longest a move's docking may take, in seconds (:mod:`tubeplan.docking`): after
-        Algorithm 1's test holds, the nominal is brought to rest at the target's centre within
-        this time, or the loop runs on and tries again at the next sampling time.
+        The longest a move's docking may take, in seconds (:mod:`tubeplan.docking`): once the
+        nominal's grown ball lies inside the target, it is brought to rest at the target's centre
+        within this time, or the loop runs on and tries again at the next sampling time.
     solver : SolverOptions
         Which NLP solver and how.
     """
