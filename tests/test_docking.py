@@ -68,7 +68,7 @@ def test_the_plan_is_the_shortest_admissible_one(double):
 def test_a_state_too_fast_for_the_inputs_cannot_dock_within_the_horizon(double):
     # 2 m/s with inputs of at most 1 m/s^2 needs 2 s to stop: not within a 1 s horizon
     plan, tried = problem(double, horizon=10).plan([0, 0, 2.0, 0], [0, 0], [0, 0], 5.0)
-    assert plan is None and tried == 4  # probed at 10, 5, 2 and 1 steps
+    assert plan is None and tried == 0  # the linearisation (exact here) admits no length: nothing is tried
 
 
 def test_docking_never_leaves_the_radius(double):

@@ -15,10 +15,12 @@ The plan solves ``x_N(u_0, ..., u_{N-1}) = (c, 0)`` for the inputs by Gauss-Newt
 norm (the least change of the inputs from the holding input), with the closed loop's own nominal
 integrator (RK4 with ``substeps`` steps per ``h``, :func:`tubeplan.dynamics.rk4_step`), so that
 the simulated nominal reproduces the plan. A plan is admissible when it keeps the tightened input
-and velocity boxes (with the loop's margins) and the position within ``radius`` of the centre;
-the first admissible length from one step up is taken: short, though not always the shortest
-possible docking.
-Each plan is checked by the closed loop like every other interval, never assumed.
+and velocity boxes (with the loop's margins) and the position within ``radius`` of the centre.
+Lengths are screened on the dynamics linearised at rest at the centre, where the least-norm
+docking is a matrix product (computed once per target); the shortest lengths it admits are
+tried on the nonlinear dynamics, and the first admissible plan is taken: short, though not always
+the shortest possible docking. Each plan is checked by the closed loop like every other interval,
+never assumed.
 """
 from __future__ import annotations
 
@@ -84,6 +86,54 @@ class DockingProblem:
         # x_N = goal is 2n equations in N n inputs: fewer than two steps cannot meet it, but by chance
         self.first = min(2, self.N)
         self.inp = tuple(np.asarray(b, float) for b in input_bounds)
+        self._linear: dict = {}  # (goal, holding input) -> per length, the least-norm map and the state maps
+
+    def _linearisation(self, goal: np.ndarray, uref: np.ndarray) -> list:
+        """Per length ``N``: ``(G, S, T)`` of the step linearised at rest at ``goal``: the least-norm inputs
+        ``U = G e0`` that bring the error ``e0`` to zero in ``N`` steps, and the predicted states
+        ``X = S e0 + T U`` (rows of stages), for screening lengths cheaply."""
+        key = (goal.tobytes(), uref.tobytes())
+        found = self._linear.get(key)
+        if found is not None:
+            return found
+        n, nx = self.n, 2 * self.n
+        out = self._step(x=goal, u=uref)
+        A = out["A"].reshape(nx, nx, order="F").copy()
+        B = out["B"].reshape(nx, n, order="F").copy()
+        powers = [np.eye(nx)]
+        for _ in range(self.N):
+            powers.append(A @ powers[-1])
+        maps: list = [None]
+        for N in range(1, self.N + 1):
+            reach = np.hstack([powers[N - 1 - j] @ B for j in range(N)])  # x_N = A^N e0 + reach U
+            G = -np.linalg.pinv(reach) @ powers[N]
+            S = np.vstack([powers[k] for k in range(1, N + 1)])
+            T = np.zeros((N * nx, N * n))
+            for k in range(1, N + 1):
+                for j in range(k):
+                    T[(k - 1) * nx:k * nx, j * n:(j + 1) * n] = powers[k - 1 - j] @ B
+            exact = np.allclose(reach @ G, -powers[N], atol=1e-9)
+            maps.append((G, S, T, exact))
+        if len(self._linear) < 256:
+            self._linear[key] = maps
+        return maps
+
+    def _linear_admissible(self, maps: list, N: int, e0: np.ndarray, uref: np.ndarray,
+                           radius: float) -> Optional[np.ndarray]:
+        """The inputs of the linearised least-norm docking in ``N`` steps when it keeps the boxes, else None."""
+        G, S, T, exact = maps[N]
+        if not exact:
+            return None
+        n = self.n
+        dU = G @ e0
+        U = uref[None, :] + dU.reshape(N, n)
+        X = (S @ e0 + T @ dU).reshape(N, 2 * n)
+        u_lo, u_hi = self.inp
+        v_lo, v_hi = self.vel
+        if np.any(U < u_lo) or np.any(U > u_hi) or np.any(X[:, n:] < v_lo) or np.any(X[:, n:] > v_hi) \
+                or np.any(np.linalg.norm(X[:, :n], axis=1) > radius):
+            return None
+        return U
 
     def _rollout(self, x0: np.ndarray, U: np.ndarray) -> tuple:
         n = self.n
@@ -95,10 +145,12 @@ class DockingProblem:
             Bs.append(out["B"].reshape(2 * n, n, order="F").copy())
         return np.array(xs), As, Bs
 
-    def _solve(self, x0: np.ndarray, goal: np.ndarray, uref: np.ndarray, steps: int) -> Optional[DockPlan]:
-        """Gauss-Newton on the end state in exactly ``steps`` steps, from the holding input; None if it fails."""
+    def _solve(self, x0: np.ndarray, goal: np.ndarray, uref: np.ndarray, steps: int,
+               guess: Optional[np.ndarray] = None) -> Optional[DockPlan]:
+        """Gauss-Newton on the end state in exactly ``steps`` steps, from ``guess`` (default: the holding
+        input); None if it fails."""
         n = self.n
-        U = np.tile(uref, (steps, 1))
+        U = np.tile(uref, (steps, 1)) if guess is None else np.array(guess, float)
         previous = np.inf
         for _ in range(DOCK_ITERATIONS):
             xs, As, Bs = self._rollout(x0, U)
@@ -134,32 +186,27 @@ class DockingProblem:
     def plan(self, x0, centre, uref, radius: float) -> tuple:
         """A short docking plan from ``x0`` to rest at ``centre``, and how many lengths were tried.
 
-        ``radius`` bounds the distance of every docking position from the centre. The horizon, its
-        half, its quarter, ... are probed first, so that a state that cannot dock yet costs a few
-        attempts; once one is admissible, the lengths from one step up are tried and the first
-        admissible is taken. Returns ``(None, tried)`` when no probe gives an admissible plan.
+        ``radius`` bounds the distance of every docking position from the centre. Lengths are
+        screened on the dynamics linearised at rest at the centre (the least-norm docking of the
+        linearisation, a few matrix products), shortest first; the first that the nonlinear
+        Gauss-Newton, started from the linear solution, turns into an admissible plan is taken,
+        after at most three tries. Returns ``(None, tries)`` when none does.
         """
         x0, centre, uref = (np.asarray(a, float).ravel() for a in (x0, centre, uref))
         goal = np.concatenate([centre, np.zeros(self.n)])
 
-        def attempt(steps: int) -> Optional[DockPlan]:
-            with deferred_sigint():
-                found = self._solve(x0, goal, uref, steps)
-            return found if found is not None and self._admissible(found, centre, radius) else None
-
+        maps = self._linearisation(goal, uref)
+        e0 = x0 - goal
         tried = 0
-        best = None
-        probe = self.N
-        while probe >= 1 and best is None:  # admissible lengths make an interval: a long docking may stray
-            best = attempt(probe)              # from the centre, a short one needs large inputs
+        for steps in range(self.first, self.N + 1):
+            guess = self._linear_admissible(maps, steps, e0, uref, radius)
+            if guess is None:
+                continue
             tried += 1
-            if best is None:
-                probe //= 2
-        if best is None:
-            return None, tried
-        for steps in range(self.first, probe):  # the first admissible length from the fewest that can reach
-            found = attempt(steps)
-            tried += 1
-            if found is not None:
+            with deferred_sigint():
+                found = self._solve(x0, goal, uref, steps, guess)
+            if found is not None and self._admissible(found, centre, radius):
                 return found, tried
-        return best, tried
+            if tried >= 3:
+                break
+        return None, tried
