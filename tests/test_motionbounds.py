@@ -10,10 +10,10 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import pytest
+from helpers import _HAND_BUILT
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tests.helpers import _HAND_BUILT
 from tubeplan import load_mission
 from tubeplan.mission import load_mission_text
 from tubeplan.motionbounds import (
