@@ -1,6 +1,8 @@
 """Docking: the nominal brought to rest exactly at a target's centre, in a few sampling steps."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -83,7 +85,7 @@ def test_docking_never_leaves_the_radius(double):
 
 
 def test_docking_on_the_papers_dynamics_needs_the_holding_input():
-    m = load_mission("missions/paper-feasible.yaml")
+    m = load_mission(Path(__file__).resolve().parent.parent / "missions" / "paper-feasible.yaml")
     centre = np.array(m.region("R5").center)
     from tubeplan.dynamics import holding_input
 
