@@ -42,6 +42,7 @@ def test_paper_check_exits_1_and_explains_each_infeasibility():
     assert out.rstrip().endswith("warning(s)") and "infeasible:" in out
 
 
+@pytest.mark.slow
 def test_paper_check_with_lemma_1_reports_its_empty_input_set(tmp_path):
     file = tmp_path / "lemma.yaml"
     file.write_text(PAPER.read_text().replace("tube: {mode: auto}", "tube: {mode: lemma}"))

@@ -231,6 +231,7 @@ def test_the_solver_cache_path_never_reaches_a_shell(tmp_path, monkeypatch, name
     assert {p.name for p in tmp_path.iterdir()} <= {name, "scratch"}
 
 
+@pytest.mark.slow
 def test_a_cache_path_with_metacharacters_through_the_command_line(tmp_path):
     (tmp_path / "tmp").mkdir()
     env = dict(os.environ, TUBEPLAN_CACHE="cache;touch INJ;#", TMPDIR=str(tmp_path / "tmp"))

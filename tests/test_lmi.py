@@ -309,6 +309,7 @@ def test_an_unwritable_cache_is_left_alone(paper_scan, tmp_path):
     assert blocker.read_text() == "not a folder"
 
 
+@pytest.mark.slow
 def test_the_cache_keeps_at_most_its_number_of_entries(paper_scan, tmp_path, monkeypatch):
     args, kw, _ = paper_scan
     monkeypatch.setattr(lmi, "CACHE_ENTRIES", 2)

@@ -231,6 +231,7 @@ def test_a_run_that_stops_early_removes_the_previous_runs_results(tmp_path):
     assert not any(p.name.startswith(".tubeplan-staging") for p in out.iterdir())
 
 
+@pytest.mark.slow
 def test_run_stops_before_abstract_on_a_proposition_no_region_carries(tmp_path):
     typo = tmp_path / "typo.yaml"
     typo.write_text(FIVE.replace('specification: "F goal"', 'specification: "F goal & G !gaol"'))
