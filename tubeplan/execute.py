@@ -777,7 +777,8 @@ def schedule(replay: Replay) -> list:
     return late
 
 
-def robust_verdict(replay: Replay, mission: Mission, tube, formula: Formula, realised: Optional[Run] = None) -> dict:
+def robust_verdict(replay: Replay, mission: Mission, tube, formula: Formula, realised: Optional[Run] = None,
+                   criterion: Optional[NominalCriterion] = None) -> dict:
     """Whether the planned timed word is what the robot does for every admissible disturbance.
 
     The argument of docs/method.md ("Plans that hold"): every leg meets the acceptance criterion
@@ -795,7 +796,7 @@ def robust_verdict(replay: Replay, mission: Mission, tube, formula: Formula, rea
     if not replay.complete or not replay.segments:
         return {"satisfied": False, "explanation": replay.failure or "the replay did not complete"}
     problems = []
-    criterion = NominalCriterion(mission, tube)
+    criterion = criterion if criterion is not None else NominalCriterion(mission, tube)
     for seg in replay.segments if not mission.nmpc.nominal_reset else ():
         r = seg.result
         _, why = criterion.check(r.t, r.nominal, r.nominal_inputs, criterion.others(seg.source, seg.target))
@@ -920,10 +921,12 @@ def _touched_between_arrivals(replay: Replay, mission: Mission) -> Optional[str]
     return None
 
 
-def judge_replay(replay: Replay, mission: Mission, tube, formula: Formula) -> Judgement:
+def judge_replay(replay: Replay, mission: Mission, tube, formula: Formula,
+                 criterion: Optional[NominalCriterion] = None) -> Judgement:
     """Judge a replay: the formula on the realised timed run and on the sampled trajectory, the tube.
 
-    Works on the trajectories alone, so it applies as well to a trajectory built by hand.
+    Works on the trajectories alone, so it applies as well to a trajectory built by hand; ``criterion``
+    is the context's acceptance criterion, built here when not given.
     """
     timed = realised_run(replay, mission)
     dense = trajectory_run(replay, mission, formula)
@@ -940,7 +943,8 @@ def judge_replay(replay: Replay, mission: Mission, tube, formula: Formula) -> Ju
         measured=bool(measured), **{k: v for k, v in measured.items() if k != "tube"},
         tube={**measured.get("tube", {}), "max_ratio": _round(largest, 6)},
         windows=window_slacks(formula, realised) if realised is not None else None)
-    return Judgement(realised, verdicts, margins, robust_verdict(replay, mission, tube, formula, realised))
+    robust = robust_verdict(replay, mission, tube, formula, realised, criterion)
+    return Judgement(realised, verdicts, margins, robust)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1106,7 +1110,7 @@ def execute_run(mission: Mission, run: Run, *, formula: Optional[Formula] = None
     ctx = ctx or build_context(mission)
     provenance = check_provenance(mission, ctx.tube, run, allow_mismatch=allow_mismatch, run_name=run_name)
     rp = replay_run(ctx, run, formula, cycles=cycles, disturbance="mission", progress=progress)
-    judged = judge_replay(rp, mission, ctx.tube, formula)
+    judged = judge_replay(rp, mission, ctx.tube, formula, ctx.criterion)
     realised, margins, satisfied = judged.realised, judged.margins.to_dict(), judged.satisfied
     report = {
         "format": REPORT_FORMAT,
@@ -1176,7 +1180,7 @@ def _trials(ctx: MissionContext, run: Run, formula: Formula, rp: Replay, trials:
         count = len(range(i % len(KINDS), trials, len(KINDS)))
         d, label = _trial_disturbance(ctx, kind, i // len(KINDS), count, rng, rp, span)
         replay = replay_run(ctx, run, formula, cycles=cycles, disturbance=d)
-        tj = judge_replay(replay, mission, ctx.tube, formula)
+        tj = judge_replay(replay, mission, ctx.tube, formula, ctx.criterion)
         mg = tj.margins.to_dict()
         rows.append({"trial": i, "kind": kind, "disturbance": label, "satisfied": tj.satisfied,
                      **{k: v.satisfied for k, v in tj.verdicts.items()},
