@@ -40,7 +40,11 @@ def tubeplan(*args, cwd=None, **popen):
 
 
 def device(path: Path, which) -> Path:
-    os.mknod(path, 0o666 | stat.S_IFCHR, which)
+    """A character device node of our own (only a privileged user may make one: skipped otherwise)."""
+    try:
+        os.mknod(path, 0o666 | stat.S_IFCHR, which)
+    except PermissionError:
+        pytest.skip("making a device node needs privileges this user does not have")
     return path
 
 
