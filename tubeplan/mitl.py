@@ -108,69 +108,92 @@ UNBOUNDED = Interval()
 
 
 class Formula:
-    """Base class of every MITL AST node."""
+    """Base class of every MITL AST node.
+
+    ``str(f)`` is the formula in the tool's own syntax (:func:`format_formula`: ASCII, the fewest
+    parentheses), which :func:`parse` reads back to an equal formula; ``repr(f)`` is the call that
+    gives it, ``mitl.parse('F[0,5] a')``. A formula that no text expresses (a bound such as 1/3,
+    a proposition name that is a keyword) is shown field by field instead.
+    """
 
     __slots__ = ()
 
+    def __str__(self) -> str:
+        try:
+            return format_formula(self)
+        except (ValueError, TypeError):  # no MITL text expresses it
+            return self._fields_text()
 
-@dataclass(frozen=True)
+    def __repr__(self) -> str:
+        try:
+            return f"mitl.parse({format_formula(self)!r})"
+        except (ValueError, TypeError):
+            return self._fields_text()
+
+    def _fields_text(self) -> str:
+        """``Eventually(interval=Interval(...), arg=mitl.parse('a'))``: the node's fields."""
+        names = getattr(self, "__dataclass_fields__", ())
+        return f"{type(self).__name__}({', '.join(f'{name}={getattr(self, name)!r}' for name in names)})"
+
+
+@dataclass(frozen=True, repr=False)
 class Const(Formula):
     value: bool
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Prop(Formula):
     name: str
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Not(Formula):
     arg: Formula
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class And(Formula):
     left: Formula
     right: Formula
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Or(Formula):
     left: Formula
     right: Formula
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Implies(Formula):
     left: Formula
     right: Formula
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Iff(Formula):
     left: Formula
     right: Formula
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Next(Formula):
     interval: Interval
     arg: Formula
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Eventually(Formula):
     interval: Interval
     arg: Formula
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Always(Formula):
     interval: Interval
     arg: Formula
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Until(Formula):
     interval: Interval
     left: Formula
@@ -448,10 +471,13 @@ def parse(text: str, *, max_size: int = MAX_FORMULA_SIZE, max_depth: int = MAX_N
 
     Examples
     --------
-    >>> parse("F[6,12] goal1 & G !obs")
-    And(left=Eventually(interval=Interval(lo=Fraction(6, 1), hi=Fraction(12, 1), lo_closed=True,
-    hi_closed=True), arg=Prop(name='goal1')), right=Always(interval=Interval(lo=Fraction(0, 1), hi=None,
-    lo_closed=True, hi_closed=False), arg=Not(arg=Prop(name='obs'))))
+    >>> f = parse("eventually[6,12] goal1 and always not obs")
+    >>> print(f)
+    F[6,12] goal1 & G !obs
+    >>> f
+    mitl.parse('F[6,12] goal1 & G !obs')
+    >>> f.left.interval, f.right.arg
+    (Interval(lo=Fraction(6, 1), hi=Fraction(12, 1), lo_closed=True, hi_closed=True), mitl.parse('!obs'))
     """
     if not isinstance(text, str):
         raise TypeError(f"parse() takes a string, got {type(text).__name__}")
