@@ -143,11 +143,22 @@ class PairOutcome:
     solve_ms: tuple = ()  # every FHOCP solve time of this run (not cached, not written)
     wall_s: float = 0.0  # how long the simulation took (not cached, not written)
 
-    def to_cache(self) -> dict:
+    def to_cache(self) -> Optional[dict]:
+        """The cache entry; None for an accepted pair whose path is not finite (never cached).
+
+        JSON has no NaN or infinity: statistics that are not finite are kept as null, and a
+        rejected pair (which nothing reuses but its reason) keeps only finite paths.
+        """
+        trajectories = [list(map(list, t)) for t in self.trajectories]
+        finite = [all(math.isfinite(x) for p in t for x in p) for t in trajectories]
+        if not all(finite):
+            if self.accepted:
+                return None
+            trajectories = [t for t, ok in zip(trajectories, finite) if ok]
         entry = {"version": CACHE_VERSION, "key": self.key, "source": self.source, "target": self.target,
                  "accepted": self.accepted, "reason": self.reason,
                  "duration": None if self.duration is None else decimal_number(self.duration),
-                 "stats": self.stats, "trajectories": [list(map(list, t)) for t in self.trajectories]}
+                 "stats": _json_safe(self.stats), "trajectories": trajectories}
         entry["checksum"] = _checksum(entry)
         return entry
 
@@ -449,6 +460,17 @@ def _refuse_constant(name: str):
     raise ValueError(f"{name} is not a JSON number")
 
 
+def _json_safe(value):
+    """``value`` with every float that is not finite replaced by None (JSON's null)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
 def _checksum(entry: dict) -> str:
     """sha256 of a cache entry's content without its checksum (canonical JSON)."""
     body = {k: v for k, v in entry.items() if k != "checksum"}
@@ -536,8 +558,11 @@ class _Cache:
     def put(self, outcome: PairOutcome) -> None:
         if self.folder is not None and outcome.key:
             path = self.folder / f"{outcome.key}.json"
+            entry = outcome.to_cache()
+            if entry is None:
+                return
             try:  # through a temporary named after this process (see tubeplan.tempfiles)
-                write_atomic(path, json.dumps(outcome.to_cache()))
+                write_atomic(path, json.dumps(entry, allow_nan=False))
             except OSError as exc:
                 raise InputError(f"`cache_dir`: cannot write {path}: {exc.strerror or exc}") from None
 

@@ -11,6 +11,10 @@ severity ``error`` (the method cannot work), ``warning`` (legal but suspicious) 
   entries that cost the most;
 - the bounds ``L`` and ``J_lower`` compared with the Jacobians of ``f`` sampled over workspace x
   velocity box x input box (Assumption 3);
+- the simulated disturbance ``d(t, chi, v, u)`` over that box and every time a command replays
+  (``0 <= t <= MAX_REPLAY_SECONDS``): where it is not finite (an error, located at the term), and
+  whether ``||d||`` stays within ``disturbance_bound`` (proven by interval arithmetic, or a sampled
+  point where it does not);
 - ``nmpc.nominal_reset: true``, under which the transition times depend on the disturbance;
 - every tightened set, each empty one an error;
 - Assumption 4 between every pair of regions, and every region centre inside the tightened workspace;
@@ -27,6 +31,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -36,7 +41,9 @@ from tubeplan import mitl
 from tubeplan.decimals import finite_or_none, format_vector
 from tubeplan.dynamics import HOLD_TOLERANCE, holding_input
 from tubeplan.errors import MissionError, printable
-from tubeplan.interval import entry_name
+from tubeplan.expr import free_names, parse_expr
+from tubeplan.interval import Interval, enclose, entry_name, evaluate
+from tubeplan.limits import MAX_REPLAY_SECONDS
 from tubeplan.mission import AUTO, Box, Mission
 from tubeplan.tube import (
     JacobianBounds,
@@ -194,6 +201,7 @@ def check_mission(mission: Mission) -> CheckReport:
     for w in mission.warnings:
         add.finding("warning", w.code, w.message, w.path)
     _check_tube(add, mission, tube, sampled)
+    _check_disturbance(add, mission)
     _check_sets(add, mission, tube, sets)
     if tube.mode != "given" and (not tube.certified or sets.input.empty):
         report.advice = tube_advice(mission)
@@ -215,8 +223,10 @@ class _Adder:
     def __init__(self, report: CheckReport):
         self.report = report
 
-    def finding(self, severity, code, message, path=""):
+    def finding(self, severity, code, message, path="", text_column=None):
         line, column = self.report.mission.location(path) if path else (None, None)
+        if text_column is not None:  # a column inside the text of the scalar at ``path``
+            line, column = self.report.mission.text_location(path, text_column)
         self.report.findings.append(Finding(severity, code, message, path, line, column))
 
     def error(self, code, message, path=""):
@@ -309,6 +319,107 @@ def _check_tube(add: _Adder, m: Mission, tube: Tube, sampled: JacobianBounds) ->
                     f"norm of f, max(||df/dchi||, ||df/dv||) = {sampled.L:.6g} (relative excess "
                     f"{(sampled.L - stated_L) / stated_L:.2g}), so it is not a Lipschitz bound on the whole domain",
                     "bounds.lipschitz")
+
+
+#: Times at which the disturbance is sampled: fine over the first 200 s, then geometric up to the
+#: longest replay.
+_DISTURBANCE_TIMES = np.unique(np.concatenate([np.linspace(0.0, 200.0, 4001),
+                                               np.geomspace(200.0, float(MAX_REPLAY_SECONDS), 400)]))
+#: States (workspace x velocity box x input box) paired with the sampled times.
+_DISTURBANCE_STATES = 64
+_TEXT_COLUMN = re.compile(r"\(column (\d+)\)")
+
+
+def _disturbance_samples(m: Mission):
+    """Sampled ``(t, chi, v, u)`` points (rows t, chi, v, u) and the disturbance at each (n rows)."""
+    from tubeplan.tube import sample_points
+
+    states = sample_points(m, random_samples=_DISTURBANCE_STATES, grid_budget=2 ** (3 * m.n))
+    times = _DISTURBANCE_TIMES
+    uses_state = any(set(free_names(parse_expr(text))) - {"t"} for text in m.dynamics.disturbance_text)
+    if uses_state:  # every time with one state in turn, plus every state at the first and last time
+        k = states.shape[1]
+        cols = np.arange(times.size) % k
+        t = np.concatenate([times, np.zeros(k), np.full(k, times[-1])])
+        x = np.hstack([states[:, cols], states, states])
+    else:
+        t, x = times, np.repeat(states[:, :1], times.size, axis=1)
+    n = m.n
+    d = m.dynamics.disturbance_function().map(t.size)
+    with np.errstate(all="ignore"):
+        values = np.asarray(d(t[None, :], x[:n], x[n:2 * n], x[2 * n:]), dtype=float).reshape(n, t.size)
+    return np.vstack([t[None, :], x]), values
+
+
+def _at(m: Mission, point, texts) -> str:
+    """``t = 3 s, x = 1.5``: the values at ``point`` of the names the expressions ``texts`` use."""
+    d = m.dynamics
+    names = ["t", *d.position, *d.velocity, *d.input]
+    used = set().union(*(free_names(parse_expr(text)) for text in texts)) | {"t"}
+    return ", ".join(f"{name} = {float(x):.6g}" + (" s" if name == "t" else "")
+                     for name, x in zip(names, point) if name in used)
+
+
+def _term_reason(m: Mission, text: str, point) -> tuple:
+    """Why ``text`` is not finite at ``point``, in a few words, and the column of the term (or None)."""
+    d = m.dynamics
+    names = ["t", *d.position, *d.velocity, *d.input]
+    env = {name: Interval.point(float(x)) for name, x in zip(names, point)}
+    with np.errstate(all="ignore"):
+        why = evaluate(parse_expr(text), env).why
+    if why is None:
+        return "it overflows", None
+    found = _TEXT_COLUMN.search(why)
+    return why, int(found.group(1)) if found else None
+
+
+def _check_disturbance(add: _Adder, m: Mission) -> None:
+    """The simulated disturbance: finite everywhere a command evaluates it, and within its bound."""
+    d = m.dynamics
+    if all(text in ("0", "0.0") for text in d.disturbance_text):
+        return
+    horizon = f"0 <= t <= {MAX_REPLAY_SECONDS:g} s (the longest replay) over workspace x velocity box x input box"
+    points, values = _disturbance_samples(m)
+    finite = np.isfinite(values)
+    for i, text in enumerate(d.disturbance_text):
+        if not finite[i].all():
+            j = int(np.argmin(finite[i]))
+            why, column = _term_reason(m, text, points[:, j])
+            path = f"dynamics.disturbance[{i}]"
+            add.finding("error", "disturbance-not-finite",
+                        f"the disturbance {text!r} is not finite ({values[i, j]:g}) at "
+                        f"{_at(m, points[:, j], [text])}: "
+                        f"{_TEXT_COLUMN.sub('', why).strip()}; execute would integrate it there. Write it so "
+                        f"that it is finite on {horizon}", path, text_column=column)
+    if not finite.all():
+        return
+    bound = d.disturbance_bound
+    box = {"t": (0.0, float(MAX_REPLAY_SECONDS))}
+    for name, lo, hi in zip(d.position, m.workspace.lower, m.workspace.upper):
+        box[name] = (float(lo), float(hi))
+    for name, lo, hi in zip(d.velocity, m.velocity.lower, m.velocity.upper):
+        box[name] = (float(lo), float(hi))
+    for name, lo, hi in zip(d.input, m.input.lower, m.input.upper):
+        box[name] = (float(lo), float(hi))
+    with np.errstate(all="ignore"):
+        ends = [enclose(text, {k: box[k] for k in free_names(parse_expr(text))}, budget=256).value
+                for text in d.disturbance_text]
+    enclosed = math.hypot(*(max(abs(lo), abs(hi)) for lo, hi in ends))
+    norms = np.hypot.reduce(values, axis=0) if values.shape[0] > 1 else np.abs(values[0])
+    j = int(np.argmax(norms))
+    if enclosed <= bound:
+        add.info("disturbance-bound", f"||d|| <= {enclosed:.4g} <= disturbance_bound = {bound:g} on {horizon} "
+                 "(proven by interval arithmetic)", "dynamics.disturbance_bound")
+    elif norms[j] > bound:
+        add.warning("disturbance-exceeds-bound",
+                    f"the simulated disturbance has ||d|| = {norms[j]:.4g} > disturbance_bound = {bound:g} at "
+                    f"{_at(m, points[:, j], d.disturbance_text)}: the tube is certified for ||d|| <= {bound:g} "
+                    "only, so where the simulated disturbance exceeds it, execute's replay is outside the guarantee "
+                    "(raise the bound or scale the disturbance down)", "dynamics.disturbance")
+    else:
+        add.info("disturbance-bound", f"||d|| stays within disturbance_bound = {bound:g} at {norms.size} sampled "
+                 f"points of {horizon} (largest {norms[j]:.4g}), not proven: the interval bound is "
+                 f"{enclosed:.4g}", "dynamics.disturbance_bound")
 
 
 def _check_sets(add: _Adder, m: Mission, tube: Tube, sets: TightenedSets) -> None:

@@ -332,6 +332,8 @@ class Mission:
     warnings: tuple = ()
     #: key path -> (line, column), 1-based, of the node in the file; for locating later findings.
     locations: dict = field(default_factory=dict, compare=False, hash=False, repr=False)
+    #: key path of a scalar -> (line, column) of the first character of its text (inside quotes).
+    text_starts: dict = field(default_factory=dict, compare=False, hash=False, repr=False)
 
     @property
     def n(self) -> int:
@@ -358,6 +360,13 @@ class Mission:
                 return self.locations[path]
             path = _parent(path)
         return (None, None)  # a top-level key the file leaves out: nothing to point at
+
+    def text_location(self, path: str, column: int) -> tuple:
+        """``(line, column)`` in the file of ``column`` (1-based) of the text of the scalar at ``path``."""
+        line, start = self.text_starts.get(path, (None, None))
+        if line is None:
+            return self.location(path)
+        return line, None if start is None else start + column - 1
 
     def skipped(self, region) -> bool:
         """Whether ``region`` (a Region or an id) is never a target: it carries a label of ``skip_labels``."""
@@ -844,6 +853,7 @@ def load_mission_text(text: str, name: str = "mission", file: Optional[str] = No
         bounds=bounds, tube=tube, nmpc=nmpc, abstraction=abstraction, regions=regions,
         initial_region=initial_region, specification=specification, warnings=tuple(warnings),
         locations=dict(reader.marks),
+        text_starts={path: reader.text_start(path) for path in reader.scalars},
     )
 
 

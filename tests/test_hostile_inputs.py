@@ -1,0 +1,122 @@
+"""Hostile but well-formed inputs: values that are not finite or are huge, flat chains, lax JSON,
+and the options that must not change an exit status. Each case is run as a user runs it, through
+the command line, and judged on the status, the message and the files left behind."""
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from click.testing import CliRunner
+
+from tubeplan.cli import cli
+
+#: A small mission: a point robot with linear damping, two regions.
+BASE = """\
+tubeplan: 1
+workspace: {lower: [-3, -3], upper: [3, 3]}
+robot: {radius: 0.1, initial: {position: [-2, -2]}}
+dynamics: {position: [x, y], velocity: [vx, vy], input: [ux, uy],
+  f: [ux - 0.5*vx, uy - 0.5*vy], disturbance: [DIST, 0], disturbance_bound: 0.075}
+constraints: {velocity: {lower: [-2, -2], upper: [2, 2]}, input: {lower: [-1.5, -1.5], upper: [1.5, 1.5]}}
+nmpc: {sampling_time: 0.1, horizon: 1.0}
+regions: [{id: home, center: [-2, -2], radius: 0.5}, {id: a, center: [-2, 0], radius: 0.5, labels: [a]}]
+specification: "G F a"
+"""
+#: Line and column (1-based) of the first character of the disturbance's first entry in BASE.
+DIST_LINE, DIST_COLUMN = 5, BASE.splitlines()[4].index("DIST") + 1
+
+
+def mission(tmp_path, disturbance="0.05*sin(2*t)", name="m.yaml"):
+    path = tmp_path / name
+    path.write_text(BASE.replace("DIST", disturbance))
+    return path
+
+
+def invoke(*args, stdin=None):
+    result = CliRunner().invoke(cli, [str(a) for a in args], input=stdin)
+    assert result.exception is None or isinstance(result.exception, SystemExit), repr(result.exception)
+    assert "Traceback" not in result.output
+    return result
+
+
+def findings(result, code):
+    return [f for f in json.loads(result.stdout)["findings"] if f["code"] == code]
+
+
+# -- the simulated disturbance ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("text", ["log(t)", "1/t", "sqrt(t-1)", "1/0", "0/0", "sqrt(-1)", "exp(1000)", "1e999",
+                                  "10^400", "exp(t)", "x/(t-3)"])
+def test_a_disturbance_that_is_not_finite_is_an_error_at_its_entry(tmp_path, text):
+    result = invoke("check", "--json", mission(tmp_path, text))
+    assert result.exit_code == 1
+    [found] = findings(result, "disturbance-not-finite")
+    assert found["severity"] == "error"
+    assert found["path"] == "dynamics.disturbance[0]"
+    assert found["line"] == DIST_LINE
+    assert "not finite" in found["message"] and "t = " in found["message"]
+
+
+def test_the_message_names_the_term_and_the_time(tmp_path):
+    result = invoke("check", mission(tmp_path, "0.01 + x*log(t)"))
+    assert result.exit_code == 1
+    [line] = [s for s in result.stdout.splitlines() if "[disturbance-not-finite]" in s]
+    # the column of `log`, inside the expression
+    assert line.startswith(f"error: {tmp_path / 'm.yaml'}:{DIST_LINE}:{DIST_COLUMN + len('0.01 + x*')}: ")
+    assert "log of an interval reaching 0" in line
+    assert "at t = 0 s, x = -3" in line
+
+
+def test_a_disturbance_not_finite_only_late_is_found_at_that_time(tmp_path):
+    result = invoke("check", "--json", mission(tmp_path, "0.01*exp(t/100)"))
+    [found] = findings(result, "disturbance-not-finite")
+    t = float(found["message"].split("at t = ")[1].split(" s")[0])
+    assert 100 * math.log(1.7976931348623157e308) <= t <= 1e5  # exp overflows beyond t = 70,978 s
+
+
+def test_a_disturbance_beyond_its_bound_is_a_warning_with_the_point(tmp_path):
+    result = invoke("check", "--json", mission(tmp_path, "1e300"))
+    assert result.exit_code == 0
+    [found] = findings(result, "disturbance-exceeds-bound")
+    assert found["severity"] == "warning"
+    assert "||d|| = 1e+300 > disturbance_bound = 0.075" in found["message"]
+
+
+def test_a_disturbance_within_its_bound_is_proven_so(tmp_path):
+    result = invoke("check", "--json", mission(tmp_path))
+    assert result.exit_code == 0
+    [found] = findings(result, "disturbance-bound")
+    assert "||d|| <= 0.05 <= disturbance_bound = 0.075" in found["message"] and "proven" in found["message"]
+    assert not findings(result, "disturbance-exceeds-bound")
+
+
+def test_abstract_refuses_a_disturbance_that_is_not_finite_also_with_a_cache(tmp_path):
+    path = mission(tmp_path, "log(t)")
+    result = invoke("abstract", "-q", path, "--cache", tmp_path / "cache", "-o", tmp_path / "w.json")
+    assert result.exit_code == 1
+    assert "disturbance-not-finite" in result.output or "not finite" in result.output
+    assert not (tmp_path / "w.json").exists()
+
+
+# -- the pair cache -----------------------------------------------------------------------------
+
+
+def test_the_pair_cache_keeps_a_diverged_pair_without_crashing(tmp_path):
+    from tubeplan.abstract import PairOutcome, PairTask, _Cache
+
+    nan, inf = float("nan"), float("inf")
+    task = PairTask("home", "a", (("rest", (-2.0, -2.0, 0.0, 0.0)),), (), key="k" * 64)
+    diverged = PairOutcome("home", "a", False, "the simulation diverged at t = 0.1 s", None,
+                           {"least_clearance": nan, "largest_error": inf, "solves": 3}, task.key,
+                           trajectories=(((-2.0, -2.0), (nan, nan)),))
+    cache = _Cache(tmp_path / "cache")
+    cache.put(diverged)
+    back = cache.get(task, 0.1, 1000, 2)
+    assert cache.invalid == []
+    assert back is not None and back.reason == diverged.reason and not back.accepted
+    assert back.stats == {"least_clearance": None, "largest_error": None, "solves": 3}
+    # an accepted pair whose path is not finite is never stored
+    cache.put(PairOutcome("a", "home", True, "accepted", 1, {}, "j" * 64, trajectories=(((nan, 0.0),),)))
+    assert not (tmp_path / "cache" / ("j" * 64 + ".json")).exists()
