@@ -120,3 +120,33 @@ def test_the_pair_cache_keeps_a_diverged_pair_without_crashing(tmp_path):
     # an accepted pair whose path is not finite is never stored
     cache.put(PairOutcome("a", "home", True, "accepted", 1, {}, "j" * 64, trajectories=(((nan, 0.0),),)))
     assert not (tmp_path / "cache" / ("j" * 64 + ".json")).exists()
+
+
+# -- execute on a replay that diverges ----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def planned(tmp_path_factory):
+    """``run.json`` synthesised for BASE, by the command line."""
+    folder = tmp_path_factory.mktemp("planned")
+    path = mission(folder)
+    assert invoke("abstract", "-q", path, "--workers", "1", "-o", folder / "wts.json").exit_code == 0
+    assert invoke("synth", "-q", folder / "wts.json", "-o", folder / "run.json").exit_code == 0
+    return folder / "run.json"
+
+
+def test_execute_summarises_a_replay_that_diverged(tmp_path, planned):
+    huge = mission(tmp_path, "1e300")
+    result = invoke("execute", huge, planned, "-o", tmp_path / "r.json", "--allow-mismatch")
+    assert result.exit_code == 1
+    assert "VIOLATED" in result.stderr and "left the tube" in result.stderr
+    assert "RuntimeWarning" not in result.stderr
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["verdicts"]["tube"]["satisfied"] is False
+
+
+def test_run_refuses_negative_trials_before_any_work(tmp_path):
+    result = invoke("run", mission(tmp_path), "--out", tmp_path / "out", "--trials", "-1")
+    assert result.exit_code == 2
+    assert "--trials must not be negative, got -1" in result.stderr
+    assert not (tmp_path / "out").exists()

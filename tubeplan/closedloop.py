@@ -711,6 +711,7 @@ class Loop:
             state = self.step(state)
         return state
 
+    @np.errstate(over="ignore", invalid="ignore")  # a real state that overflows is a divergence, found below
     def step(self, state: LoopState) -> LoopState:
         """One sampling time: the end test, an FHOCP solve (or the plan's tail, or the script), one interval."""
         ctx, n = self.ctx, self.n
@@ -871,6 +872,7 @@ class Loop:
         return ball_inside(chi, self.chi_d[None, :], radius, self.ctx.mission.robot.radius)[:, 0]
 
     # -- the result -----------------------------------------------------------------------------
+    @np.errstate(over="ignore", invalid="ignore")
     def result(self, state: LoopState, start_state) -> TransitionResult:
         """The :class:`TransitionResult` of a stopped loop: trajectories, the final check, statistics."""
         n, h, S = self.n, self.ctx.h, self.ctx.substeps

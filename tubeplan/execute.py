@@ -998,26 +998,35 @@ class Execution:
             if g["reasons"]:
                 lines.append(f"  guarantee: {g['scope']}: " + "; ".join(g["reasons"]))
             else:
-                lines.append(f"  guarantee: {g['scope']} (|d| <= {g['disturbance_bound']:g}; tube certified by "
+                lines.append(f"  guarantee: {g['scope']} (|d| <= {_shown(g['disturbance_bound'], 'g')}; tube certified by "
                              f"{g['certificate']}, nominal run robust to the tube)")
         for w in r["margins"].get("windows", []):
             lines.append("  " + _window_line(w))
         mg = r["margins"]
         if mg.get("least_avoided_clearance") is not None:
-            lines.append(f"  least clearance to avoided regions: {mg['least_avoided_clearance']:.3f}")
+            lines.append(f"  least clearance to avoided regions: {_shown(mg['least_avoided_clearance'], '.3f')}")
         if mg.get("tube"):
             tb = mg["tube"]
-            lines.append(f"  deviation from nominal: {tb['max_e_deviation']:.3f} of tube {tb['e_radius']:.3f} "
-                         f"(position), {tb['max_v_deviation']:.3f} of {tb['v_radius']:.3f} (velocity)")
-            lines.append(f"  largest input {mg['input']['ratio']:.0%} of its bound, "
-                         f"largest velocity {mg['velocity']['ratio']:.0%} of its bound")
+            lines.append(f"  deviation from nominal: {_shown(tb['max_e_deviation'], '.3f')} of tube {_shown(tb['e_radius'], '.3f')} "
+                         f"(position), {_shown(tb['max_v_deviation'], '.3f')} of {_shown(tb['v_radius'], '.3f')} (velocity)")
+            lines.append(f"  largest input {_shown(mg['input']['ratio'], '.0%')} of its bound, "
+                         f"largest velocity {_shown(mg['velocity']['ratio'], '.0%')} of its bound")
         if r.get("trials"):
             tr = r["trials"]
-            lines.append(f"  trials: {tr['satisfied']}/{tr['count']} satisfied ({tr['rate']:.0%}), "
+            lines.append(f"  trials: {tr['satisfied']}/{tr['count']} satisfied ({_shown(tr['rate'], '.0%')}), "
                          + ", ".join(f"{k['count']} {kind}" for kind, k in tr["kinds"].items())
                          + f"; largest {tr['tube_measure']} = {tr['worst']['tube_ratio']}"
                          + f", least avoided clearance {tr['worst']['least_avoided_clearance']}")
         return "\n".join(printable(line) for line in lines)  # one line each: names and ids escaped
+
+
+def _shown(value, spec: str) -> str:
+    """``value`` formatted with ``spec``, or "n/a" where the report holds null (a value not finite)."""
+    if value is None:
+        return "n/a"
+    if spec.endswith("%") and abs(value) >= 100:  # a ratio of a diverged replay: 3 digits, not 300
+        return f"{100 * value:.3g}%"
+    return format(value, spec)
 
 
 def _window_line(w: dict) -> str:
@@ -1032,11 +1041,11 @@ def _window_line(w: dict) -> str:
     if w["operator"] == "G":
         if w.get("satisfied"):
             return f"{name}: held throughout its window{where_}"
-        return f"{name}: fails at {w['violated_at']:.1f} s{where_}"
+        return f"{name}: fails at {_shown(w['violated_at'], '.1f')} s{where_}"
     if w["met_at"] is None:
         return f"{name}: never met{where_}"
     end = "" if w["slack_before_end"] is None else f", {w['slack_before_end']:.1f} s before it closed"
-    return (f"{name}: met at {w['met_at']:.1f} s, {w['slack_after_start']:.1f} s after the window opened{end}"
+    return (f"{name}: met at {_shown(w['met_at'], '.1f')} s, {_shown(w['slack_after_start'], '.1f')} s after the window opened{end}"
             f"{where_}")
 
 
@@ -1049,6 +1058,7 @@ def _verdict(formula: Formula, run: Optional[Run], failure: Optional[str]) -> Ve
     return VerdictRecord(False, format_formula(v.failing) if v.failing is not None else None, v.explanation)
 
 
+@np.errstate(over="ignore", invalid="ignore")  # a replay that overflows diverged: judged, not warned of
 def execute_run(mission: Mission, run: Run, *, formula: Optional[Formula] = None, cycles: Optional[int] = None,
                 trials: int = 0, seed: int = 0, ctx: Optional[MissionContext] = None, allow_mismatch: bool = False,
                 run_name: str = "the run",

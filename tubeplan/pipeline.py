@@ -178,6 +178,8 @@ def run_mission(mission_path, out, *, workers=None, scheduler=None, plot_format=
     page) that fails is a warning (``warn``, and the report's ``plot_warnings``), not a lost run.
     """
     fmt = _plot_format(plot_format)
+    if trials < 0:
+        raise InputError(f"`trials` must not be negative, got {trials}")
     out = Path(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
