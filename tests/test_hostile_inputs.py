@@ -150,3 +150,27 @@ def test_run_refuses_negative_trials_before_any_work(tmp_path):
     assert result.exit_code == 2
     assert "--trials must not be negative, got -1" in result.stderr
     assert not (tmp_path / "out").exists()
+
+
+# -- the LMI solver on numbers beyond its range -------------------------------------------------
+
+PANIC = BASE.replace("ux - 0.5*vx", "ux*1e300 - 0.5*vx").replace("DIST", "0") + "tube: {mode: lmi}\n"
+
+
+def test_a_jacobian_beyond_the_solvers_range_is_not_certified_with_the_reason(tmp_path):
+    path = tmp_path / "m.yaml"
+    path.write_text(PANIC)
+    result = invoke("check", path)
+    assert result.exit_code == 1
+    [line] = [s for s in result.stdout.splitlines() if "[tube-not-certified]" in s]
+    assert line.startswith(f"error: {path}:10:7: tube: the LMI does not certify the tube: a Jacobian entry reaches 1e+300")
+
+
+def test_a_panic_of_the_sdp_solver_is_a_failed_solve(monkeypatch):
+    from tubeplan import lmi
+
+    # without the range guard, Clarabel's Rust core panics on this box (SVD error)
+    monkeypatch.setattr(lmi, "MAX_JACOBIAN", math.inf)
+    lo = [[0.0, 0.0, -0.5, 0.0, 1e300, 0.0], [0.0, 0.0, 0.0, -0.5, 0.0, 1.0]]
+    result = lmi.synthesize(lo, lo, [1.5, 1.5], 0.075)
+    assert not result.success and result.certificate is None

@@ -95,6 +95,8 @@ __all__ = [
 KNEE = 0.02
 #: Above this many vertices the norm-bounded S-procedure form is used instead.
 MAX_VERTICES = 256
+#: Largest magnitude of a Jacobian entry the LMIs are solved for.
+MAX_JACOBIAN = 1e8
 #: Jacobian entries narrower than this (relative to 1 + |midpoint|) are taken at their midpoint;
 #: the check of the certificate covers the width they leave out.
 POINT_WIDTH = 1e-9
@@ -319,6 +321,10 @@ class _Problem:
                 self.problem.solve(solver=cp.CLARABEL)
         except (cp.error.SolverError, ArithmeticError, ValueError):
             return None
+        except BaseException as exc:  # a panic of the solver's Rust core derives from BaseException
+            if isinstance(exc, (KeyboardInterrupt, SystemExit, GeneratorExit)):
+                raise
+            return None
         if self.problem.status not in ("optimal", "optimal_inaccurate") or self.W.value is None:
             return None
         return self._certify(rate / RATE_SLACK)
@@ -393,6 +399,11 @@ def synthesize(lo, hi, half_range, disturbance_bound: float, *, e_bound: float =
     b = np.asarray(half_range, float)
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
         return LmiResult(False, None, "the Jacobian enclosure is unbounded", seconds=time.perf_counter() - started)
+    largest = float(max(np.abs(lo).max(initial=0.0), np.abs(hi).max(initial=0.0)))
+    if largest > MAX_JACOBIAN:
+        return LmiResult(False, None, f"a Jacobian entry reaches {largest:.3g}, beyond the {MAX_JACOBIAN:g} up to "
+                         "which the SDP solver's answers can be checked in double precision (rescale the "
+                         "model's units or coefficients)", seconds=time.perf_counter() - started)
     if not disturbance_bound > 0:
         return LmiResult(False, None, "the LMI tube needs a positive disturbance bound",
                          seconds=time.perf_counter() - started)
