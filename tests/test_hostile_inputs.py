@@ -174,3 +174,28 @@ def test_a_panic_of_the_sdp_solver_is_a_failed_solve(monkeypatch):
     lo = [[0.0, 0.0, -0.5, 0.0, 1e300, 0.0], [0.0, 0.0, 0.0, -0.5, 0.0, 1.0]]
     result = lmi.synthesize(lo, lo, [1.5, 1.5], 0.075)
     assert not result.success and result.certificate is None
+
+
+# -- --debug adds a traceback and keeps the status ----------------------------------------------
+
+
+@pytest.mark.parametrize("case", [
+    ["evaluate", "{run}", "--formula", "()"],
+    ["check", "{missing}"],
+    ["synth", "{mission}"],
+    ["check", "{infeasible}"],
+    ["execute", "{mission}", "{run}", "--trials", "-1"],
+])
+def test_debug_adds_a_traceback_and_keeps_the_exit_status(tmp_path, planned, case):
+    infeasible = tmp_path / "bad.yaml"
+    infeasible.write_text(PANIC)
+    names = {"run": planned, "missing": tmp_path / "nope.yaml", "mission": mission(tmp_path),
+             "infeasible": infeasible}
+    args = [a.format(**names) for a in case]
+    plain = CliRunner().invoke(cli, args)
+    debug = CliRunner().invoke(cli, args[:1] + ["--debug"] + args[1:])
+    assert plain.exit_code in (1, 2)
+    assert debug.exit_code == plain.exit_code
+    assert "Traceback" not in plain.output
+    if plain.exit_code == 2:
+        assert "Traceback" in debug.stderr

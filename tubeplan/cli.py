@@ -14,6 +14,7 @@ import re
 import signal
 import sys
 import threading
+import traceback
 
 import click
 
@@ -213,8 +214,8 @@ def command(group, name=None, **kwargs):
                 with _interrupt_exits(settings.debug):
                     return fn(settings, *args, **kw)
             except TubeplanError as exc:
-                if settings.debug:
-                    raise
+                if settings.debug:  # the traceback as well, and the same exit status
+                    traceback.print_exc(file=sys.stderr)
                 _exit_with_error(_in_command(str(exc)), exc.exit_status)
 
         return group.command(name, **kwargs)(common_options(wrapper))
