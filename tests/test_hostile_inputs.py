@@ -199,3 +199,24 @@ def test_debug_adds_a_traceback_and_keeps_the_exit_status(tmp_path, planned, cas
     assert "Traceback" not in plain.output
     if plain.exit_code == 2:
         assert "Traceback" in debug.stderr
+
+
+# -- durations on too fine a grid ----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("duration", ["5e-324", "1e-310", "1e-300"])
+def test_synth_refuses_a_duration_that_makes_the_time_unit_too_fine(tmp_path, planned, duration):
+    wts = json.loads((planned.parent / "wts.json").read_text())
+    wts["states"].append({"center": [2, 2], "id": "b", "labels": ["b"], "radius": 0.5})
+    first = dict(wts["transitions"][0])
+    wts["transitions"] += [dict(first, source="a", target="b", duration=3.0),
+                           dict(first, source="b", target="a", duration=3.0)]
+    wts["transitions"][0]["duration"] = "FINE"
+    path = tmp_path / "w.json"
+    path.write_text(json.dumps(wts, indent=1).replace('"FINE"', duration))
+    result = invoke("synth", path, "--formula", "G F a & G F b", "-o", tmp_path / "r.json")
+    assert result.exit_code == 2
+    line = next(i for i, s in enumerate(path.read_text().splitlines(), 1) if s.strip() == f'"duration": {duration},')
+    assert result.stderr.startswith(f"error: {path}:{line}:")
+    assert f"transitions[0].duration: a duration of {duration} s makes synth's time unit" in result.stderr
+    assert not (tmp_path / "r.json").exists()

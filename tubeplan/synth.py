@@ -65,8 +65,31 @@ class _Search:
     lasso: Optional[Lasso]
 
 
+#: Most ticks of the time unit a transition may last: the search adds durations exactly as integers,
+#: and compares them with float bounds (at most 2^1023).
+MAX_DURATION_TICKS = 2 ** 62
+
+
+def _refuse_fine_unit(wts: WTS, unit: Fraction) -> None:
+    """Refuse durations so fine-grained that one transition lasts more than MAX_DURATION_TICKS ticks."""
+    if not wts.transitions:
+        return
+    longest = max(range(len(wts.transitions)), key=lambda i: wts.transitions[i].duration)
+    ticks = Fraction(wts.transitions[longest].duration) / unit
+    if ticks <= MAX_DURATION_TICKS:
+        return
+    finest = max(range(len(wts.transitions)), key=lambda i: Fraction(wts.transitions[i].duration).denominator)
+    fine, long = wts.transitions[finest].duration, wts.transitions[longest].duration
+    raise FormatError(f"{where(wts, f'transitions[{finest}].duration')}: a duration of {decimal_number(fine)} s "
+                      f"makes synth's time unit (the greatest common divisor of every duration and time bound) "
+                      f"{decimal_number(unit)} s, so transitions[{longest}] ({decimal_number(long)} s) lasts about "
+                      f"10^{len(str(int(ticks))) - 1} ticks, more than the 2^62 synth counts in; durations and "
+                      "bounds must lie on a coarser common grid, such as the sampling time's")
+
+
 def _search(wts: WTS, formula: mitl.Formula, limits: _Limits = _Limits()) -> _Search:
     unit = time_unit(list(formula_constants(formula)) + [t.duration for t in wts.transitions])
+    _refuse_fine_unit(wts, unit)
     tba = TimedBuchiAutomaton(formula, unit, max_ticks=limits.clock_ticks)
     product = Product(wts, tba, unit, max_nodes=limits.product_nodes)
     return _Search(tba, product, unit, product.search().lasso)
