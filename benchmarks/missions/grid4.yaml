@@ -1,7 +1,7 @@
 # Speed benchmark: 4 regions of radius 0.5 on a grid with spacing 2.5 (12 ordered pairs).
 # A mildly nonlinear double integrator whose rest states need no input (f(chi, 0, 0) = 0), so the
-# stage cost of tubeplan (deviation from the holding input) and the plain |u|_R of the yardstick
-# /work/shared/bench/naive_nmpc.py coincide and both solve the same FHOCP. The tube is the
+# stage cost of tubeplan (deviation from the holding input) and the paper's plain |u|_R coincide,
+# and tubeplan and the plain baseline benchmarks/naive_baseline.py solve the same FHOCP. The tube is the
 # certified LMI tube and the nominal is not reset (the defaults), so that a plan holds for every
 # admissible disturbance.
 tubeplan: 1
