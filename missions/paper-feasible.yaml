@@ -3,7 +3,8 @@
 # certified tube and a guarantee for every disturbance of norm at most 0.25.
 #
 # Kept from the paper: dynamics, disturbance (0.25 cos t, 0.25 sin t) and its bound 0.25, the
-# velocity and input boxes, h = 0.1, T = 1.2, Q = P = I4, R = 0.5 I2, the formula, 14 regions with
+# velocity and input boxes, Lemma 1's bounds L = 2.5 and J = 1 (see `bounds` below: `check` warns
+# about this L, as it should), h = 0.1, T = 1.2, Q = P = I4, R = 0.5 I2, the formula, 14 regions with
 # the paper's labels (obs on R2 R4 R6 R7 R8 R10, goal1 on R5, goal2 on R11), start in R1, and the
 # layout of missions/paper.yaml (a 4 x 4 grid with two empty cells).
 #
@@ -50,6 +51,16 @@ dynamics:
 constraints:
   velocity: {lower: [-5, -5], upper: [5, 5]}
   input: {lower: [-2.125, -2.125], upper: [2.125, 2.125]}
+# Lemma 1's bounds as the paper states them, L = 2.5 and J = 1 (kept: they are part of what is
+# reproduced). L = 2.5 is the bound of d(0.25 x^2)/dx = 0.5 x over |x| <= 5, the largest entry of the
+# Jacobian; its norm is a hair larger, because of the entry d(v2')/dx (up to 0.05): 2.50066 on
+# samples, 2.525 by the interval enclosure. So `tubeplan check` warns that this L is not a Lipschitz
+# bound on the whole domain [bound-contradicted], and that is the finding to expect. tubeplan uses
+# these bounds only for Lemma 1's tube (tube.mode lemma, or auto when the LMI tube fails), never for
+# the LMI tube this mission runs on, and it does not trust them: a stated bound the enclosure does
+# not confirm is listed as an unproven premise and leaves Lemma 1's tube uncertified. With them,
+# Lemma 1's least input tightening is the paper's 17.27 (k = 14.53, rho = 2.08); with the
+# enclosure's L (leave `lipschitz` out) it is 17.55. Either is far above the input bound 2.125.
 bounds: {lipschitz: 2.5, J_lower: 1.0}
 nmpc:
   sampling_time: 0.1

@@ -33,6 +33,16 @@ dynamics:
 constraints:
   velocity: {lower: [-5, -5], upper: [5, 5]}
   input: {lower: [-2.125, -2.125], upper: [2.125, 2.125]}
+# Lemma 1's bounds as the paper states them, L = 2.5 and J = 1 (kept: they are part of what is
+# reproduced). L = 2.5 is the bound of d(0.25 x^2)/dx = 0.5 x over |x| <= 5, the largest entry of the
+# Jacobian; its norm is a hair larger, because of the entry d(v2')/dx (up to 0.05): 2.50066 on
+# samples, 2.525 by the interval enclosure. So `tubeplan check` warns that this L is not a Lipschitz
+# bound on the whole domain [bound-contradicted], and that is the finding to expect. tubeplan uses
+# these bounds only for Lemma 1's tube (tube.mode lemma, or auto when the LMI tube fails), never for
+# the LMI tube this mission runs on, and it does not trust them: a stated bound the enclosure does
+# not confirm is listed as an unproven premise and leaves Lemma 1's tube uncertified. With them,
+# Lemma 1's least input tightening is the paper's 17.27 (k = 14.53, rho = 2.08); with the
+# enclosure's L (leave `lipschitz` out) it is 17.55. Either is far above the input bound 2.125.
 bounds: {lipschitz: 2.5, J_lower: 1.0}
 tube: {mode: auto}
 nmpc:
