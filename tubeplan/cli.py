@@ -326,7 +326,11 @@ def check_command(settings, mission, as_json, plot):
         from tubeplan.preview import check_preview_path
 
         check_preview_path(plot)
-        ensure_writable(plot)
+        try:
+            ensure_writable(plot)
+        except OutputError as exc:  # a preview is a by-product: the check goes on (README.md)
+            settings.warn(f"preview not written: {exc}")
+            plot = None
     report = check_file(mission)
     write_stdout(dumps(report.to_dict()) if as_json else report.render())
     if plot is not None:
@@ -470,7 +474,7 @@ def execute_command(settings, mission, run, output, plots, plot_format, cycles, 
 
 @command(cli, "run")
 @click.argument("mission", type=click.Path(dir_okay=False))
-@click.option("--out", "out", type=click.Path(file_okay=False), required=True,
+@click.option("--out", "out", type=click.Path(), required=True,
               help="Folder for wts.json, run.json, report.json, report.html, plots/ and the pair cache.")
 @click.option("--workers", type=int, default=None, help="Local worker processes for abstract.")
 @click.option("--scheduler", default=None, metavar="ADDRESS", help="Dask scheduler for abstract.")
@@ -541,7 +545,7 @@ def schema_command(settings, name):
 
 
 @command(cli, "init")
-@click.argument("file", required=False, default="-", type=click.Path(dir_okay=False, allow_dash=True))
+@click.argument("file", required=False, default="-", type=click.Path(allow_dash=True))
 @click.option("--example", "example", default=None, metavar="NAME",
               help="Copy the example mission NAME instead of the template (see --list).")
 @click.option("--list", "list_examples", is_flag=True, help="List the example missions and exit.")

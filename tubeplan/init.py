@@ -6,6 +6,8 @@ reads them from ``missions/`` beside the package.
 """
 from __future__ import annotations
 
+import os
+import stat
 from importlib import resources
 from pathlib import Path
 
@@ -120,11 +122,32 @@ def example_description(text: str) -> str:
     return ""
 
 
+_KINDS = {stat.S_IFLNK: "a symbolic link", stat.S_IFIFO: "a FIFO", stat.S_IFSOCK: "a socket",
+          stat.S_IFCHR: "a device", stat.S_IFBLK: "a device"}
+
+
 def write_mission(path, text: str, force: bool = False) -> None:
     """Write the mission ``text`` to ``path`` atomically (``-``: stdout).
 
-    An existing file is kept, an :class:`OutputError` (exit status 2), unless ``force``.
+    Anything already at ``path`` (a file, a symlink even one that leads nowhere, a FIFO, a device) is
+    kept, an :class:`OutputError` (exit status 2), unless ``force``: then it is written as ``-o``
+    writes (a file replaced, a link's file, a FIFO or device written into). A folder is refused.
     """
-    if str(path) != "-" and not force and Path(path).exists():
-        raise OutputError(f"{path}: exists; --force overwrites it")
-    write_text_atomic(path, text)
+    if str(path) == "-":
+        write_text_atomic(path, text)
+        return
+    if str(path) == "":
+        raise OutputError("an empty file name")
+    try:
+        entry = os.lstat(path)
+    except (FileNotFoundError, NotADirectoryError):  # a folder on the way that is a file: said when written
+        entry = None
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    if entry is not None:
+        if os.path.isdir(path):
+            raise OutputError(f"{path}: is a folder, not a file to write")
+        if not force:
+            kind = _KINDS.get(stat.S_IFMT(entry.st_mode))
+            raise OutputError(f"{path}: exists{f' ({kind})' if kind else ''}; --force overwrites it")
+    write_text_atomic(path, text, exclusive=not force)

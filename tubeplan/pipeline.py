@@ -141,18 +141,96 @@ class PipelineResult:
     execution: object = None
 
 
+#: The outputs of ``tubeplan run`` that are files (``plots`` is a folder).
+RUN_FILES = tuple(name for name in RUN_OUTPUTS if name != "plots")
+
+_KINDS = {stat.S_IFREG: "a file", stat.S_IFDIR: "a folder", stat.S_IFLNK: "a symbolic link", stat.S_IFIFO: "a FIFO",
+          stat.S_IFSOCK: "a socket", stat.S_IFCHR: "a device", stat.S_IFBLK: "a device"}
+
+
+def _kind(st: os.stat_result) -> str:
+    return _KINDS.get(stat.S_IFMT(st.st_mode), "not a file")
+
+
+def _lstat(path: Path) -> Optional[os.stat_result]:
+    try:
+        return os.lstat(path)
+    except OSError:  # nothing there (the folder was just checked)
+        return None
+
+
+def _check_out(out: Path) -> None:
+    """Refuse, before any work, an output folder ``out`` that a run could not write its outputs into.
+
+    ``out`` may be missing (it is made), a folder or a link to one. In it, a name of one of the
+    run's files (``check.json``, ...) may hold anything but a folder (it is replaced, a link too,
+    never written through); the pair cache ``cache`` must be a folder (or a link to one) if it is
+    there, and the lock file a file.
+    """
+    try:
+        st = os.stat(out)
+    except (FileNotFoundError, NotADirectoryError):
+        if os.path.islink(out):
+            raise OutputError(f"{out}: a symbolic link to a folder that does not exist") from None
+        return  # made next (a file on the way is said then)
+    except OSError as exc:  # a name too long, links that loop, a folder that may not be searched
+        raise InputError(f"`out`: cannot create {out}: {exc.strerror or exc}") from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise OutputError(f"{out}: is {_kind(st)}, not a folder")
+    for name in RUN_FILES:
+        entry = _lstat(out / name)
+        if entry is not None and stat.S_ISDIR(entry.st_mode):
+            raise OutputError(f"{out / name}: is a folder, not a file to write")
+    cache = out / "cache"
+    if os.path.lexists(cache):
+        try:
+            cst = os.stat(cache)
+        except OSError as exc:
+            raise OutputError(f"{cache}: cannot use the pair cache: {exc.strerror or exc}") from None
+        if not stat.S_ISDIR(cst.st_mode):
+            raise OutputError(f"{cache}: is {_kind(cst)}, not a folder for the pair cache")
+    lock = _lstat(out / LOCK_NAME)
+    if lock is not None and not stat.S_ISREG(lock.st_mode):
+        raise OutputError(f"{out / LOCK_NAME}: is {_kind(lock)}, not the run's lock file; remove it")
+
+
+def _make_folders(out: Path) -> list:
+    """Make the folder ``out`` and the folders above it that are missing; return those made, innermost first."""
+    missing = []
+    p = out
+    while not os.path.lexists(p) and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"`out`: cannot create {out}: {exc.strerror or exc}") from None
+    return missing
+
+
 @contextmanager
 def _folder_lock(out: Path):
     """Hold the output folder ``out`` for one run; a second run into it meanwhile is refused.
 
     The lock is ``flock`` on ``out/.tubeplan.lock``: the kernel releases it when the run ends,
-    however it ends, so a lock file left by a killed run blocks nothing.
+    however it ends, so a lock file left by a killed run blocks nothing. The lock file is never
+    a link followed or a FIFO or device opened. Yields whether this run made the lock file.
     """
+    path = out / LOCK_NAME
+    flags = os.O_RDWR | os.O_CLOEXEC | os.O_NOFOLLOW | os.O_NONBLOCK
+    made = False
     try:
-        fd = os.open(out / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+        try:
+            fd = os.open(path, flags | os.O_CREAT | os.O_EXCL, 0o666)
+            made = True
+        except FileExistsError:
+            fd = os.open(path, flags)
     except OSError as exc:
         raise OutputError(f"{out}: cannot lock the folder: {exc.strerror or exc}") from None
     try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):  # put there since it was checked
+            raise OutputError(f"{path}: is {_kind(st)}, not the run's lock file; remove it")
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as exc:
@@ -161,7 +239,7 @@ def _folder_lock(out: Path):
                             printable(out), exc.strerror or exc)
             else:
                 raise OutputError(f"{out}: another tubeplan run is writing into this folder") from None
-        yield
+        yield made
     finally:
         os.close(fd)
 
@@ -173,75 +251,116 @@ def run_mission(mission_path, out, *, workers=None, scheduler=None, plot_format=
                 allow_unused_propositions: bool = False) -> PipelineResult:
     """``tubeplan run``: check, abstract, synth, execute, writing everything under ``out``.
 
+    The mission is read, and ``out`` checked (:func:`_check_out`), before anything is made: a run
+    refused (a malformed mission, an output folder it cannot use) leaves no folder or file behind.
     One run at a time writes into ``out`` (see :func:`_folder_lock`). ``report.json`` is written
     before the figures are drawn and again with their list, after ``report.html``; a figure (or
     page) that fails is a warning (``warn``, and the report's ``plot_warnings``), not a lost run.
     """
+    from tubeplan.mission import load_mission
+
     fmt = _plot_format(plot_format)
     if trials < 0:
         raise InputError(f"`trials` must not be negative, got {trials}")
+    if workers is not None and workers < 1:  # as abstract says it, but before the folder is made
+        raise InputError(f"`workers` must be at least 1, got {workers}")
+    if str(out) == "":
+        raise InputError("`out`: an empty folder name (. is the current folder)")
     out = Path(out)
+    t0 = time.perf_counter()
+    mission = load_mission(mission_path)
+    loaded = time.perf_counter() - t0
+    _check_out(out)
+    made = _make_folders(out)
+    started = False
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"`out`: cannot create {out}: {exc.strerror}") from None
-    with _folder_lock(out):
-        for stale in out.glob(STAGING_PREFIX + "*"):  # left by a killed run: we hold the lock
-            shutil.rmtree(stale, ignore_errors=True)
-        try:
-            staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=out))
-        except OSError as exc:
-            raise OutputError(f"{out}: cannot write into the folder: {exc.strerror or exc}") from None
-        try:
-            return _run_stages(mission_path, staging, final=out, workers=workers, scheduler=scheduler, fmt=fmt,
-                               trials=trials, seed=seed, progress=progress, say=say, warn=warn,
-                               allow_unused=allow_unused_propositions,
-                               abstract_limits={"max_pairs": max_pairs, "connect_timeout": connect_timeout,
-                                                "stall_timeout": stall_timeout})
-        finally:
+        with _folder_lock(out) as made_lock:
             try:
-                _swap_in(staging, out)
+                for stale in out.glob(STAGING_PREFIX + "*"):  # left by a killed run: we hold the lock
+                    shutil.rmtree(stale, ignore_errors=True)
+                try:
+                    staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=out))
+                except OSError as exc:
+                    raise OutputError(f"{out}: cannot write into the folder: {exc.strerror or exc}") from None
+            except BaseException:
+                if made_lock:
+                    _remove(out / LOCK_NAME)
+                raise
+            started = True
+            try:
+                return _run_stages(mission, staging, final=out, loaded=loaded, workers=workers,
+                                   scheduler=scheduler, fmt=fmt, trials=trials, seed=seed, progress=progress,
+                                   say=say, warn=warn, allow_unused=allow_unused_propositions,
+                                   abstract_limits={"max_pairs": max_pairs, "connect_timeout": connect_timeout,
+                                                    "stall_timeout": stall_timeout})
             finally:
-                shutil.rmtree(staging, ignore_errors=True)
+                try:
+                    _swap_in(staging, out)
+                finally:
+                    shutil.rmtree(staging, ignore_errors=True)
+    except BaseException:
+        if not started:  # refused before any stage: the folders this run made go again
+            for folder in made:
+                try:
+                    os.rmdir(folder)
+                except OSError:
+                    break
+        raise
+
+
+def _remove(path: Path) -> None:
+    try:
+        path.unlink()
+    except OSError:
+        pass
 
 
 def _swap_in(staging: Path, out: Path) -> None:
     """Move this run's outputs from ``staging`` into ``out``; remove the previous run's others.
 
-    A file that is replaced keeps its mode.
+    Whatever holds the name of one of the files (a file, a link, a FIFO) is replaced, never written
+    through; a folder there is left (:func:`_check_out` refused it before the run). A file that is
+    replaced keeps its mode. An output that cannot be moved does not keep the others out.
     """
+    failure = None
     for name in RUN_OUTPUTS:
         new, old = staging / name, out / name
         try:
-            if os.path.lexists(old) and not new.exists():
-                shutil.rmtree(old) if old.is_dir() and not old.is_symlink() else old.unlink()
+            held = _lstat(old)
+            is_folder = held is not None and stat.S_ISDIR(held.st_mode)
+            if held is not None and not os.path.lexists(new):
+                if not is_folder:
+                    old.unlink()
+                elif name == "plots":
+                    shutil.rmtree(old)
             elif new.is_dir():
-                if os.path.lexists(old):
-                    shutil.rmtree(old) if old.is_dir() and not old.is_symlink() else old.unlink()
+                if held is not None:
+                    shutil.rmtree(old) if is_folder else old.unlink()
                 os.replace(new, old)
-            elif new.exists():
-                if old.is_file() and not old.is_symlink():
-                    os.chmod(new, stat.S_IMODE(old.stat().st_mode))
+            elif os.path.lexists(new):
+                if held is not None and stat.S_ISREG(held.st_mode):
+                    os.chmod(new, stat.S_IMODE(held.st_mode))
                 os.replace(new, old)
         except OSError as exc:
-            raise OutputError(f"{old}: cannot write: {exc.strerror or exc}") from None
+            failure = failure or OutputError(f"{old}: cannot write: {exc.strerror or exc}")
+    if failure is not None:
+        raise failure
 
 
-def _run_stages(mission_path, out: Path, *, final: Path, workers, scheduler, fmt, trials, seed, progress, say,
-                warn, allow_unused: bool, abstract_limits: dict) -> PipelineResult:
-    """The stages, writing into ``out`` (the staging folder); ``final`` is where the outputs will be."""
+def _run_stages(mission, out: Path, *, final: Path, loaded: float, workers, scheduler, fmt, trials, seed, progress,
+                say, warn, allow_unused: bool, abstract_limits: dict) -> PipelineResult:
+    """The stages, writing into ``out`` (the staging folder); ``final`` is where the outputs will be.
+    ``loaded``: the seconds reading the mission took (part of check's)."""
     from tubeplan.abstract import abstract_mission, write_wts
     from tubeplan.check import check_errors_summary, check_mission
     from tubeplan.execute import execute_run
-    from tubeplan.mission import load_mission
     from tubeplan.synth import synthesize
 
     seconds = {}
 
     t0 = time.perf_counter()
-    mission = load_mission(mission_path)
     report = check_mission(mission)
-    seconds["check"] = time.perf_counter() - t0
+    seconds["check"] = loaded + time.perf_counter() - t0
     write_text_atomic(out / "check.json", dumps(report.to_dict()))
     if report.errors:
         return PipelineResult(1, "check", printable(f"check: {check_errors_summary(report)} "

@@ -1,12 +1,15 @@
 """Temporary files named after the process that writes them, so that a later run can remove stale ones.
 
-A temporary next to ``NAME`` is called ``.NAME.HOST-PID-N.tmp``. A process killed with ``kill -9``
+A temporary next to ``NAME`` is called ``.NAME.HOST-PID-N.tmp``; when that would be longer than a
+file name may be (255 bytes), ``NAME`` is cut to fit and followed by ``~`` and 16 hex digits of its
+hash, so that a temporary fits whenever the file it is for does. A process killed with ``kill -9``
 cannot remove its temporaries; the next run removes those of processes of this host that no longer
 exist (and, for names without a pid, those older than a day). Temporaries of live processes and of
 other hosts sharing the folder are left alone, except by age.
 """
 from __future__ import annotations
 
+import hashlib
 import itertools
 import os
 import re
@@ -20,15 +23,40 @@ __all__ = ["temporary_path", "remove_stale", "pid_alive", "write_atomic"]
 #: Temporaries without a writer's pid (from older versions) are removed after this many seconds.
 UNNAMED_AGE = 86400.0
 
-_HOST = re.sub(r"[^A-Za-z0-9_-]", "_", socket.gethostname()) or "host"
+#: The longest file name, in bytes, when the folder's file system does not say (Linux's NAME_MAX).
+NAME_MAX = 255
+
+_HOST = (re.sub(r"[^A-Za-z0-9_-]", "_", socket.gethostname()) or "host")[:64]
 _COUNTER = itertools.count()
 _NAMED = re.compile(r"\.(?P<host>[A-Za-z0-9_-]+)-(?P<pid>\d+)-\d+\.tmp$")
 
 
+def _name_max(folder: Path) -> int:
+    try:
+        return min(os.pathconf(folder, "PC_NAME_MAX"), NAME_MAX)
+    except (OSError, ValueError):  # a folder not made yet, or a system that does not say
+        return NAME_MAX
+
+
+def _shortened(name: str, room: int) -> str:
+    """``name`` when it takes at most ``room`` bytes, else its start and ``~`` and 16 hex digits of its hash."""
+    encoded = os.fsencode(name)
+    if len(encoded) <= room:
+        return name
+    digest = hashlib.sha256(encoded).hexdigest()[:16]
+    keep = max(room - len(digest) - 1, 0)
+    while keep and (encoded[keep] & 0xC0) == 0x80:  # not inside a UTF-8 character
+        keep -= 1
+    return f"{os.fsdecode(encoded[:keep])}~{digest}"
+
+
 def temporary_path(path) -> Path:
-    """A fresh temporary name next to ``path``: ``.NAME.HOST-PID-N.tmp``."""
+    """A fresh temporary name next to ``path``: ``.NAME.HOST-PID-N.tmp``, ``NAME`` shortened when the
+    whole would be longer than a file name may be."""
     path = Path(path)
-    return path.with_name(f".{path.name}.{_HOST}-{os.getpid()}-{next(_COUNTER)}.tmp")
+    tail = f".{_HOST}-{os.getpid()}-{next(_COUNTER)}.tmp"
+    room = _name_max(path.parent) - 1 - len(tail)
+    return path.with_name(f".{_shortened(path.name, room)}{tail}")
 
 
 def pid_alive(pid: int) -> bool:
