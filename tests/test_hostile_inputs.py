@@ -220,3 +220,51 @@ def test_synth_refuses_a_duration_that_makes_the_time_unit_too_fine(tmp_path, pl
     assert result.stderr.startswith(f"error: {path}:{line}:")
     assert f"transitions[0].duration: a duration of {duration} s makes synth's time unit" in result.stderr
     assert not (tmp_path / "r.json").exists()
+
+
+# -- flat chains: their length is no nesting ----------------------------------------------------
+
+
+def test_a_disturbance_that_is_a_sum_of_many_terms_is_accepted(tmp_path):
+    terms = " + ".join(f"0.0001*sin({k}*t)" for k in range(1, 301))  # 300 terms, 600 operators
+    result = invoke("check", "--json", mission(tmp_path, terms))
+    assert result.exit_code == 0, result.output
+    [found] = findings(result, "disturbance-bound")
+    assert "||d|| <= 0.03" in found["message"]
+
+
+def test_a_long_sum_means_what_it_says():
+    import casadi
+
+    from tubeplan.expr import compile_expr, parse_expr
+
+    x = casadi.SX.sym("x")
+    text = " - ".join(["x"] * 2) + "".join(f" + {k}*x - {k + 1}" for k in range(500))
+    value = float(casadi.evalf(casadi.substitute(compile_expr(parse_expr(text), {"x": x}), x, 2.0)))
+    assert value == 2 - 2 + sum(2 * k - (k + 1) for k in range(500))
+
+
+def test_real_nesting_is_still_limited():
+    from tubeplan.errors import SpecSyntaxError
+    from tubeplan.expr import parse_expr
+
+    with pytest.raises(SpecSyntaxError, match="nested more than 100 levels deep"):
+        parse_expr("sin(" * 101 + "t" + ")" * 101)
+    with pytest.raises(SpecSyntaxError, match="nested more than 100 levels deep"):
+        parse_expr("/".join(["t"] * 102))  # division is not associative: each one nests
+
+
+def test_a_formula_of_many_conjuncts_is_within_the_depth_limit(planned):
+    formula = " & ".join(["F a"] * 101)
+    for command in (["synth", planned.parent / "wts.json"], ["evaluate", planned]):
+        result = invoke(*command, "--formula", formula, "--max-formula-size", "5000", "-q")
+        assert result.exit_code == 0, result.output
+
+
+def test_chains_of_and_and_or_print_back_to_themselves():
+    from tubeplan import mitl
+
+    for text in ["a & b & c & d & e", "a | b | c | d", "a & (b & c)", "(a | b) & (c | d) & e", "a & b | c & d & e"]:
+        f = mitl.parse(text)
+        assert mitl.parse(str(f)) == f
+    assert len(mitl.conjuncts(mitl.parse(" & ".join(f"F p{k}" for k in range(400)), max_size=5000))) == 400

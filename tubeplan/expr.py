@@ -3,8 +3,10 @@
 The grammar ``grammar/expr.lark`` gives ``+ - * / ^ **``, unary minus, parentheses, numbers, the
 functions of :data:`FUNCTIONS`, the constant ``pi`` and names. ``^`` and ``**`` are right-associative
 and bind tighter than unary minus (``-x^2 == -(x^2)``). An expression is nested at most
-:data:`~tubeplan.limits.MAX_NESTING` levels deep (``a + b + c`` nests one level per ``+``), so
-that compiling it stays within Python's recursion limit. Parsing yields a small frozen tree
+:data:`~tubeplan.limits.MAX_NESTING` levels deep, so that compiling it stays within Python's
+recursion limit. A chain of ``+`` and ``-`` is parsed flat and built as a balanced tree, as is a
+run of ``*``, so a sum of a thousand terms nests ten levels; each ``/``, ``^``, unary minus,
+function call and parenthesised operand of an operator nests one. Parsing yields a small frozen tree
 (:class:`Num`, :class:`Name`, :class:`Call`, :class:`BinOp`, :class:`Neg`); :func:`compile_expr`
 maps it onto CasADi symbols. Nothing is ever passed to Python's ``eval``.
 
@@ -118,19 +120,47 @@ def _col(meta) -> int:
     return getattr(meta, "column", 0) or 0
 
 
-def _binop(op: str) -> Callable[[Any, Any, list], BinOp]:
-    """The transformer method building a :class:`BinOp` of ``op`` (its operands are the first and last child)."""
+def _column(node: Expr) -> int:
+    """The column where the text of ``node`` starts (its leftmost operand's)."""
+    while isinstance(node, BinOp):
+        node = node.left
+    return node.column
 
-    def method(self, meta, children: list) -> BinOp:
-        left, right = children[0], children[-1]
-        return BinOp(op, left, right, _col(meta))
 
-    return method
+def _balanced_sum(terms: list) -> tuple:
+    """``(tree, sign)`` of the signed ``terms`` ``[(+1 or -1, tree), ...]`` as a tree of height log2.
+
+    Halves are joined with ``x + y``, ``x - y``, ``y - x`` or ``-(x + y)`` by their signs, which
+    IEEE arithmetic computes exactly as the terms written in a row, up to the grouping (so only in
+    the rounding of the partial sums). The first half is the larger: three terms group as written.
+    """
+    if len(terms) == 1:
+        return terms[0][1], terms[0][0]
+    mid = (len(terms) + 1) // 2
+    (x, sx), (y, sy) = _balanced_sum(terms[:mid]), _balanced_sum(terms[mid:])
+    if sx > 0:
+        return BinOp("+" if sy > 0 else "-", x, y, _column(x)), 1
+    if sy > 0:
+        return BinOp("-", y, x, _column(y)), 1
+    return BinOp("+", x, y, _column(x)), -1
+
+
+def _balanced_product(factors: list) -> Expr:
+    """The product of ``factors`` as a tree of height log2 (the first half the larger)."""
+    if len(factors) == 1:
+        return factors[0]
+    mid = (len(factors) + 1) // 2
+    left = _balanced_product(factors[:mid])
+    return BinOp("*", left, _balanced_product(factors[mid:]), _column(left))
 
 
 @lark.v_args(meta=True)
 class _ToTree(lark.Transformer):
-    """Builds the frozen tree, keeping the 1-based column of every node for error messages."""
+    """Builds the frozen tree, keeping the 1-based column of every node for error messages.
+
+    A chain of ``+`` and ``-`` becomes a balanced tree of signed terms, and a run of ``*`` a
+    balanced product (``/`` is not associative: each one nests), so that a long sum costs no depth.
+    """
 
     def number(self, meta, children):
         return Num(float(children[0]), _col(meta))
@@ -142,14 +172,30 @@ class _ToTree(lark.Transformer):
         fname, *args = children
         return Call(str(fname), tuple(a for a in args if a is not None), _col(meta))
 
-    add = _binop("+")
-    sub = _binop("-")
-    mul = _binop("*")
-    div = _binop("/")
-    pow = _binop("^")
+    def sum_chain(self, meta, children):
+        terms = [(1, children[0])] + [(1 if op.type == "PLUS" else -1, term)
+                                      for op, term in zip(children[1::2], children[2::2])]
+        tree, _sign = _balanced_sum(terms)  # the first term is positive, and so is its half
+        return tree
+
+    def product_chain(self, meta, children):
+        run = [children[0]]
+        for op, factor in zip(children[1::2], children[2::2]):
+            if op.type == "TIMES":
+                run.append(factor)
+            else:
+                left = _balanced_product(run)
+                run = [BinOp("/", left, factor, _column(left))]
+        return _balanced_product(run)
+
+    def pow(self, meta, children):
+        return BinOp("^", children[0], children[-1], _col(meta))
 
     def neg(self, meta, children):
-        return Neg(children[0], _col(meta))
+        return Neg(children[-1], _col(meta))
+
+    def pos(self, meta, children):
+        return children[-1]
 
 
 @functools.lru_cache(maxsize=1)
@@ -169,6 +215,17 @@ def _check_depth(tree: lark.Tree, text: str, max_depth: int) -> None:
             raise SpecSyntaxError(f"the expression is nested more than {max_depth} levels deep", text=text,
                                   column=getattr(node.meta, "column", 1), what="expression")
         stack.extend((child, depth + 1) for child in reversed(node.children))
+
+
+def _check_tree_depth(tree: Expr, text: str, max_depth: int) -> None:
+    """Refuse a tree nested deeper than ``max_depth`` (a long sum counts log2 of its terms; iterative)."""
+    stack = [(tree, 1)]
+    while stack:
+        node, depth = stack.pop()
+        if depth > max_depth:
+            raise SpecSyntaxError(f"the expression is nested more than {max_depth} levels deep", text=text,
+                                  column=node.column or 1, what="expression")
+        stack.extend((child, depth + 1) for child in reversed(_children(node)))
 
 
 def parse_expr(text: str, max_depth: int = MAX_NESTING) -> Expr:
@@ -197,6 +254,7 @@ def parse_expr(text: str, max_depth: int = MAX_NESTING) -> Expr:
                               what="expression") from None
     _check_depth(tree, text, max_depth)
     result = _ToTree().transform(tree)
+    _check_tree_depth(result, text, max_depth)
     _check_calls(result, text)
     return result
 

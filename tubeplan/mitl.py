@@ -8,7 +8,9 @@ Time bounds are exact :class:`fractions.Fraction`; an unbounded interval has ``h
 
 Syntax decisions where docs/mitl.md leaves room (the grammar file says the same):
 
-- ``&``, ``|`` and ``<->`` associate to the left, ``->`` and ``U`` to the right.
+- ``<->`` associates to the left, ``->`` and ``U`` to the right. ``&`` and ``|`` are associative:
+  a chain of either is parsed flat and built as a balanced tree (``a & b & c`` is
+  ``(a & b) & c``, ``a & b & c & d`` is ``(a & b) & (c & d)``), so that its length costs no depth.
 - The one-letter operators ``X F G U`` are uppercase and propositions lowercase, so no space is
   needed around them: ``Fp`` is ``F p`` and ``pUq`` is ``p U q`` (and ``Goal`` is ``G oal``).
   Word operators are whole words: ``notp`` is a proposition. The words ``true false not and
@@ -17,9 +19,10 @@ Syntax decisions where docs/mitl.md leaves room (the grammar file says the same)
   error; an empty interval such as ``[2,2)`` is legal (``F`` over it is false, ``G`` true).
 - A formula has at most :data:`~tubeplan.limits.MAX_FORMULA_SIZE` operators and propositions
   (``max_size`` of :func:`parse`) and is nested at most :data:`~tubeplan.limits.MAX_NESTING`
-  levels deep (a chain ``a & b & c`` nests one level per operator); beyond either the caret
-  points at the first subformula past the limit. Every algorithm on the AST recurses once per
-  level, so the depth limit is what keeps them within Python's recursion limit.
+  levels deep (a chain of k operands of ``&`` or ``|`` nests ceil(log2 k) levels, any other
+  operator one); beyond either the caret points at the first subformula past the limit. Every
+  algorithm on the AST recurses once per level, so the depth limit is what keeps them within
+  Python's recursion limit.
 - The printer writes ASCII with the fewest parentheses, leaves out ``[0,inf)`` and writes
   bounds as exact decimals; a bound such as 1/3, which no decimal expresses, cannot be printed.
 """
@@ -234,6 +237,36 @@ def _parser():
 _MAX_BOUND_DIGITS = 1000  # far beyond any time bound; Python refuses integers of over 4300 digits
 
 
+def _chain(kind: type, operands) -> list:
+    """The operands of the chains of ``kind`` (And or Or) in ``operands``, however they are grouped."""
+    items: list = []
+    stack = list(reversed(operands))
+    while stack:
+        f = stack.pop()
+        if type(f) is kind:
+            stack.extend((f.right, f.left))
+        else:
+            items.append(f)
+    return items
+
+
+def _balanced(kind: type, items: list) -> Formula:
+    """The chain ``items[0] op items[1] op ...`` as a balanced tree of ``kind`` (the first half the larger).
+
+    Up to three operands this is the left-associated tree; a longer chain nests log2 of its
+    length, not its length. ``&`` and ``|`` are associative, so every grouping means the same.
+    """
+    if len(items) == 1:
+        return items[0]
+    mid = (len(items) + 1) // 2
+    return kind(_balanced(kind, items[:mid]), _balanced(kind, items[mid:]))
+
+
+def chain_height(count: int) -> int:
+    """How many levels a chain of ``count`` operands of ``&`` (or ``|``) nests: ceil(log2 count)."""
+    return max(count - 1, 0).bit_length()
+
+
 class _ToAst(Transformer):
     """Parse tree -> frozen AST; checks ``0 <= a <= b`` on every interval (against ``text``)."""
 
@@ -254,10 +287,10 @@ class _ToAst(Transformer):
         return Not(children[0])
 
     def and_op(self, children):
-        return And(*children)
+        return _balanced(And, children)
 
     def or_op(self, children):
-        return Or(*children)
+        return _balanced(Or, children)
 
     def implies_op(self, children):
         return Implies(*children)
@@ -448,7 +481,9 @@ def _check_shape(text: str, tree, max_size: int, max_depth: int) -> None:
         node, depth = stack.pop()
         if not isinstance(node, Tree) or node.data not in _FORMULA_RULES:
             continue
-        size += 1
+        formulas = [c for c in node.children if isinstance(c, Tree) and c.data in _FORMULA_RULES]
+        chain = node.data in ("and_op", "or_op")
+        size += len(formulas) - 1 if chain else 1
         message = None
         if depth > max_depth:
             message = f"the formula is nested more than {max_depth} levels deep"
@@ -458,7 +493,8 @@ def _check_shape(text: str, tree, max_size: int, max_depth: int) -> None:
         if message:
             line, column = getattr(node.meta, "line", 1), getattr(node.meta, "column", 1)
             raise SpecSyntaxError(message, text=_line_of(text, line), column=column)
-        stack.extend((child, depth + 1) for child in reversed(node.children))
+        step = chain_height(len(formulas)) if chain else 1
+        stack.extend((child, depth + step) for child in reversed(node.children))
 
 
 def parse(text: str, *, max_size: int = MAX_FORMULA_SIZE, max_depth: int = MAX_NESTING) -> Formula:
@@ -556,7 +592,13 @@ def _format(f: Formula) -> tuple[str, int]:
         # the left operand of U is a unary formula; U is right-associative
         op = " U" + format_interval(f.interval) + " "
         return child(f.left, _UNARY) + op + child(f.right, _UNTIL), _UNTIL
-    if isinstance(f, (And, Or, Implies, Iff)):
+    if isinstance(f, (And, Or)):
+        op, strength = _BINARY[type(f)]
+        items = _chain(type(f), [f])
+        if _balanced(type(f), items) == f:  # the grouping the parser gives the chain written flat
+            return op.join(child(g, strength + 1) for g in items), strength
+        return child(f.left, strength + 1) + op + child(f.right, strength + 1), strength
+    if isinstance(f, (Implies, Iff)):
         op, strength = _BINARY[type(f)]
         if type(f) in _RIGHT_ASSOC:
             return child(f.left, strength + 1) + op + child(f.right, strength), strength
