@@ -1,14 +1,17 @@
-"""report.html: valid HTML, self-contained (every figure a data: URI, no script, no network), and read by a
-real headless browser (Chromium) with no broken image."""
+"""report.html: valid HTML, self-contained (every figure a data: URI, no script, no network), read by a
+real headless browser (Chromium) with no broken image, laid out for a phone's width and printed whole."""
 from __future__ import annotations
 
 import base64
+import html
 import json
 import os
 import re
 import shutil
 import subprocess
 import tempfile
+import unicodedata
+import urllib.parse
 from html.parser import HTMLParser
 from pathlib import Path
 
@@ -46,8 +49,12 @@ class _Tags(HTMLParser):
             self.stack.pop()
 
 
-def check_page(text: str, figures: int) -> list:
-    """Assert ``text`` is a valid, self-contained page with ``figures`` embedded images; return its tags."""
+def check_page(text: str, figures: int, page: Path | None = None) -> list:
+    """Assert ``text`` is a valid, self-contained page with ``figures`` embedded images; return its tags.
+
+    Its links go to anchors of the page, or, for a page read from ``page``, to files that exist
+    relative to the page's folder.
+    """
     html5lib = pytest.importorskip("html5lib", reason="html5lib (test extra) validates the page")
     html5lib.HTMLParser(strict=True).parse(text)  # raises on any parse error
     parser = _Tags()
@@ -64,11 +71,61 @@ def check_page(text: str, figures: int) -> list:
         assert data.startswith(b"\x89PNG\r\n\x1a\n") or b"<svg" in data[:2000]
         assert a.get("alt")
     assert not [t for t, _ in tags if t in ("script", "iframe", "object", "embed", "link")]
-    for t, a in tags:  # nothing to fetch: links only to anchors of the page
-        for key in ("src", "href"):
-            if key in a:
-                assert a[key].startswith(("data:", "#")), (t, a)
+    ids = {a["id"] for _, a in tags if "id" in a}
+    for t, a in tags:  # nothing to fetch: images embedded, links to anchors of the page or to files beside it
+        assert a.get("src", "data:").startswith("data:"), (t, a)
+        href = a.get("href")
+        if href is None:
+            continue
+        if href.startswith("#"):
+            assert href[1:] in ids, href
+        else:
+            assert page is not None and "://" not in href and not href.startswith("/"), href
+            assert (page.parent / urllib.parse.unquote(href)).is_file(), href
     return tags
+
+
+class _Tables(HTMLParser):
+    """Every table of a page: its header cells' text and its rows, each a list of its cells' text."""
+
+    def __init__(self):
+        super().__init__(convert_charrefs=True)
+        self.tables, self.cell = [], None
+
+    def handle_starttag(self, tag, attrs):
+        if tag == "table":
+            self.tables.append({"headers": [], "rows": []})
+        elif tag == "tr" and self.tables:
+            self.row = []
+        elif tag in ("th", "td"):
+            self.cell = []
+
+    def handle_endtag(self, tag):
+        if tag in ("th", "td") and self.cell is not None:
+            text = " ".join("".join(self.cell).split())
+            (self.tables[-1]["headers"] if tag == "th" else self.row).append(text)
+            self.cell = None
+        elif tag == "tr" and self.row:
+            self.tables[-1]["rows"].append(self.row)
+            self.row = []
+
+    def handle_data(self, data):
+        if self.cell is not None:
+            self.cell.append(data)
+
+
+def tables(text: str) -> list:
+    parser = _Tables()
+    parser.row = []
+    parser.feed(text)
+    return parser.tables
+
+
+def table(text: str, first_header: str, header: str) -> dict:
+    """The table of the page whose headers start with ``first_header`` and hold ``header``."""
+    found = [t for t in tables(text) if t["headers"][:1] == [first_header] and header in t["headers"]]
+    assert len(found) == 1, [t["headers"] for t in tables(text)]
+    return found[0]
 
 
 @pytest.fixture(scope="module")
@@ -76,6 +133,12 @@ def ex():
     ex = hand_built_execution()
     ex.report["transitions"] = [_segment_dict(s) for s in ex.replay.segments]
     return ex
+
+
+@pytest.fixture(scope="module")
+def images(ex):
+    """The figures of ``ex``, drawn once for the tests that only show them."""
+    return figure_images(ex)
 
 
 @pytest.fixture(autouse=True)
@@ -95,8 +158,9 @@ def test_the_page_is_valid_html_with_every_figure_embedded(ex, tmp_path):
                    "F[3,15] home", "!c U[1,8] drop", "G !obs"):
         assert needed in text, needed
     # the plan: the states reached, with their arrival times
-    assert re.search(r"→ D</td><td class=\"num\">3</td><td class=\"num\">3</td><td>drop</td>", text)
-    assert re.search(r"→ H</td><td class=\"num\">7</td><td class=\"num\">7</td><td>home</td>", text)
+    plan = table(text, "#", "planned arrival [s]")["rows"]
+    assert ["1", "→ D", "3", "3", "drop", "prefix"] in plan
+    assert ["2", "→ H", "7", "7", "home", "prefix"] in plan
 
 
 def test_user_text_is_escaped(ex):
@@ -200,3 +264,203 @@ def test_run_writes_report_html_with_every_figure_and_every_deadline(tmp_path):
     check_page(text, figures=len(report["plots"]))
     assert "Transitions with their durations" in text and "Rejected pairs" in text
     assert json.loads((tmp_path / "r.json").read_text())["html"] == str(page2)
+
+
+ROWS = 40  # rows of each long table: far more than a screen (or a fixed-height box) shows
+
+
+def long_page(ex) -> tuple:
+    """``(execution, WTS document)`` with long tables: ROWS replayed steps, ROWS transitions and ROWS
+    rejected pairs of the abstraction, ROWS Monte Carlo trials, and a guarantee with proven and
+    assumed premises; every row's text is its own (``p007``, ``q007``, ...)."""
+    base = _segment_dict(ex.replay.segments[0])
+    steps = [dict(base, source=f"p{k:03d}", target=f"q{k:03d}", planned=[3.0 * k, 3.0 * k + 3], start=3.0 * k,
+                  end=3.0 * k + 3, min_obstacle_clearance=0.5 + k / 1000) for k in range(ROWS)]
+    guarantee = {"scope": "all admissible disturbances", "disturbance_bound": 0.05, "certificate": "lmi",
+                 "robust": {"satisfied": True}, "reasons": [],
+                 "premises": [{"statement": "every Jacobian lies in the box", "basis": "interval arithmetic",
+                               "proven": True},
+                              {"statement": "the real disturbance has norm at most 0.05", "proven": False,
+                               "basis": "an assumption about the robot's environment"}]}
+    trials = {"count": ROWS, "satisfied": ROWS, "seed": 0, "inside_tube": True, "tube_measure": "box",
+              "runs": [{"trial": k, "kind": "constant", "disturbance": f"push t{k:03d}", "satisfied": True,
+                        "tube_ratio": 0.5, "least_avoided_clearance": 0.3, "failure": None} for k in range(ROWS)]}
+    report = dict(ex.report, transitions=steps, guarantee=guarantee, trials=trials)
+    wts = {"transitions": [{"source": f"a{k:03d}", "target": f"b{k:03d}", "duration": 2.5,
+                            "stats": {"solves": 10, "max_e_deviation": 0.01, "max_tube_ratio": 0.4,
+                                      "min_obstacle_clearance": 0.2, "median_solve_ms": 3.0, "solver_fallbacks": 0}}
+                           for k in range(ROWS)],
+           "rejected": [{"source": f"r{k:03d}", "target": f"s{k:03d}", "reason": f"no move {k:03d}"}
+                        for k in range(ROWS)]}
+    return type(ex)(report, ex.replay, ex.context, ex.formula, ex.realised, ex.satisfied), wts
+
+
+def every_row_token(tokens: str) -> list:
+    """Each long table's rows by the text that is theirs: (token, how often the page shows it)."""
+    return ([(f"q{k:03d}", 2) for k in range(ROWS)]  # the plan's state reached, and the replayed transition's target
+            + [(f"p{k:03d}", 1) for k in range(ROWS)]  # the replayed transition's source
+            + [(f"a{k:03d}", 1) for k in range(ROWS)] + [(f"b{k:03d}", 1) for k in range(ROWS)]
+            + [(f"r{k:03d}", 1) for k in range(ROWS)] + [(f"no move {k:03d}", 1) for k in range(ROWS)]
+            + [(f"push t{k:03d}", 1) for k in range(ROWS)])
+
+
+def test_every_header_cell_says_what_its_column_is(ex, images):
+    long_ex, wts = long_page(ex)
+    text = render_html(long_ex, images, wts)
+    found = tables(text)
+    assert len(found) >= 10  # verdicts, premises, plan, windows, margins, tube, transitions, abstraction (2), trials, figures
+    for t in found:
+        assert t["headers"] and all(t["headers"]), t["headers"]
+        assert all(len(row) == len(t["headers"]) for row in t["rows"]), t["headers"]
+
+
+def test_an_assumed_premise_is_not_shown_as_a_failure(ex):
+    long_ex, wts = long_page(ex)
+    text = render_html(long_ex, [], wts)
+    badges = re.findall(r'<span class="badge ([a-z ]+)">([^<]*)</span>', text)
+    assert ("ok", "proven") in badges
+    assumed = [style for style, word in badges if word == "assumed"]
+    assert assumed == ["assumed"]  # a style of its own, neither red nor green
+    assert ".assumed { background: #fff; color: #3d4852;" in text  # dark grey on white, outlined
+    # a failure is still red
+    failed = dict(long_ex.report, verdicts=dict(long_ex.report["verdicts"], tube={"satisfied": False,
+                                                                               "explanation": "left the tube"}))
+    text = render_html(type(ex)(failed, ex.replay, ex.context, ex.formula, ex.realised, False), [], wts)
+    assert ("bad", "violated") in re.findall(r'<span class="badge ([a-z ]+)">([^<]*)</span>', text)
+
+
+def test_the_clearances_are_named_for_what_they_measure(ex):
+    text = render_html(ex, [])
+    transitions = table(text, "from", "least gap to the other regions [m]")
+    assert transitions["rows"][0][-1] == "1"  # the leg's least gap to any region other than its source and target
+    margins = dict(table(text, "margin", "value")["rows"])
+    # the margins: the regions the formula avoids (!c and !obs: regions C and O), and those alone
+    assert margins["least gap to the regions to avoid [m]"] == "2.4"
+    assert margins["least gap to C (to avoid) [m]"] == "2.4" and margins["least gap to O (to avoid) [m]"] == "3.64"
+    assert "here c, obs: C, O" in text
+    assert "obstacle clearance" not in text
+
+
+def test_the_summary_comes_first_with_a_link_to_every_section(ex):
+    long_ex, wts = long_page(ex)
+    text = render_html(long_ex, [], wts)
+    summary = re.search(r'<section class="summary"[^>]*>(.*?)</section>', text, re.S).group(1)
+    assert text.index("<section") < text.index("<h2")  # before every section
+    facts = dict(zip([html.unescape(x) for x in re.findall(r"<dt>(.*?)</dt>", summary)],
+                     [re.sub(r"<[^>]+>", "", html.unescape(x)) for x in re.findall(r"<dd>(.*?)</dd>", summary)]))
+    assert facts["Verdict"].startswith("satisfied")
+    assert facts["Guarantee"].startswith("all admissible disturbances (|d| ≤ 0.05, certificate lmi); "
+                                         "1 of 2 premises proven, 1 assumed")
+    assert facts["Plan duration"] == f"{3 * ROWS} s planned, {3 * ROWS} s replayed ({ROWS} steps, the cycle of 1 replayed once)"
+    # the window with an end of least slack: F[3,15] home, met at 7 s, 1 s after its opening at 6 s
+    assert facts["Tightest window"] == "F[3,15] home: slack 1 s after its start (window [6, 18] s, met at 7 s)"
+    links = re.findall(r'<a href="#([^"]+)">', summary)
+    assert links == ["verdicts", "plan", "formula", "margins", "tube", "transitions", "abstraction", "trials",
+                     "figures"]
+    for anchor in links:
+        assert re.search(rf'<h2 id="{anchor}">', text), anchor
+
+
+def test_links_to_figure_files_are_relative_to_the_page(ex, tmp_path, monkeypatch):
+    work, out = tmp_path / "work", tmp_path / "out"
+    work.mkdir()
+    monkeypatch.chdir(work)  # the paths the report names are relative to the working directory
+    paths = plots.save_figures(ex, Path("..") / "out" / "plots", "png")
+    entries = [plots.figure_entry(ex, p.stem, p) for p in paths]
+    page = write_html(ex, Path("..") / "out" / "report.html", entries=entries)
+    text = (out / "report.html").read_text(encoding="utf-8")
+    tags = check_page(text, figures=len(paths), page=out / "report.html")  # every link resolves from the page
+    files = {a["href"] for t, a in tags if t == "a" and not a["href"].startswith("#")}
+    assert files == {f"plots/{p.name}" for p in paths}
+    # each figure is a link to its file
+    for p in paths:
+        assert re.search(rf'<figure id="figure-{p.stem}"><a class="frame" href="plots/{p.name}"', text), p.stem
+    assert page == Path("..") / "out" / "report.html"
+
+
+def _pdf_text(pdf: Path) -> str:
+    pypdf = pytest.importorskip("pypdf", reason="pypdf (test extra) reads the printed page")
+    text = "\n".join(p.extract_text() or "" for p in pypdf.PdfReader(pdf).pages)
+    return " ".join(unicodedata.normalize("NFKC", text).split())  # ligatures (ﬁ) as letters; one space
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no Chromium browser installed (Debian: apt-get install chromium)")
+def test_the_printed_page_holds_every_row_of_every_table(ex, tmp_path):
+    pytest.importorskip("pypdf", reason="pypdf (test extra) reads the printed page")
+    long_ex, wts = long_page(ex)
+    page = tmp_path / "report.html"
+    page.write_text(render_html(long_ex, [], wts), encoding="utf-8")
+    pdf = tmp_path / "report.pdf"
+    done = _chromium(f"--print-to-pdf={pdf}", "--no-pdf-header-footer", page.as_uri())
+    assert pdf.is_file(), done.stderr[-2000:]
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(pdf, ARTIFACTS / "report-long-tables.pdf")
+    text = _pdf_text(pdf)
+    missing = [(token, n) for token, n in every_row_token(text) if text.count(token) < n]
+    assert not missing, missing[:10]
+
+
+# Injected into a page of its own that shows the report in frames of the given widths (a headless
+# window is at least 500 px wide): what overflows at each width, the badges cut, the figures' widths.
+LAYOUT = """<script>
+window.addEventListener("load", function () {
+  var out = {};
+  Array.prototype.forEach.call(document.querySelectorAll("iframe"), function (f) {
+    var w = f.contentWindow, d = f.contentDocument, W = d.documentElement.clientWidth;
+    var all = Array.prototype.slice.call(d.querySelectorAll("main *"));
+    var main = d.querySelector("main"), pad = parseFloat(w.getComputedStyle(main).paddingLeft) * 2;
+    out[f.width] = {
+      width: W, scrollWidth: d.documentElement.scrollWidth,
+      overflowing: all.filter(function (e) { var r = e.getBoundingClientRect(); return r.width && r.right > W + 0.5; })
+                      .map(function (e) { return e.tagName + "." + e.className; }).slice(0, 5),
+      cut: Array.prototype.filter.call(d.querySelectorAll(".badge"), function (b) {
+             return b.scrollWidth > b.clientWidth + 0.5 || b.getBoundingClientRect().right > W + 0.5; })
+           .map(function (b) { return b.textContent; }),
+      column: main.clientWidth - pad,
+      figures: Array.prototype.map.call(d.querySelectorAll("figure img"), function (i) {
+                 return {width: i.getBoundingClientRect().width, link: i.parentNode.tagName === "A"
+                         ? i.parentNode.getAttribute("href") : null}; })};
+  });
+  var zoom = document.querySelector("iframe").contentWindow;  // an embedded figure enlarged by its link
+  var img = zoom.document.querySelector("figure a img");
+  if (img) {
+    zoom.location.hash = img.parentNode.getAttribute("href").slice(1);
+    out.zoom = {width: img.getBoundingClientRect().width, natural: img.naturalWidth,
+                position: zoom.getComputedStyle(img.parentNode).position};
+  }
+  var pre = document.createElement("pre");
+  pre.id = "probe";
+  pre.textContent = JSON.stringify(out);
+  document.body.appendChild(pre);
+});
+</script>"""
+
+
+def layout(page_text: str, folder: Path, widths=(420, 1400)) -> dict:
+    """The page laid out by Chromium at each of ``widths`` (CSS px): :data:`LAYOUT`'s findings."""
+    frames = "".join(f'<iframe width="{w}" height="1200" style="border:0" srcdoc="{html.escape(page_text)}"></iframe>'
+                     for w in widths)
+    probe = folder / "layout.html"
+    probe.write_text(f"<!DOCTYPE html><html><body>{frames}{LAYOUT}</body></html>", encoding="utf-8")
+    done = _chromium("--virtual-time-budget=10000", "--dump-dom", probe.as_uri())
+    m = re.search(r'<pre id="probe">(.*?)</pre>', done.stdout, re.S)
+    assert m, done.stderr[-2000:]
+    return json.loads(html.unescape(m.group(1)))
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no Chromium browser installed (Debian: apt-get install chromium)")
+def test_at_a_phone_width_the_page_reflows_with_figures_full_width(ex, images, tmp_path):
+    long_ex, wts = long_page(ex)
+    found = layout(render_html(long_ex, images, wts), tmp_path)
+    for width in ("420", "1400"):
+        at = found[width]
+        assert at["scrollWidth"] <= at["width"] and not at["overflowing"], (width, at)  # nothing scrolls sideways
+        assert not at["cut"], (width, at["cut"])  # every badge whole ("proven", "assumed", ...)
+        assert len(at["figures"]) == len(images)
+        for fig in at["figures"]:
+            assert fig["link"], fig  # tappable
+    # at 420 px each figure takes the whole column; at 1400 px they share rows of a grid, none a thumbnail
+    assert all(f["width"] >= found["420"]["column"] - 1 for f in found["420"]["figures"])
+    assert all(f["width"] >= 450 for f in found["1400"]["figures"])
+    # tapping an embedded figure shows it at its own size over the page
+    assert found["zoom"]["position"] == "fixed" and found["zoom"]["width"] >= found["zoom"]["natural"] > 420
