@@ -1,6 +1,7 @@
 """The figures of an execution, read back from the figure objects, on a hand-built replay (no solver)."""
 from __future__ import annotations
 
+from fractions import Fraction
 from types import SimpleNamespace
 
 import numpy as np
@@ -22,16 +23,23 @@ MISSION = hand_built_mission("hand-built $x$", """\
 specification: "F[0,50] (drop & F[3,15] home) & G !obs & (!c U[1,8] drop)"
 """)
 
-def hand_built_execution(formula: str | None = None) -> Execution:
-    """A → D in 3 s, D → H in 4 s, then a 1 s stay at H as the cycle: arrivals at 3, 7 (and 8)."""
-    mission = load_mission_text(MISSION, "hand-built")
-    a, d, h = (-3.0, 0.0), (0.0, -3.0), (3.0, 0.0)
+CENTRES = {"A": (-3.0, 0.0), "D": (0.0, -3.0), "H": (3.0, 0.0)}
+
+
+def hand_built_execution(formula: str | None = None, steps=(("A", "D", 3.0), ("D", "H", 4.0), ("H", "H", 1.0)),
+                         mission_text: str = MISSION) -> Execution:
+    """By default A → D in 3 s, D → H in 4 s, then a 1 s stay at H as the cycle: arrivals at 3, 7
+    (and 8). ``steps``: ``(source, target, duration)``, the last one the cycle."""
+    mission = load_mission_text(mission_text, "hand-built")
     # straight legs, the real position swaying around the nominal one, driven, with margins to draw
     leg = dict(wobble=0.01, driven=True, margins=(0.01, 0.01, 0.1, 1.0, 1.0))
-    segs = (Segment("A", "D", 0, 3, 0.0, transition_result("A", "D", 0.0, 3.0, line(a, d), **leg)),
-            Segment("D", "H", 3, 7, 3.0, transition_result("D", "H", 3.0, 4.0, line(d, h), **leg)),
-            Segment("H", "H", 7, 8, 7.0, transition_result("H", "H", 7.0, 1.0, line(h, h), **leg)))
-    replay = Replay(segs, prefix_steps=2, cycle_len=1, repetitions=1)
+    segs, t = [], 0.0
+    for source, target, duration in steps:
+        path = line(CENTRES[source], CENTRES[target])
+        segs.append(Segment(source, target, Fraction(str(t)), Fraction(str(t + duration)), t,
+                            transition_result(source, target, t, duration, path, **leg)))
+        t += duration
+    replay = Replay(tuple(segs), prefix_steps=len(steps) - 1, cycle_len=1, repetitions=1)
     tube = compute_tube(mission)
     f = parse(formula or mission.specification)
     j = judge_replay(replay, mission, tube, f)
@@ -160,3 +168,115 @@ def test_an_untimed_until_is_on_the_timeline_and_met_where_the_run_says():
     assert until.get_x() == pytest.approx(0.0) and until.get_x() + until.get_width() >= 8.0  # [0, inf)
     met = [line for line in fig.axes[0].get_lines() if line.get_gid() == "met !c U home"]
     assert len(met) == 1 and met[0].get_xdata()[0] == pytest.approx(7.0)  # arrival at H
+
+
+# -- what a reader of the figures must be able to see ------------------------------------------
+
+#: A 1 s stay at the start, two long legs, a 1 s stay at D as the cycle: the stays are short
+#: against the whole replay (32 s); the last leg ends braking with the largest inputs of the replay.
+WAITS = (("A", "A", 1.0), ("A", "H", 20.0), ("H", "D", 10.0), ("D", "D", 1.0))
+
+
+@pytest.fixture(scope="module")
+def waits():
+    return hand_built_execution("F[0,50] drop & G !obs", steps=WAITS)
+
+
+def _inside(box, pts):
+    return (pts[:, 0] >= box.x0) & (pts[:, 0] <= box.x1) & (pts[:, 1] >= box.y0) & (pts[:, 1] <= box.y1)
+
+
+def test_workspace_marks_the_stays_as_well_as_the_arrivals(ex, waits):
+    def visits(execution):
+        fig = plots.workspace_figure(execution)
+        return {t.get_gid().split()[1]: t.get_text() for t in fig.axes[0].texts if (t.get_gid() or "").startswith("visits")}
+
+    # 1 s at the start in A, arrivals at H and D, and the closing 1 s stay at D
+    assert visits(waits) == {"A": "t = 0.0–1.0 s", "H": "t = 21.0 s", "D": "t = 31.0–32.0 s"}
+    assert visits(ex) == {"D": "t = 3.0 s", "H": "t = 7.0–8.0 s"}
+
+
+@pytest.mark.parametrize("name", ["errors", "velocities", "inputs", "tube", "timeline"])
+def test_every_step_is_named_and_the_names_do_not_overlap(waits, name):
+    fig = plots.FIGURES[name](waits)
+    fig.draw_without_rendering()
+    texts = [t for ax in fig.axes for t in ax.texts if t.get_text() in {"stay A", "A→H", "H→D", "stay D", "→H", "→D"}]
+    names = {t.get_text() for t in texts}
+    if name == "timeline":
+        assert names == {"stay A", "→H", "→D", "stay D"}
+    else:
+        assert names == {"stay A", "A→H", "H→D", "stay D"}
+    boxes = [t.get_window_extent() for t in texts]
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1:]:
+            assert not a.overlaps(b)
+
+
+@pytest.mark.parametrize("name", ["errors", "velocities", "inputs", "tube", "timeline"])
+def test_no_legend_hides_data(waits, name):
+    fig = plots.FIGURES[name](waits)
+    fig.draw_without_rendering()
+    legends = list(fig.legends) + [ax.get_legend() for ax in fig.axes if ax.get_legend()]
+    assert legends
+    for legend in legends:
+        box = legend.get_window_extent()
+        for ax in fig.axes:
+            for curve in ax.get_lines():
+                if len(curve.get_xdata()) <= 2:
+                    continue
+                pts = curve.get_transform().transform(curve.get_xydata())
+                shown = pts[_inside(ax.bbox, pts)]
+                assert not _inside(box, shown).any(), f"the legend hides {curve.get_label()}"
+
+
+def test_overlapping_windows_of_one_operator_do_not_pile_up():
+    ex = hand_built_execution("G F home")
+    occ = next(o for o in plots.timeline_occurrences(ex) if o.text == "F home")
+    assert len(occ.activations) >= 3  # opened at every position, each window unbounded
+    fig = plots.timeline_figure(ex)
+    ax = fig.axes[0]
+    row = [t.get_text().strip() for t in ax.get_yticklabels()].index("F home")
+    bars = [p for p in ax.patches if isinstance(p, Rectangle) and (p.get_gid() or "").startswith("window")
+            and abs(p.get_y() + p.get_height() / 2 - row) < 0.5]
+    # at any point of the row, at most two layers: the union of the windows and the tightest over it
+    for t in np.linspace(0, plots.timeline_end(ex), 200):
+        for y in np.linspace(row - 0.25, row + 0.25, 21):
+            assert sum(p.get_x() <= t <= p.get_x() + p.get_width() and p.get_y() <= y <= p.get_y() + p.get_height()
+                       for p in bars) <= 2
+    # every opening is still marked
+    ticks = {round(float(line.get_xdata()[0]), 6) for line in ax.get_lines() if line.get_marker() == "|"
+             and abs(float(line.get_ydata()[0]) - row) < 0.5}
+    assert ticks == {round(a.opened_at, 6) for a in occ.activations}
+
+
+def _tube_radius_pt(ax) -> float:
+    fig = ax.get_figure()
+    band = next((c for c in ax.collections if c.get_label() == "tube"), None)
+    if band is None:
+        return 0.0
+    v = band.get_paths()[0].vertices
+    radius = (v[:, 0].max() - v[:, 0].min()) / 2
+    x0, x1 = ax.get_xlim()
+    return radius * ax.bbox.width / abs(x1 - x0) * 72 / fig.dpi
+
+
+@pytest.mark.parametrize("e", [0.1, 0.005])
+def test_the_tube_on_the_workspace_can_be_seen(e):
+    text = MISSION.replace("e_radius: 0.1,", f"e_radius: {e},")
+    assert "e_radius: 0.1," in MISSION
+    ex = hand_built_execution(mission_text=text)
+    fig = plots.workspace_figure(ex)
+    fig.draw_without_rendering()
+    main = fig.axes[0]
+    tube = next(t.get_text() for t in fig.legends[0].get_texts() if t.get_text().startswith("tube"))
+    if _tube_radius_pt(main) >= plots.TUBE_VISIBLE_PT:
+        assert "to scale" in tube and len(fig.axes) == 1
+    else:  # too thin at the workspace's scale: a zoom shows it, and the legend says so
+        assert "too thin" in tube and "to scale)" not in tube
+        assert max(_tube_radius_pt(ax) for ax in fig.axes[1:]) >= 5 * plots.TUBE_VISIBLE_PT
+    assert (e == 0.1) == ("to scale" in tube)
+    # nothing drawn off the page
+    page = fig.bbox
+    for artist in [*fig.legends, *fig.axes]:
+        box = artist.get_tightbbox() if artist in fig.axes else artist.get_window_extent()
+        assert page.x0 - 1 <= box.x0 and box.x1 <= page.x1 + 1 and page.y0 - 1 <= box.y0 and box.y1 <= page.y1 + 1

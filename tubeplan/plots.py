@@ -17,8 +17,10 @@ from matplotlib import patheffects
 from matplotlib.artist import Artist
 from matplotlib.collections import PatchCollection
 from matplotlib.figure import Figure
+from matplotlib.font_manager import FontProperties
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Rectangle
+from matplotlib.textpath import text_to_path
 from matplotlib.ticker import MaxNLocator
 
 from tubeplan.errors import OutputError
@@ -70,15 +72,38 @@ def _text(text) -> str:
 HALO = [patheffects.withStroke(linewidth=2.6, foreground="white")]
 
 
-def _draw_regions(ax, ex: Execution, label_times: bool = True):
-    """The regions (avoided ones red), each named above the paths with a white halo, and the times
-    the robot arrived there below it."""
+def _visits(ex: Execution) -> dict:
+    """Per region id, the ``(arrived, left)`` times of the plan's visits: a transition's arrival,
+    lengthened by the stays that follow it (a stay at the start counts from its first time)."""
+    visits: dict = {}
+    here = None
+    for seg in ex.replay.segments:
+        if seg.end is None:  # the replay stopped in this step
+            break
+        if seg.source == seg.target and here == seg.source:
+            arrived, _ = visits[here][-1]
+            visits[here][-1] = (arrived, seg.end)
+        elif seg.source == seg.target:
+            here = seg.source
+            visits.setdefault(here, []).append((seg.start, seg.end))
+        else:
+            here = seg.target
+            visits.setdefault(here, []).append((seg.end, seg.end))
+    return visits
+
+
+def _visit_text(visits: list) -> str:
+    """``t = 3.9, 10.7–31.7 s``: an arrival where the plan moves on, a span where it stays."""
+    items = [f"{a:.1f}" if b - a < 0.05 else f"{a:.1f}–{b:.1f}" for a, b in visits[:3]]
+    return "t = " + ", ".join(items) + (" …" if len(visits) > 3 else "") + " s"
+
+
+def _draw_regions(ax, ex: Execution, label_times: bool = True) -> bool:
+    """The regions (avoided ones red), each named above the paths with a white halo, and below it
+    the times the plan is there (an arrival, or the span of a stay). Whether a stay was written."""
     m = ex.context.mission
     avoid = avoided_propositions(ex.formula)
-    arrivals: dict = {}
-    for seg in ex.replay.segments:
-        if seg.end is not None and seg.source != seg.target:
-            arrivals.setdefault(seg.target, []).append(seg.end)
+    visits = _visits(ex) if label_times else {}
     for g in m.regions:
         bad = bool(g.labels & avoid)
         colour = AVOID if bad else SAFE
@@ -88,10 +113,10 @@ def _draw_regions(ax, ex: Execution, label_times: bool = True):
         name = g.id + (f"\n{{{','.join(extra)}}}" if extra else "")
         ax.text(g.center[0], g.center[1] + 0.45 * g.radius, _text(name), ha="center", va="center", fontsize=7.5,
                 color="0.1", zorder=8, path_effects=HALO)
-        if label_times and g.id in arrivals:
-            times = ", ".join(f"{t:.1f}" for t in arrivals[g.id][:3]) + (" …" if len(arrivals[g.id]) > 3 else "")
-            ax.text(g.center[0], g.center[1] - g.radius - 0.08, f"t = {times} s", ha="center", va="top",
-                    fontsize=7, color="0.1", zorder=8, path_effects=HALO)
+        if g.id in visits:
+            ax.text(g.center[0], g.center[1] - g.radius - 0.08, _visit_text(visits[g.id]), ha="center", va="top",
+                    fontsize=7, color="0.1", zorder=8, path_effects=HALO, gid=f"visits {g.id}")
+    return any(b - a >= 0.05 for v in visits.values() for a, b in v)
 
 
 #: At most this many discs draw the tube along a path (beyond it the band is below a pixel anyway).
@@ -112,24 +137,112 @@ def _tube_band(nominal_xy: np.ndarray, e: float, zorder: int = 2) -> Optional[Pa
                            label="tube")
 
 
+#: The tube's radius, in points on the figure, below which its band hardly shows round the real path
+#: (1.4 pt wide): the workspace figure then zooms on a piece of the path in an inset.
+TUBE_VISIBLE_PT = 2.5
+#: The workspace axes' width (in) for a square workspace, and the inset's side (in).
+WORKSPACE_WIDTH, INSET_SIDE = 6.2, 2.6
+
+
+def _zoom_point(nominal_xy: np.ndarray, ex: Execution) -> np.ndarray:
+    """Where to zoom on the path: halfway along the longest transition (the whole path if none)."""
+    t = ex.replay.trajectory()[0]
+    best, where = -1.0, nominal_xy[len(nominal_xy) // 2]
+    for seg in ex.replay.segments:
+        if seg.source == seg.target or not len(seg.result.t):
+            continue
+        inside = (t >= seg.result.t[0] - 1e-9) & (t <= seg.result.t[-1] + 1e-9)
+        piece = nominal_xy[inside]
+        if len(piece) < 2:
+            continue
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(piece, axis=0), axis=1))])
+        if s[-1] > best:
+            best = s[-1]
+            where = np.array([np.interp(s[-1] / 2, s, piece[:, k]) for k in range(2)])
+    return where
+
+
+def _points_per_metre(fig: Figure, ax) -> float:
+    """The scale of ``ax`` in points of the figure per data unit, once the figure is laid out."""
+    fig.draw_without_rendering()
+    x0, x1 = ax.get_xlim()
+    return ax.bbox.width * 72 / fig.dpi / abs(x1 - x0)
+
+
+def _tube_inset(ins, ax, ex: Execution, real: np.ndarray, nominal: np.ndarray, e: float) -> None:
+    """Zoom, in ``ins``, on a piece of the path of ``ax``, at a scale where the tube shows; the piece
+    is marked on ``ax`` and joined to the zoom."""
+    centre = _zoom_point(nominal[:, :2], ex)
+    half = 4 * e
+    near = np.flatnonzero(np.all(np.abs(nominal[:, :2] - centre) <= half + e, axis=1))
+    if len(near):
+        band = _tube_band(nominal[near.min():near.max() + 1, :2], e, zorder=1)
+        if band is not None:
+            ins.add_collection(band)
+    ins.plot(real[:, 0], real[:, 1], color=REAL, lw=1.4, zorder=3, solid_capstyle="round")
+    ins.plot(nominal[:, 0], nominal[:, 1], color=NOMINAL, lw=0.6, zorder=4)
+    ins.set_xlim(centre[0] - half, centre[0] + half)
+    ins.set_ylim(centre[1] - half, centre[1] + half)
+    ins.set_aspect("equal")
+    ins.set_anchor("S")
+    for axis in (ins.xaxis, ins.yaxis):
+        axis.set_major_locator(MaxNLocator(3))
+    ins.tick_params(labelsize=6.5)
+    ins.set_title(f"zoom on the path: the tube,\nradius {e:.3g} m", fontsize=8)
+    ax.indicate_inset_zoom(ins, edgecolor="0.4", lw=0.7)
+    ax.plot(*centre, "s", ms=7, mfc="none", mec="0.2", mew=0.9, zorder=6)
+
+
+def _workspace_axes(ex: Execution, inset: bool) -> tuple:
+    """``(figure, axes, inset axes or None, whether a stay is written)``: the workspace with its
+    regions, sized to the workspace's shape, with room for an inset at the right."""
+    m = ex.context.mission
+    lo, hi = m.workspace.lower, m.workspace.upper
+    dx, dy = hi[0] - lo[0] + 0.4, hi[1] - lo[1] + 0.4
+    width = min(WORKSPACE_WIDTH, WORKSPACE_WIDTH * dx / dy)
+    fig = Figure(figsize=(width + 1.0 + (INSET_SIDE + 0.6 if inset else 0.0), width * dy / dx + 2.0),
+                 layout="constrained")
+    if inset:
+        grid = fig.add_gridspec(1, 2, width_ratios=[width, INSET_SIDE])
+        ax, ins = fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1])
+    else:
+        ax, ins = fig.add_subplot(), None
+    ax.add_patch(Rectangle(lo[:2], hi[0] - lo[0], hi[1] - lo[1], fill=False, ec="black", lw=1.5, zorder=0))
+    stays = _draw_regions(ax, ex)
+    ax.set_xlim(lo[0] - 0.2, hi[0] + 0.2)
+    ax.set_ylim(lo[1] - 0.2, hi[1] + 0.2)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    verdict = "satisfied" if ex.satisfied else "violated"
+    ax.set_title(_text(f"{m.name}: {format_formula(ex.formula)}  ({verdict})"), fontsize=9)
+    return fig, ax, ins, stays
+
+
 def workspace_figure(ex: Execution) -> Figure:
     """Fig. 3: workspace, regions (blue, avoided red), the tube along the whole path (grey), the real
-    path (orange) and the nominal one (thin black, on top)."""
-    m = ex.context.mission
-    fig = Figure(figsize=(9.2, 7), layout="constrained")
-    ax = fig.add_subplot()
-    lo, hi = m.workspace.lower, m.workspace.upper
-    ax.add_patch(Rectangle(lo[:2], hi[0] - lo[0], hi[1] - lo[1], fill=False, ec="black", lw=1.5, zorder=0))
-    _draw_regions(ax, ex)
+    path (orange) and the nominal one (thin black, on top), and below each region the times the plan
+    is there. When the tube is too thin to show at the workspace's scale (its radius under
+    ``TUBE_VISIBLE_PT`` points), an inset at the right zooms on a piece of the path."""
     t, real, nominal, _ = ex.replay.trajectory()
     e = ex.context.tube.e_radius
+    fig, ax, ins, stays = _workspace_axes(ex, inset=False)
+    thin = False
+    if len(t) and e > 0 and math.isfinite(e):
+        # the band's radius in points, laid out with a legend of about the size of the real one
+        fig.legend(handles=[Line2D([], [], label="\n\n")], loc="outside lower center", fontsize=8)
+        thin = e * _points_per_metre(fig, ax) < TUBE_VISIBLE_PT
+        fig, ax, ins, stays = _workspace_axes(ex, inset=thin)
     handles: list[Artist] = [Patch(fc=SAFE, ec=SAFE, alpha=0.3, label="region"),
                              Patch(fc=AVOID, ec=AVOID, alpha=0.3, label="region to avoid")]
     if len(t):
         band = _tube_band(nominal[:, :2], e)
         if band is not None:
             ax.add_collection(band)
-            handles.append(Patch(fc=TUBE, label=f"tube, radius {e:.3g} m\n(to scale)"))
+            how = "too thin to see at this scale:\nsee the zoom at the right" if thin else "to scale"
+            handles.append(Patch(fc=TUBE, label=f"tube, radius {e:.3g} m\n({how})"))
+        if ins is not None:
+            _tube_inset(ins, ax, ex, real, nominal, e)
         real_line, = ax.plot(real[:, 0], real[:, 1], color=REAL, lw=1.4, zorder=3,
                              solid_capstyle="round", label="real $\\chi(t)$")
         nom_line, = ax.plot(nominal[:, 0], nominal[:, 1], color=NOMINAL, lw=0.6, zorder=4,
@@ -139,14 +252,10 @@ def workspace_figure(ex: Execution) -> Figure:
         if ex.replay.failure:
             stop, = ax.plot(*real[-1, :2], "X", color=AVOID, mec="black", ms=8, zorder=5, label="replay stopped")
             handles.append(stop)
-    ax.set_xlim(lo[0] - 0.2, hi[0] + 0.2)
-    ax.set_ylim(lo[1] - 0.2, hi[1] + 0.2)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    verdict = "satisfied" if ex.satisfied else "violated"
-    ax.set_title(_text(f"{m.name}: {format_formula(ex.formula)}  ({verdict})"), fontsize=9)
-    fig.legend(handles=handles, loc="outside right upper", fontsize=8, frameon=False)
+    handles.append(Line2D([], [], ls="none", label="t = a s: the plan arrives at a, moves on"
+                          + ("\nt = a–b s: it stays from a to b" if stays else "")))
+    fig.legend(handles=handles, loc="outside lower center", ncol=4 if ins is not None else 3, fontsize=8,
+               frameon=False)
     return fig
 
 
@@ -206,22 +315,63 @@ def _span(ex: Execution) -> tuple:
     return (float(t[0]), float(t[-1]))
 
 
-def _mark_steps(axes, ex: Execution) -> None:
-    """A thin line where each replayed step begins, its name above the first axes where it fits;
-    the time axis spans the whole replay, exactly."""
+#: The font size of the step names above the time axes, and the height of a row of them (points).
+STEP_FONT, STEP_ROW = 6.5, 8.5
+
+
+def _text_width(text: str, size: float) -> float:
+    """The width of ``text`` drawn at ``size`` points, in points."""
+    return text_to_path.get_text_width_height_descent(text, FontProperties(size=size), ismath=False)[0]
+
+
+def _axes_width_pt(ax) -> float:
+    """The width of ``ax`` in points once its figure is laid out."""
+    ax.get_figure().draw_without_rendering()
+    return ax.bbox.width * 72 / ax.get_figure().dpi
+
+
+def _label_rows(items: list, lo: float, hi: float, width_pt: float, size: float, gap: float = 5.0) -> list:
+    """Place labels over a time axis ``[lo, hi]`` drawn ``width_pt`` points wide: ``items`` are
+    ``(centre, text)``; returns ``(x, row)`` for each, ``x`` the centre kept within the axis and ``row``
+    the lowest row (0 nearest the axis) where the label overlaps no other one."""
+    per_pt = (hi - lo) / max(width_pt, 1.0)
+    rows: list[list[tuple[float, float]]] = []
+    out = []
+    for centre, text in items:
+        half = (_text_width(text, size) + gap) / 2 * per_pt
+        x = min(max(centre, lo + half), hi - half) if hi - lo > 2 * half else (lo + hi) / 2
+        a, b = x - half, x + half
+        for k, row in enumerate(rows):
+            if all(b <= c or a >= d for c, d in row):
+                row.append((a, b))
+                out.append((x, k))
+                break
+        else:
+            rows.append([(a, b)])
+            out.append((x, len(rows) - 1))
+    return out
+
+
+def _mark_steps(axes, ex: Execution) -> int:
+    """A thin line where each replayed step begins, and every step's name above the first axes
+    (over the middle of the step; in a higher row where it would overlap a neighbour's); the time
+    axis spans the whole replay, exactly. Returns the number of rows of names."""
+    lo, hi = _span(ex)
     for ax in axes:
-        ax.set_xlim(*_span(ex))
+        ax.set_xlim(lo, hi)
     groups = _step_groups(ex)
     if not groups:
-        return
-    span = max(groups[-1][1] - groups[0][0], 1e-9)
+        return 0
     top = axes[0]
-    for start, stop, name in groups:
+    for start, _stop, _name in groups:
         for ax in axes:
             ax.axvline(start, color="0.6", lw=0.6, ls="-", zorder=0)
-        if (stop - start) / span >= 0.07:
-            top.text((start + stop) / 2, 1.01, name, transform=top.get_xaxis_transform(), ha="center",
-                     va="bottom", fontsize=6.5, color="0.25", clip_on=False)
+    placed = _label_rows([((a + b) / 2, name) for a, b, name in groups], lo, hi, _axes_width_pt(top), STEP_FONT)
+    for (_, _, name), (x, row) in zip(groups, placed):
+        top.annotate(name, (x, 1.0), xycoords=top.get_xaxis_transform(), xytext=(0, 2 + STEP_ROW * row),
+                     textcoords="offset points", ha="center", va="bottom", fontsize=STEP_FONT, color="0.25",
+                     annotation_clip=False, gid="step name")
+    return 1 + max(row for _, row in placed)
 
 
 def _bounds_lines(ax, data, lo, hi, colour=AVOID, style=":"):
@@ -259,17 +409,25 @@ def _tight(ex: Execution):
     return tightened_sets(ex.context.mission, ex.context.tube)
 
 
+BOUND = Line2D([], [], color=AVOID, lw=1, ls=":", label="bound")
+
+
+def _legend_below(fig, handles: list) -> None:
+    """One legend for every axes of ``fig``, below them, where it hides no data."""
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8, frameon=False)
+
+
 def errors_figure(ex: Execution) -> Figure:
     """Fig. 4: position errors to the current target, real and nominal, over the whole replay."""
-    fig = Figure(figsize=(9, 4.8), layout="constrained")
+    fig = Figure(figsize=(9, 5), layout="constrained")
     n = ex.context.mission.n
     axes = _segment_axes(fig, "position errors to the current target", [f"$e_{i + 1}$ [m]" for i in range(n)])
     t, real, nominal, _, _, centres = _series(ex)
     if len(t):
         for i, ax in enumerate(axes):
-            ax.plot(t, real[:, i] - centres[:, i], color=REAL, lw=1.2, label=f"real $e_{i + 1}$")
-            ax.plot(t, nominal[:, i] - centres[:, i], "--", color=NOMINAL, lw=1, label=f"nominal $\\bar e_{i + 1}$")
-            ax.legend(fontsize=8, loc="upper right")
+            ax.plot(t, real[:, i] - centres[:, i], color=REAL, lw=1.2, label="real $e_i$")
+            ax.plot(t, nominal[:, i] - centres[:, i], "--", color=NOMINAL, lw=1, label="nominal $\\bar e_i$")
+        _legend_below(fig, axes[0].get_lines()[:2])
         _mark_steps(axes, ex)
     return fig
 
@@ -277,8 +435,8 @@ def errors_figure(ex: Execution) -> Figure:
 def velocities_figure(ex: Execution) -> Figure:
     """Fig. 5: velocities, real and nominal, with their bounds and tightened bounds, over the whole replay."""
     m = ex.context.mission
-    fig = Figure(figsize=(9, 4.8), layout="constrained")
-    axes = _segment_axes(fig, "velocities (dotted: bounds; dash-dotted: tightened bounds of the nominal velocity)",
+    fig = Figure(figsize=(9, 5), layout="constrained")
+    axes = _segment_axes(fig, "velocities, real and nominal, against their bounds",
                          [f"$v_{i + 1}$ [m/s]" for i in range(m.n)])
     t, real, nominal, _, _, _ = _series(ex)
     if len(t):
@@ -288,7 +446,8 @@ def velocities_figure(ex: Execution) -> Figure:
             ax.plot(t, nominal[:, m.n + i], "--", color=NOMINAL, lw=1, label="nominal")
             _two_bounds(ax, np.concatenate([real[:, m.n + i], nominal[:, m.n + i]]), m.velocity, tight.velocity, i,
                         "velocity")
-            ax.legend(fontsize=8, loc="upper right")
+        _legend_below(fig, [*axes[0].get_lines()[:2], BOUND,
+                            Line2D([], [], color="0.4", lw=1, ls="-.", label="tightened bound (nominal velocity)")])
         _mark_steps(axes, ex)
     return fig
 
@@ -296,20 +455,21 @@ def velocities_figure(ex: Execution) -> Figure:
 def inputs_figure(ex: Execution) -> Figure:
     """Fig. 6: inputs applied to the real robot and nominal inputs, with both bounds, over the whole replay."""
     m = ex.context.mission
-    fig = Figure(figsize=(9, 4.8), layout="constrained")
-    axes = _segment_axes(fig, "inputs (dotted: bounds; dash-dotted: tightened bounds of the nominal input)",
-                         [f"$u_{i + 1}$" for i in range(m.n)])
+    fig = Figure(figsize=(9, 5), layout="constrained")
+    axes = _segment_axes(fig, "inputs, applied and nominal, against their bounds", [f"$u_{i + 1}$" for i in range(m.n)])
     t, _, _, inputs, nominal_inputs, _ = _series(ex)
     if len(inputs):
         tight = _tight(ex)
         tt = t[:-1]
         for i, ax in enumerate(axes):
-            ax.step(tt, inputs[:, i], where="post", color=REAL, lw=1.1, label="$u = \\bar u + \\kappa$")
+            ax.step(tt, inputs[:, i], where="post", color=REAL, lw=1.1, label="applied $u = \\bar u + \\kappa$")
             if len(nominal_inputs) == len(tt):
-                ax.step(tt, nominal_inputs[:, i], where="post", color=NOMINAL, ls="--", lw=1, label="$\\bar u$")
+                ax.step(tt, nominal_inputs[:, i], where="post", color=NOMINAL, ls="--", lw=1,
+                        label="nominal $\\bar u$")
             data = np.concatenate([inputs[:, i], nominal_inputs[:, i]]) if len(nominal_inputs) else inputs[:, i]
             _two_bounds(ax, data, m.input, tight.input, i, "input")
-            ax.legend(fontsize=8, loc="upper right")
+        _legend_below(fig, [*axes[0].get_lines()[:2], BOUND,
+                            Line2D([], [], color="0.4", lw=1, ls="-.", label="tightened bound (nominal input)")])
         _mark_steps(axes, ex)
     return fig
 
@@ -317,7 +477,7 @@ def inputs_figure(ex: Execution) -> Figure:
 def tube_zoom_figure(ex: Execution) -> Figure:
     """Fig. 7: a zoom on the tube where the real robot strays furthest over the whole replay, and the
     deviation over time."""
-    fig = Figure(figsize=(11, 4.6), layout="constrained")
+    fig = Figure(figsize=(11, 5), layout="constrained")
     ax, ax2 = fig.subplots(1, 2, width_ratios=[1, 1.5])
     e = ex.context.tube.e_radius
     t, real, nominal, _, _, _ = _series(ex)
@@ -342,20 +502,24 @@ def tube_zoom_figure(ex: Execution) -> Figure:
         ax.set_aspect("equal")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
-        ax.legend(fontsize=8, handles=[Patch(fc=TUBE, label=f"tube, radius {e:.3g} m"), *ax.get_lines()[:2]])
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_major_locator(MaxNLocator(5))
+        # the legends below the axes, where they hide neither the band nor the curves
+        ax.legend(fontsize=8, handles=[Patch(fc=TUBE, label=f"tube, radius {e:.3g} m"), *ax.get_lines()[:2]],
+                  loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=3, frameon=False)
         where = f"{_step_name(seg)}, " if seg is not None else ""
         ax.set_title(f"largest deviation of the mission: {where}t = {t[worst]:.1f} s", fontsize=9)
         ax2.plot(t, dev, color=REAL, lw=1.1, label="$\\|\\chi - \\bar\\chi\\|$")
-        ax2.axhline(e, color=AVOID, ls=":", label=f"tube radius {e:.3g}")
-        ax2.plot(t[worst], dev[worst], "o", color=REAL, ms=4)
+        ax2.axhline(e, color=AVOID, ls=":", label=f"tube radius {e:.3g} m")
+        ax2.plot(t[worst], dev[worst], "o", color=REAL, ms=4, label="largest")
         ax2.set_xlabel("t [s]")
         ax2.set_xlim(*_span(ex))
         ax2.set_ylabel("deviation [m]")
         ax2.set_ylim(0, max(e, float(dev.max())) * 1.15)
         ax2.grid(alpha=0.3)
-        ax2.legend(fontsize=8, loc="lower right")
-        ax2.set_title("real vs nominal position over the whole replay", fontsize=9, pad=14)
-        _mark_steps([ax2], ex)
+        ax2.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=3, frameon=False)
+        rows = _mark_steps([ax2], ex)
+        ax2.set_title("real vs nominal position over the whole replay", fontsize=9, pad=6 + STEP_ROW * rows)
     return fig
 
 
@@ -371,18 +535,19 @@ def position_figure(ex: Execution) -> Figure:
         ax.axhspan(g.center[0] - g.radius, g.center[0] + g.radius, color=colour, alpha=0.2, lw=0)
         ax.text(0.005, g.center[0], _text(g.id), transform=ax.get_yaxis_transform(), va="center", fontsize=7,
                 color="0.2")
+    rows = 0
+    ax.set_ylim(m.workspace.lower[0], m.workspace.upper[0])
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(_text(f"{m.dynamics.position[0]} [m]"))
+    ax.grid(alpha=0.3)
     if len(t):
         e = ex.context.tube.e_radius
         ax.fill_between(t, nominal[:, 0] - e, nominal[:, 0] + e, color=TUBE, lw=0, label="tube")
         ax.plot(t, nominal[:, 0], "--", color=NOMINAL, lw=1, label="nominal $\\bar\\chi$")
         ax.plot(t, real[:, 0], color=REAL, lw=1.3, label="real $\\chi$")
-        _mark_steps([ax], ex)
-    ax.set_ylim(m.workspace.lower[0], m.workspace.upper[0])
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel(_text(f"{m.dynamics.position[0]} [m]"))
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper right")
-    ax.set_title(_text(f"{m.name}: position over time (regions shaded)"), fontsize=9, pad=14)
+        _legend_below(fig, ax.get_legend_handles_labels()[0])
+        rows = _mark_steps([ax], ex)
+    ax.set_title(_text(f"{m.name}: position over time (regions shaded)"), fontsize=9, pad=6 + STEP_ROW * rows)
     return fig
 
 
@@ -421,14 +586,71 @@ def timeline_end(ex: Execution) -> float:
     return max(ends + [1.0]) * 1.03
 
 
+#: A timed operator's windows that overlap are stacked in up to this many lanes of its row;
+#: beyond, they are drawn merged (their union, the tightest one on top).
+MAX_LANES = 3
+
+
+def _window_lanes(acts, end: float) -> list:
+    """The lane of each activation's window: the first lane where it overlaps no other window."""
+    stops: list[float] = []
+    lanes = [0] * len(acts)
+    for k in sorted(range(len(acts)), key=lambda k: acts[k].window[0]):
+        lo, hi = acts[k].window
+        stop = end if hi is None else hi
+        lane = next((j for j, s in enumerate(stops) if lo >= s - 1e-9), None)
+        if lane is None:
+            lane = len(stops)
+            stops.append(stop)
+        stops[lane] = max(stop, lo + 0.004 * end)
+        lanes[k] = lane
+    return lanes
+
+
+def _union(intervals: list) -> list:
+    """The union of ``(lo, hi)`` intervals, as disjoint sorted intervals."""
+    out: list[list[float]] = []
+    for lo, hi in sorted(intervals):
+        if out and lo <= out[-1][1] + 1e-9:
+            out[-1][1] = max(out[-1][1], hi)
+        else:
+            out.append([lo, hi])
+    return [tuple(i) for i in out]
+
+
+def _step_names(ax, ex: Execution, end: float) -> None:
+    """The name of every replayed step on the top row of the timeline: inside its bar where it fits,
+    else above the bar (in a higher row where it would overlap another name)."""
+    width = _axes_width_pt(ax)
+    per_pt = (end * 1.01) / max(width, 1.0)
+    outside = []
+    for start, stop, name, _region, _moved in _step_blocks(ex):
+        if (stop - start) / per_pt >= _text_width(name, 7) + 6:
+            ax.text((start + stop) / 2, 0, name, ha="center", va="center", fontsize=7, color="0.1", gid="step name")
+        else:
+            outside.append(((start + stop) / 2, name))
+    if not outside:
+        return
+    placed = _label_rows(outside, -0.01 * end, end, width, STEP_FONT)
+    rows = 1 + max(row for _, row in placed)
+    # room above the bar for the rows of names
+    lo, hi = ax.get_ylim()
+    per_unit = ax.bbox.height * 72 / ax.get_figure().dpi / abs(lo - hi)
+    ax.set_ylim(lo, min(hi, -0.3 - (4 + STEP_ROW * rows) / per_unit))
+    for (_, name), (x, row) in zip(outside, placed):
+        ax.annotate(name, (x, -0.3), xytext=(0, 2 + STEP_ROW * row), textcoords="offset points", ha="center",
+                    va="bottom", fontsize=STEP_FONT, color="0.1", annotation_clip=False, gid="step name")
+
+
 def timeline_figure(ex: Execution) -> Figure:
     """The run against every timed operator of the formula (``F G U X``, at any depth).
 
-    Top row: the replayed steps (transitions dark, stays light, consecutive stays merged). One row
-    per timed operator, nested ones indented under the operator that opens them: each activation's
-    window is drawn where it lies in time, from the position that opened it (a tick joined to the
-    window by a dotted line), with the time it was met (▼) or failed (✕); the tightest activation
-    is drawn darkest and its slack written next to it.
+    Top row: the replayed steps (transitions dark, stays light, consecutive stays merged), each
+    named. One row per timed operator, nested ones indented under the operator that opens them:
+    each activation's window is drawn where it lies in time, from the position that opened it (a
+    tick joined to the window by a dotted line), with the time it was met (▼) or failed (✕); the
+    tightest activation is drawn darkest and its slack written next to it. Windows that overlap are
+    stacked in lanes of the row, or, beyond ``MAX_LANES``, drawn as their union.
     """
     m = ex.context.mission
     occs = timeline_occurrences(ex)
@@ -439,45 +661,69 @@ def timeline_figure(ex: Execution) -> Figure:
     rows = ["replayed steps"] + [_text("    " * o.depth + o.text) for o in occs]
     # the replayed steps
     y = 0
-    for start, stop, name, region, moved in _step_blocks(ex):
+    for start, stop, _name, region, moved in _step_blocks(ex):
         bad = region is not None and bool(m.region(region).labels & avoid)
         colour = AVOID if bad else SAFE
         ax.barh(y, stop - start, left=start, height=0.6, color=colour, alpha=0.6 if moved else 0.2,
                 edgecolor="white", lw=0.8)
-        if (stop - start) > 0.05 * end:
-            ax.text((start + stop) / 2, y, name, ha="center", va="center", fontsize=7, color="0.1")
     for s in ex.replay.segments:
         if s.end is None:
             stop = float(s.result.t[-1]) if len(s.result.t) else s.start
             ax.barh(y, max(stop - s.start, 0.01 * end), left=s.start, height=0.6, color="white", edgecolor=AVOID,
                     hatch="//")
-            ax.text(stop, y - 0.42, _text(f"{s.source}→{s.target} failed: replay stopped"), ha="right",
-                    fontsize=7, color=AVOID)
+            ax.text(stop, y + 0.42, _text(f"{s.source}→{s.target} failed: replay stopped"), ha="right",
+                    va="top", fontsize=7, color=AVOID)
     used, broken = set(), False
     for y, occ in enumerate(occs, start=1):
         op = occ.operator
         used.add(op)
         colour = OPERATOR_COLOURS[op]
         tight = occ.tightest()
-        many = len(occ.activations) > 6
-        for a in occ.activations:
+        acts = list(occ.activations)
+        lanes = _window_lanes(acts, end)
+        count = 1 + max(lanes, default=0)
+        merged = count > MAX_LANES
+        if merged:  # the union of the windows, the tightest one drawn over it
+            spans = _union([(a.window[0], end if a.window[1] is None else a.window[1]) for a in acts])
+            for lo, stop in spans:
+                bar = ax.barh(y, max(stop - lo, 0.004 * end), left=lo, height=0.5, color=colour, alpha=0.15, lw=0)
+                bar.patches[0].set_gid(f"windows {occ.text} merged")
+            shown = [tight] if tight is not None else []
+        else:
+            shown = acts
+        height = 0.5 / (1 if merged else count)
+        for k, a in enumerate(shown):
+            lane = 0 if merged else lanes[k]
+            yl = y - 0.25 + (lane + 0.5) * height
             lo, hi = a.window
             stop = end if hi is None else hi
             strong = a is tight
-            bar = ax.barh(y, max(stop - lo, 0.004 * end), left=lo, height=0.5, color=colour,
-                          alpha=(0.45 if strong else (0.08 if many else 0.2)), lw=0)
+            gap = 0.86 if count > 1 and not merged else 1.0  # stacked lanes apart
+            bar = ax.barh(yl, max(stop - lo, 0.004 * end), left=lo, height=height * gap, color=colour,
+                          alpha=0.45 if strong else 0.2, lw=0)
             bar.patches[0].set_gid(f"window {occ.text} opened at {a.opened_at:g}")
-            if hi is None:
-                ax.text(end, y, "→∞", ha="right", va="center", fontsize=7, color=colour)
             if lo > a.opened_at:
-                ax.plot([a.opened_at, lo], [y, y], ls=":", color=colour, lw=0.9)
-            ax.plot(a.opened_at, y, "|", color="0.15", ms=9 if strong else 6, mew=1.2)
+                ax.plot([a.opened_at, lo], [yl, yl], ls=":", color=colour, lw=0.9)
+        if any(a.window[1] is None for a in acts):
+            ax.text(end, y, "→∞", ha="right", va="center", fontsize=7, color=colour)
+        drawn: set = set()
+        for k, a in enumerate(acts):  # every opening, and where each was met or failed
+            lane = 0 if merged else lanes[k]
+            yl = y - 0.25 + (lane + 0.5) * height
+            strong = a is tight
+            small = count > 1 and not merged
+            if ("opened", a.opened_at, yl) not in drawn:
+                drawn.add(("opened", a.opened_at, yl))
+                ax.plot(a.opened_at, yl, "|", color="0.15", ms=(9 if strong else 6) * (0.7 if small else 1), mew=1.2)
             if a.met_at is not None:
-                ax.plot(a.met_at, y - 0.08, "v", color=MET, ms=7 if strong else 4, zorder=4, gid=f"met {occ.text}")
+                if ("met", a.met_at, yl) not in drawn or strong:
+                    drawn.add(("met", a.met_at, yl))
+                    ax.plot(a.met_at, yl - 0.08 * height / 0.5, "v", color=MET,
+                            ms=7 if strong else (3.5 if small else 5), zorder=5 if strong else 4, gid=f"met {occ.text}")
             elif a.violated_at is not None:
-                ax.plot(a.violated_at, y, "X", color=AVOID, ms=8, zorder=4, gid=f"failed {occ.text}")
-            elif not a.satisfied and ex.realised is not None and hi is not None:
-                ax.plot(hi, y, "X", color=AVOID, ms=8, zorder=4, gid=f"failed {occ.text}")
+                ax.plot(a.violated_at, yl, "X", color=AVOID, ms=8, zorder=4, gid=f"failed {occ.text}")
+            elif not a.satisfied and ex.realised is not None and a.window[1] is not None:
+                ax.plot(a.window[1], yl, "X", color=AVOID, ms=8, zorder=4, gid=f"failed {occ.text}")
         if ex.realised is not None:  # where the run's positions meet (F U X) or break (G) the operator's argument
             for k, tau in _positions(ex.realised):
                 wanted = occ.node.right if op == "U" else occ.node.arg
@@ -496,10 +742,13 @@ def timeline_figure(ex: Execution) -> Figure:
                 when = tight.violated_at if tight.violated_at is not None else tight.window[1]
                 note = "failed" + ("" if when is None else f" at {when:.1f} s")
                 x = when if when is not None else tight.opened_at
-            if len(occ.activations) > 1:
-                note += f" (tightest of {len(occ.activations)}, opened at {tight.opened_at:.1f} s)"
-            ax.annotate(note, (x, y), xytext=(4, 8), textcoords="offset points", fontsize=7, color="0.1",
-                        path_effects=HALO, zorder=6)
+            if merged:
+                note += f" ({len(acts)} overlapping windows drawn as one; the tightest, opened at " \
+                        f"{tight.opened_at:.1f} s, darker)"
+            elif len(acts) > 1:
+                note += f" (tightest of {len(acts)}, opened at {tight.opened_at:.1f} s)"
+            ax.annotate(note, (x, y - 0.25), xytext=(4, 1), textcoords="offset points", fontsize=7, color="0.1",
+                        va="bottom", path_effects=HALO, zorder=6)
     ax.set_yticks(range(len(rows)), rows, fontsize=8)
     ax.set_xlim(-0.01 * end, end)
     ax.set_ylim(len(rows) - 0.4, -0.6)  # the replayed steps on top
@@ -522,6 +771,7 @@ def timeline_figure(ex: Execution) -> Figure:
         handles.append(Line2D([], [], ls="none", marker="x", color=AVOID, ms=4,
                               label="a position where a G's argument fails"))
     fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5), fontsize=8, frameon=False)
+    _step_names(ax, ex, end)
     return fig
 
 
