@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from helpers import PAPER
+from matplotlib.patches import Circle
 
 from tubeplan.check import check_mission
 from tubeplan.cli import cli
@@ -73,3 +74,39 @@ def test_check_plot_refuses_an_unknown_format_before_checking(tmp_path):
     assert result.exit_code == 2
     assert "the file name must end in .png, .svg or .pdf" in result.output
     assert not (tmp_path / "preview.gif").exists()
+
+
+def _region_fills(ax, region):
+    """The face colours of the discs drawn for ``region`` (its own radius, filled, not the white underlay)."""
+    return [tuple(p.get_facecolor()[:3]) for p in ax.patches
+            if isinstance(p, Circle) and p.get_fill() and p.radius == pytest.approx(region.radius)
+            and tuple(p.center) == pytest.approx(tuple(region.center[:2])) and p.get_facecolor()[:3] != (1, 1, 1)]
+
+
+def test_obstacles_are_drawn_apart_from_the_other_regions(paper_report):
+    m = paper_report.mission
+    fig = preview_figure(paper_report, grid=21)
+    ax = fig.axes[0]
+    obstacles = [g for g in m.regions if "obs" in g.labels]
+    others = [g for g in m.regions if "obs" not in g.labels]
+    assert obstacles and others
+    obstacle_colours = {c for g in obstacles for c in _region_fills(ax, g)}
+    other_colours = {c for g in others for c in _region_fills(ax, g)}
+    assert len(obstacle_colours) == 1 and len(other_colours) == 1 and obstacle_colours != other_colours
+    assert "region to avoid (obstacle)" in {t.get_text() for t in fig.legends[0].get_texts()}
+
+
+def test_the_start_marker_hides_no_label(paper_report):
+    m = paper_report.mission
+    start = m.robot.initial_position
+    home = next(g for g in m.regions if math.dist(start, g.center) < g.radius)  # the start lies in a region
+    fig = preview_figure(paper_report, grid=21)
+    ax = fig.axes[0]
+    fig.draw_without_rendering()
+    star = next(line for line in ax.get_lines() if line.get_marker() == "*")
+    x, y = ax.transData.transform(start[:2])
+    half = star.get_markersize() / 2 * fig.dpi / 72
+    assert any(t.get_text() == home.id for t in ax.texts)  # the start's region is named ...
+    for t in ax.texts:  # ... and no text lies under the marker
+        box = t.get_window_extent()
+        assert box.x1 < x - half or box.x0 > x + half or box.y1 < y - half or box.y0 > y + half, t.get_text()

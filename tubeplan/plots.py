@@ -533,8 +533,8 @@ def position_figure(ex: Execution) -> Figure:
     for g in m.regions:
         colour = AVOID if g.labels & avoid else SAFE
         ax.axhspan(g.center[0] - g.radius, g.center[0] + g.radius, color=colour, alpha=0.2, lw=0)
-        ax.text(0.005, g.center[0], _text(g.id), transform=ax.get_yaxis_transform(), va="center", fontsize=7,
-                color="0.2")
+        ax.text(1.005, g.center[0], _text(g.id), transform=ax.get_yaxis_transform(), va="center", ha="left",
+                fontsize=7, color="0.2", clip_on=False)  # right of the axes, off the curves
     rows = 0
     ax.set_ylim(m.workspace.lower[0], m.workspace.upper[0])
     ax.set_xlabel("t [s]")

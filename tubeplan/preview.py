@@ -32,6 +32,7 @@ from tubeplan.check import HOLD_TOLERANCE, CheckReport
 from tubeplan.errors import InputError, OutputError, printable
 from tubeplan.formats import open_output
 from tubeplan.mission import Box, Mission
+from tubeplan.mitl import avoided_propositions
 
 __all__ = ["holdability_grid", "least_residuals", "preview_figure", "write_preview", "check_preview_path",
            "PREVIEW_FORMATS"]
@@ -41,6 +42,10 @@ HALO = [patheffects.withStroke(linewidth=2.6, foreground="white")]
 BAD = "tab:red"
 SAFE = "tab:blue"
 HELD = "tab:green"
+#: The regions to avoid (obstacles), as the figures of ``execute`` draw them.
+OBSTACLE = "tab:red"
+#: The start's marker size (points), and the gap between it and a label moved off it.
+START_MS, START_GAP = 15, 3
 
 
 @deferred_sigint()
@@ -164,7 +169,12 @@ def preview_figure(report: CheckReport, grid: int = 101) -> Figure:
     verdict = "feasible" if report.feasible else f"infeasible: {len(report.errors)} error(s)"
     if m.n == 1:
         return _line_preview(report, box, which, problems, verdict, grid)
-    fig = Figure(figsize=(11, 7.6), layout="constrained")
+    lines = _summary_lines(report, problems, which)
+    lo, hi = m.workspace.lower, m.workspace.upper
+    # as tall as the workspace's shape needs (an axes about 6.5 in wide), and the summary below it
+    tall = 6.5 * (hi[1] - lo[1] + 0.4) / (hi[0] - lo[0] + 0.4)
+    height = min(max(tall + 1.4, 4.8), 7.6) + 0.16 * len(lines)
+    fig = Figure(figsize=(11, height), layout="constrained")
     ax = fig.add_subplot()
     xs, ys, res = holdability_grid(m, box, grid)
     held = res < HOLD_TOLERANCE * 100
@@ -188,7 +198,6 @@ def preview_figure(report: CheckReport, grid: int = 101) -> Figure:
             ax.contour(xs, ys, full.astype(float), levels=[0.5], colors=[HELD], linewidths=1.0, linestyles="--",
                        zorder=1)
             handles.append(Line2D([], [], color=HELD, ls="--", label="held with the full inputs"))
-    lo, hi = m.workspace.lower, m.workspace.upper
     ax.add_patch(Rectangle(lo[:2], hi[0] - lo[0], hi[1] - lo[1], fill=False, ec="black", lw=1.5, zorder=2))
     handles.append(Line2D([], [], color="black", lw=1.5, label="workspace"))
     tw = sets.workspace
@@ -198,25 +207,37 @@ def preview_figure(report: CheckReport, grid: int = 101) -> Figure:
         handles.append(Line2D([], [], color="0.3", ls="--",
                               label=f"tightened workspace\n(shrunk by {sets.workspace_shrink:.3g})"))
     grow = r + e if math.isfinite(e) else r
+    avoid = avoided_propositions(m.formula())
+    obstacles = [i for i, g in enumerate(m.regions) if g.labels & avoid]
+    start = m.robot.initial_position
     for i, g in enumerate(m.regions):
         bad = i in problems["not_held"] or i in problems["outside"] or i in problems["too_small"]
+        colour = OBSTACLE if i in obstacles else SAFE
         ax.add_patch(Circle(g.center[:2], g.radius, fc="white", ec="none", alpha=0.6, zorder=3))
-        ax.add_patch(Circle(g.center[:2], g.radius, fc=SAFE, alpha=0.3, ec=SAFE, lw=1.0, zorder=3))
-        ax.add_patch(Circle(g.center[:2], g.radius + grow, fill=False, ec=SAFE, lw=0.8, ls=":", zorder=3))
+        ax.add_patch(Circle(g.center[:2], g.radius, fc=colour, alpha=0.3, ec=colour, lw=1.0, zorder=3,
+                            gid=f"region {g.id}"))
+        ax.add_patch(Circle(g.center[:2], g.radius + grow, fill=False, ec=colour, lw=0.8, ls=":", zorder=3))
         if bad:
             ax.add_patch(Circle(g.center[:2], g.radius, fill=False, ec=BAD, lw=2.2, zorder=4))
         extra = sorted(g.labels - {g.id})
-        name = g.id + (f"\n{{{','.join(extra)}}}" if extra else "")
-        ax.text(g.center[0], g.center[1], _text(name), ha="center", va="center", fontsize=7.5, color="0.05",
-                zorder=8, path_effects=HALO)
+        name = _text(g.id + (f"\n{{{','.join(extra)}}}" if extra else ""))
+        if math.dist(start[:2], g.center[:2]) < g.radius:  # the label above the start's marker, not under it
+            ax.annotate(name, (start[0], start[1]), xytext=(0, START_MS / 2 + START_GAP), textcoords="offset points",
+                        ha="center", va="bottom", fontsize=7.5, color="0.05", zorder=10, path_effects=HALO,
+                        gid=f"label {g.id}")
+        else:
+            ax.text(g.center[0], g.center[1], name, ha="center", va="center", fontsize=7.5, color="0.05",
+                    zorder=8, path_effects=HALO, gid=f"label {g.id}")
         why = [w for w, failing in (("not holdable", problems["not_held"]),
                                     ("centre outside tightened ws", problems["outside"]),
                                     ("too small", problems["too_small"])) if i in failing]
         if why:
             ax.text(g.center[0], g.center[1] - g.radius - grow - 0.05, "✕ " + ", ".join(why), ha="center",
                     va="top", fontsize=6.5, color=BAD, zorder=8, path_effects=HALO)
-    handles += [Patch(fc=SAFE, alpha=0.25, ec=SAFE, label="region"),
-                Line2D([], [], color=SAFE, ls=":", label=f"region grown by r + e_radius = {grow:.3g}")]
+    handles.append(Patch(fc=SAFE, alpha=0.25, ec=SAFE, label="region"))
+    if obstacles:
+        handles.append(Patch(fc=OBSTACLE, alpha=0.25, ec=OBSTACLE, label="region to avoid (obstacle)"))
+    handles.append(Line2D([], [], color="0.3", ls=":", label=f"region grown by r + e_radius = {grow:.3g}"))
     if problems["not_held"] or problems["outside"] or problems["too_small"]:  # the legend names what is drawn
         handles.append(Line2D([], [], color=BAD, lw=2.2,
                               label="region that fails (holdability,\ntightened workspace, size)"))
@@ -227,14 +248,15 @@ def preview_figure(report: CheckReport, grid: int = 101) -> Figure:
         ax.plot([p[0], q[0]], [p[1], q[1]], color=BAD, lw=2.5, zorder=5, solid_capstyle="butt")
     if problems["close_pairs"]:
         handles.append(Line2D([], [], color=BAD, lw=2.5, label="gap too narrow for robot and tube\n(Assumption 4)"))
-    start = m.robot.initial_position
     held_start = problems["start_held"]
-    ax.plot(start[0], start[1], "*", ms=15, mec="black", mew=0.8, color="gold" if held_start else BAD, zorder=9)
+    ax.plot(start[0], start[1], "*", ms=START_MS, mec="black", mew=0.8, color="gold" if held_start else BAD, zorder=9,
+            gid="start")
     handles.append(Line2D([], [], ls="none", marker="*", ms=12, mec="black", color="gold" if held_start else BAD,
                           label="start" if held_start is not False else "start (cannot be held at rest)"))
-    if held_start is False:
-        ax.annotate("start cannot be held", (start[0], start[1]), xytext=(8, 8), textcoords="offset points",
-                    fontsize=7.5, color=BAD, zorder=9, path_effects=HALO)
+    if held_start is False:  # below the marker (a region's label may be above it)
+        ax.annotate("start cannot be held", (start[0], start[1]), xytext=(0, -(START_MS / 2 + START_GAP)),
+                    textcoords="offset points", ha="center", va="top", fontsize=7.5, color=BAD, zorder=10,
+                    path_effects=HALO)
     ax.set_xlim(lo[0] - 0.2, hi[0] + 0.2)
     ax.set_ylim(lo[1] - 0.2, hi[1] + 0.2)
     ax.set_aspect("equal")
@@ -243,12 +265,12 @@ def preview_figure(report: CheckReport, grid: int = 101) -> Figure:
     slice_note = "" if m.n == 2 else " (plane through the start)"
     ax.set_title(_text(f"{m.name}: preview before abstract, {verdict}{slice_note}\n{m.specification}"), fontsize=9)
     fig.legend(handles=handles, loc="outside right upper", fontsize=7.5, frameon=False)
-    lines = _summary_lines(report, problems, which)
     if lines:
         fig.text(0.01, 0.005, _text("\n".join(lines)), fontsize=7.5, va="bottom", ha="left", color="0.1")
         engine = fig.get_layout_engine()
         assert isinstance(engine, ConstrainedLayoutEngine)  # the figure is made with layout="constrained"
-        engine.set(rect=(0, 0.03 + 0.022 * len(lines), 1, 0.97 - 0.022 * len(lines)))
+        below = (0.08 + 0.16 * len(lines)) / height  # the summary's share of the figure's height
+        engine.set(rect=(0, below, 1, 1 - below))
     return fig
 
 
@@ -286,11 +308,16 @@ def _line_preview(report: CheckReport, box: Box, which: str, problems: _Problems
             label=f"least |f(χ, 0, u)| ({which} inputs)")
     top = float(np.nanmax(np.where(np.isfinite(res), res, np.nan))) if np.isfinite(res).any() else 1.0
     ax.fill_between(xs, 0, max(top, 1e-3) * 1.1, where=held, color=HELD, alpha=0.25, label="can be held at rest")
+    avoid = avoided_propositions(m.formula())
+    obstacles = [i for i, g in enumerate(m.regions) if g.labels & avoid]
     for i, g in enumerate(m.regions):
         bad = i in problems["not_held"] or i in problems["outside"] or i in problems["too_small"]
-        ax.axvspan(g.center[0] - g.radius, g.center[0] + g.radius, color=BAD if bad else SAFE, alpha=0.15, lw=0)
-        ax.text(g.center[0], 1.01, _text(g.id), transform=ax.get_xaxis_transform(), ha="center", va="bottom",
-                fontsize=7, color=BAD if bad else "0.1")
+        colour = OBSTACLE if i in obstacles else SAFE
+        ax.axvspan(g.center[0] - g.radius, g.center[0] + g.radius, color=colour, alpha=0.2, lw=0, gid=f"region {g.id}")
+        if bad:
+            ax.axvspan(g.center[0] - g.radius, g.center[0] + g.radius, fill=False, ec=BAD, lw=2.2)
+        ax.text(g.center[0], 1.01, _text(("✕ " if bad else "") + g.id), transform=ax.get_xaxis_transform(),
+                ha="center", va="bottom", fontsize=7, color=BAD if bad else "0.1")
     lo, hi = m.workspace.lower[0], m.workspace.upper[0]
     for b in (lo, hi):
         ax.axvline(b, color="black", lw=1.5)
@@ -302,7 +329,13 @@ def _line_preview(report: CheckReport, box: Box, which: str, problems: _Problems
     ax.set_xlabel(_text(f"{m.dynamics.position[0]} [m]"))
     ax.set_ylabel("drift at rest [m/s²]")
     ax.set_title(_text(f"{m.name}: preview before abstract, {verdict}"), fontsize=9, pad=14)
-    ax.legend(fontsize=8, loc="upper right")
+    handles = [*ax.get_legend_handles_labels()[0], Patch(fc=SAFE, alpha=0.2, label="region")]
+    if obstacles:
+        handles.append(Patch(fc=OBSTACLE, alpha=0.2, label="region to avoid (obstacle)"))
+    if problems["not_held"] or problems["outside"] or problems["too_small"]:
+        handles.append(Patch(fill=False, ec=BAD, lw=2.2, label="✕ region that fails (holdability,\n"
+                                                               "tightened workspace, size)"))
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8, frameon=False)
     return fig
 
 
