@@ -280,3 +280,18 @@ def test_the_tube_on_the_workspace_can_be_seen(e):
     for artist in [*fig.legends, *fig.axes]:
         box = artist.get_tightbbox() if artist in fig.axes else artist.get_window_extent()
         assert page.x0 - 1 <= box.x0 and box.x1 <= page.x1 + 1 and page.y0 - 1 <= box.y0 and box.y1 <= page.y1 + 1
+
+
+def test_a_violated_trial_is_crossed_in_a_colour_no_kind_of_disturbance_uses(ex):
+    from dataclasses import replace
+
+    from matplotlib.colors import to_rgb
+
+    kinds = ["bang-bang", "optimised", "random", "worst-direction"]
+    rows = [{"trial": k, "kind": kinds[k % 4], "tube_ratio": 0.5 + 0.1 * k, "least_avoided_clearance": 0.02,
+             "satisfied": k != 3} for k in range(8)]
+    fig = plots.trials_figure(replace(ex, trials=rows))
+    for ax in fig.axes:
+        crosses = {to_rgb(line.get_color()) for line in ax.get_lines() if line.get_marker() == "x"}
+        kind_colours = {to_rgb(line.get_color()) for line in ax.get_lines() if line.get_label() in kinds}
+        assert crosses and len(kind_colours) == 4 and not crosses & kind_colours

@@ -799,6 +799,10 @@ def _step_blocks(ex: Execution) -> list:
     return out
 
 
+#: The colours of the kinds of disturbance on the trials figure: no red, which crosses a violated trial.
+KIND_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:cyan", "tab:olive")
+
+
 def trials_figure(ex: Execution) -> Figure:
     """Monte Carlo: per trial, the largest tube measure (at most 1 inside the tube) and the least
     clearance to the regions to avoid, by kind of disturbance; failed trials crossed."""
@@ -813,7 +817,7 @@ def trials_figure(ex: Execution) -> Figure:
             pts = [(r["trial"], r[key]) for r in mine if r[key] is not None]
             if pts:
                 ax.plot(*zip(*pts), markers[k % len(markers)], ls="none", ms=6, label=_text(kind),
-                        color=f"C{k}")
+                        color=KIND_COLOURS[k % len(KIND_COLOURS)])
             bad = [(r["trial"], r[key]) for r in mine if r[key] is not None and not r["satisfied"]]
             if bad:
                 ax.plot(*zip(*bad), "x", color=AVOID, ms=10, mew=2)
