@@ -207,8 +207,9 @@ window.addEventListener("load", function () {
 </script>"""
 
 
-def browser_check(page: Path, name: str) -> dict:
-    """Load ``page`` in headless Chromium: the probe's findings; a screenshot in the artefacts folder."""
+def browser_check(page: Path, name: str, widths=(1400,)) -> dict:
+    """Load ``page`` in headless Chromium: the probe's findings; a screenshot at each of ``widths``
+    in the artefacts folder."""
     probe = page.with_name(page.stem + ".probe.html")
     probe.write_text(page.read_text(encoding="utf-8").replace("</body>", PROBE + "</body>"), encoding="utf-8")
     done = _chromium("--virtual-time-budget=10000", "--dump-dom", probe.as_uri())
@@ -216,9 +217,10 @@ def browser_check(page: Path, name: str) -> dict:
     assert m, done.stderr[-2000:]
     found = json.loads(m.group(1).replace("&quot;", '"').replace("&amp;", "&"))
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    shot = ARTIFACTS / f"{name}.png"
-    _chromium(f"--screenshot={shot}", "--window-size=1280,2000", "--hide-scrollbars", page.as_uri())
-    assert shot.read_bytes().startswith(b"\x89PNG\r\n\x1a\n")
+    for width in widths:
+        shot = ARTIFACTS / f"{name}-{width}.png"
+        _chromium(f"--screenshot={shot}", f"--window-size={width},2000", "--hide-scrollbars", page.as_uri())
+        assert shot.read_bytes().startswith(b"\x89PNG\r\n\x1a\n")
     return found
 
 
@@ -240,7 +242,7 @@ def test_run_writes_report_html_with_every_figure_and_every_deadline(tmp_path):
     page = out / "report.html"
     assert report["html"] == str(page)
     text = page.read_text(encoding="utf-8")
-    check_page(text, figures=len(report["plots"]))
+    check_page(text, figures=len(report["plots"]), page=page)  # the links to the figures' files resolve
     # the figure list: each with its kind and span; the time series cover the whole replay
     end = max(t["end"] for t in report["transitions"])
     kinds = {f["name"]: f for f in report["figures"]}
@@ -252,7 +254,7 @@ def test_run_writes_report_html_with_every_figure_and_every_deadline(tmp_path):
     assert until["text"] == "!mud U[4,10] goal" and until["deadline"] == 10
     assert "!mud U[4,10] goal" in text
     if CHROMIUM is not None:
-        found = browser_check(page, "report-deadline")
+        found = browser_check(page, "report-deadline", widths=(1400, 420))
         assert (found["broken"], found["fetched"]) == (0, [])
     # execute --html, with the WTS for the abstraction's tables; no --plots: the figures are drawn for the page
     page2 = tmp_path / "execute.html"
@@ -261,7 +263,7 @@ def test_run_writes_report_html_with_every_figure_and_every_deadline(tmp_path):
                                       str(out / "wts.json")])
     assert result.exit_code == 0, result.output
     text = page2.read_text(encoding="utf-8")
-    check_page(text, figures=len(report["plots"]))
+    check_page(text, figures=len(report["plots"]), page=page2)
     assert "Transitions with their durations" in text and "Rejected pairs" in text
     assert json.loads((tmp_path / "r.json").read_text())["html"] == str(page2)
 

@@ -53,8 +53,8 @@ code { overflow-wrap: anywhere; }
 .summary dd { margin: 0; overflow-wrap: anywhere; }
 nav ul { list-style: none; padding: 0; margin: 0.6rem 0 0; display: flex; flex-wrap: wrap; gap: 0.2rem 1rem; }
 nav a { font-size: 0.9rem; }
-table { border-collapse: collapse; margin: 0.4rem 0 0.8rem; font-size: 0.88rem; max-width: 100%; }
-th, td { border: 1px solid #d8dde3; padding: 0.22rem 0.5rem; text-align: left; vertical-align: top;
+table { border-collapse: collapse; margin: 0.4rem 0 0.8rem; font-size: 0.88rem; max-width: 100%; line-height: 1.35; }
+th, td { border: 1px solid #d8dde3; padding: 0.16rem 0.5rem; text-align: left; vertical-align: top;
          overflow-wrap: break-word; }
 th { background: #eef1f4; font-weight: 600; }
 td.num { text-align: right; font-variant-numeric: tabular-nums; }
@@ -66,7 +66,7 @@ figure a.frame { display: block; cursor: zoom-in; }
 figcaption { font-size: 0.85rem; color: #4a5560; margin-top: 0.3rem; }
 figure .close { display: none; }
 .zoom:target ~ a.frame { position: fixed; inset: 0; z-index: 10; overflow: auto; cursor: auto;
-                         background: rgba(20, 24, 28, 0.92); padding: 2.6rem 0.5rem 0.5rem; }
+                         background: #15191d; padding: 2.6rem 0.5rem 0.5rem; }
 .zoom:target ~ a.frame img { width: auto; max-width: none; margin: 0 auto; background: #fff; }
 .zoom:target ~ .close { display: block; position: fixed; top: 0.5rem; right: 0.8rem; z-index: 11; color: #fff;
                         font-weight: 600; }
@@ -81,10 +81,13 @@ ul.tight { margin: 0.2rem 0 0.6rem; padding-left: 1.3rem; }
   table.cards tr { border: 1px solid #d8dde3; border-radius: 4px; margin: 0 0 0.5rem; }
   table.cards td { border: 0; border-bottom: 1px solid #eef1f4; display: grid; gap: 0.6rem; justify-items: start;
                    padding: 0.12rem 0.5rem; overflow-wrap: anywhere;
-                   grid-template-columns: minmax(6.5rem, 38%) minmax(0, 1fr); }
+                   grid-template-columns: minmax(6rem, 32%) minmax(0, 1fr); }
   table.cards td:last-child { border-bottom: 0; }
   table.cards td.num { text-align: left; }
   table.cards td::before { content: attr(data-label); font-weight: 600; color: #4a5560; }
+  table.cards.compact tr { padding: 0.25rem 0.5rem; }
+  table.cards.compact td { display: inline-block; border: 0; padding: 0.05rem 0; margin-right: 0.9rem; }
+  table.cards.compact td::before { margin-right: 0.35rem; font-size: 0.92em; }
 }
 @page { margin: 1.4cm 1.2cm; }
 @media print {
@@ -129,15 +132,17 @@ _PROVEN = '<span class="badge ok">proven</span>'
 _ASSUMED = '<span class="badge assumed">assumed</span>'
 
 
-def _table(headers: list, rows: list, classes: Optional[list] = None, numeric: tuple = ()) -> str:
+def _table(headers: list, rows: list, classes: Optional[list] = None, numeric: tuple = (),
+           compact: bool = False) -> str:
     """A table; ``rows`` hold cells already escaped; ``numeric`` are the right-aligned column indices.
 
     On a narrow screen a table of three columns or more is laid out as one card per row, each
-    value beside its column's name (the cell's ``data-label``).
+    value beside its column's name (the cell's ``data-label``); ``compact``: the fields of a card
+    (short values, many rows) follow one another on its lines.
     """
     labels = [_e(h) for h in headers]
     cards = len(headers) >= 3
-    out = ['<table class="cards">' if cards else "<table>",
+    out = [f'<table class="cards{" compact" if compact else ""}">' if cards else "<table>",
            "<thead><tr>" + "".join(f"<th>{h}</th>" for h in labels) + "</tr></thead>", "<tbody>"]
     for k, row in enumerate(rows):
         cls = f' class="{classes[k]}"' if classes and classes[k] else ""
@@ -232,7 +237,7 @@ def _windows_table(report: dict) -> str:
         return '<p class="note">No timed operator was judged (the replay did not complete).</p>'
     return _table(["operator", "kind", "where", "window", "opened at [s]", "window in time [s]", "event [s]",
                    "after start [s]", "before end [s]", "slack [s]", "openings", "tightest"], rows,
-                  numeric=(4, 7, 8, 9, 10))
+                  numeric=(4, 7, 8, 9, 10), compact=True)
 
 
 def _value(v) -> str:
@@ -398,7 +403,7 @@ def render_html(ex, images: list, wts: Optional[dict] = None, warnings: Optional
                  "(the leg's end during the replay) and the labels of the state reached. Shaded rows: the cycle "
                  "repetition taken as the realised lasso's cycle.</p>")
     parts.append(_table(["#", "state", "planned arrival [s]", "real arrival [s]", "labels", "part"], rows, classes,
-                        numeric=(0, 2, 3)))
+                        numeric=(0, 2, 3), compact=True))
 
     # formula
     parts.append('<h2 id="formula">Formula and windows</h2>')
@@ -459,7 +464,8 @@ def render_html(ex, images: list, wts: Optional[dict] = None, warnings: Optional
              _badge(t["accepted"], "accepted", "rejected"), _e(t["reason"]) or "—", _num(t["max_e_deviation"]),
              _num(t["max_v_deviation"]), _num(t["min_obstacle_clearance"])] for t in r.get("transitions", [])]
     parts.append(_table(["from", "to", "planned [s]", "real [s]", "outcome", "reason", "max |e| [m]",
-                         "max |e_v| [m/s]", "least gap to the other regions [m]"], rows, numeric=(2, 3, 6, 7, 8)))
+                         "max |e_v| [m/s]", "least gap to the other regions [m]"], rows, numeric=(2, 3, 6, 7, 8),
+                        compact=True))
 
     # abstraction
     if wts is not None:
@@ -479,11 +485,11 @@ def render_html(ex, images: list, wts: Optional[dict] = None, warnings: Optional
                      "least gap is to every region other than the pair's two, as in the replayed transitions.</p>")
         parts.append(_table(["from", "to", "duration [s]", "solves", "max |e| [m]", "tube measure",
                              "least gap to the other regions [m]", "median solve [ms]", "fallbacks"], rows,
-                            numeric=(2, 3, 4, 5, 6, 7, 8)))
+                            numeric=(2, 3, 4, 5, 6, 7, 8), compact=True))
         parts.append("<h3>Rejected pairs</h3>")
         if rej:
             parts.append(_table(["from", "to", "reason"], [
-                [_e(x["source"]), _e(x["target"]), _e(x["reason"])] for x in rej]))
+                [_e(x["source"]), _e(x["target"]), _e(x["reason"])] for x in rej], compact=True))
         else:
             parts.append('<p class="note">None.</p>')
 
@@ -499,7 +505,8 @@ def render_html(ex, images: list, wts: Optional[dict] = None, warnings: Optional
                  _num(x.get("tube_ratio")), _num(x.get("least_avoided_clearance")), _e(x.get("failure") or "—")]
                 for x in trials.get("runs", [])]
         parts.append(_table(["trial", "kind", "disturbance", "verdict", "tube measure",
-                             "least gap to the regions to avoid [m]", "failure"], rows, numeric=(0, 4, 5)))
+                             "least gap to the regions to avoid [m]", "failure"], rows, numeric=(0, 4, 5),
+                            compact=True))
         shown = [_figure(entry, uri, links.get(entry["name"])) for entry, uri in images
                  if entry["kind"] == "monte-carlo"]
         if shown:
@@ -511,7 +518,7 @@ def render_html(ex, images: list, wts: Optional[dict] = None, warnings: Optional
              "—" if entry["span"] is None else f"{_num(entry['span'][0])} – {_num(entry['span'][1])}",
              f'<a href="{_e(links[entry["name"]])}"><code>{_e(urllib.parse.unquote(links[entry["name"]]))}</code></a>'
              if entry["name"] in links else "embedded only"] for entry, _ in images]
-    parts.append(_table(["figure", "kind", "time span [s]", "file"], rows))
+    parts.append(_table(["figure", "kind", "time span [s]", "file"], rows, compact=True))
     if images:
         parts.append('<p class="note">Tap or click a figure to see it at full size'
                      + (" (its file)." if links else ".") + "</p>")
