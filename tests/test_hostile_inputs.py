@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import pytest
 from click.testing import CliRunner
@@ -268,3 +269,62 @@ def test_chains_of_and_and_or_print_back_to_themselves():
         f = mitl.parse(text)
         assert mitl.parse(str(f)) == f
     assert len(mitl.conjuncts(mitl.parse(" & ".join(f"F p{k}" for k in range(400)), max_size=5000))) == 400
+
+
+# -- small inputs that would ask for very long work --------------------------------------------
+
+
+def test_a_horizon_beyond_the_limit_is_refused_with_its_cost(tmp_path):
+    path = tmp_path / "m.yaml"
+    path.write_text(BASE.replace("DIST", "0").replace("horizon: 1.0}", "horizon: 100.0}"))
+    result = invoke("check", path)
+    assert result.exit_code == 2
+    assert result.stderr.startswith(f"error: {path}:7:37: nmpc.horizon: the horizon 100 s is 1000 sampling times")
+    assert "at most 200" in result.stderr and "s of CPU" in result.stderr
+
+
+def test_a_replay_of_too_many_steps_is_refused_with_an_estimate(tmp_path, planned):
+    result = invoke("execute", mission(tmp_path), planned, "--formula", "F[0,3000] a", "-o", tmp_path / "r.json")
+    assert result.exit_code == 2
+    assert "sampling steps of 0.1 s; that is about 2 min at a typical 4 ms per step" in result.stderr
+    assert "--max-replay-steps" in result.stderr
+    assert not (tmp_path / "r.json").exists()
+
+
+def test_the_trials_count_towards_the_replay_limit(tmp_path, planned):
+    args = ["execute", mission(tmp_path), planned, "--formula", "F[0,150] a", "-o", tmp_path / "r.json"]
+    refused = invoke(*args, "--trials", "10")
+    assert refused.exit_code == 2
+    assert "in each of 11 replays (the run and 10 trials)" in refused.stderr
+    assert invoke(*args, "--trials", "10", "--max-replay-steps", "1").exit_code == 2
+    # within the limit, the same replay runs
+    assert invoke(*args, "-q").exit_code in (0, 1)
+
+
+def random_wts(states: int = 100, seed: int = 1) -> dict:
+    """A WTS of ``states`` states, four random moves out of each, durations on a 0.1 s grid."""
+    import random
+
+    rng = random.Random(seed)
+    doc = {"format": "tubeplan-wts/1", "initial": ["s0"], "transitions": [],
+           "states": [{"id": f"s{i}", "labels": ["a"] if i % 7 == 0 else []} for i in range(states)],
+           "mission": {"specification": "F[0,60] c"}}
+    for i in range(states):
+        for j in sorted(set(rng.sample(range(states), 4)) - {i}):
+            doc["transitions"].append({"source": f"s{i}", "target": f"s{j}",
+                                       "duration": rng.choice([0.1, 0.2, 0.3, 0.5])})
+    return doc
+
+
+def test_a_product_beyond_its_limit_is_refused_at_the_formula_with_its_size(tmp_path):
+    path = tmp_path / "w.json"
+    path.write_text(json.dumps(random_wts(), indent=1))
+    result = invoke("synth", path, "--formula", "F[0,60] c", "--max-product-nodes", "2000", "-o", tmp_path / "r.json")
+    assert result.exit_code == 2
+    assert result.stderr.startswith("error: --formula: the product grew beyond 2000 nodes and ")
+    assert "MB so far" in result.stderr and "--max-product-nodes" in result.stderr
+    located = invoke("synth", path, "--max-product-nodes", "2000", "-o", tmp_path / "r.json")
+    assert located.exit_code == 2
+    assert re.match(rf"error: {re.escape(str(path))}:\d+:\d+: mission.specification: the product grew",
+                    located.stderr)
+    assert not (tmp_path / "r.json").exists()

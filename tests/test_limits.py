@@ -159,7 +159,8 @@ def test_a_bound_from_the_wts_is_located_in_the_wts(tmp_path):
 
 def test_product_nodes_are_limited(paper_file):
     result = tubeplan("synth", paper_file, "--formula", "G[0,100000] !obs", "--max-product-nodes", "2000")
-    refused(result, "", "product grew beyond 2000 nodes; raise --max-product-nodes")
+    refused(result, "--formula: ", "product grew beyond 2000 nodes and ")
+    assert "raise --max-product-nodes" in result.stderr
 
 
 def test_product_of_a_2000_state_wts_is_limited(tmp_path):
@@ -171,7 +172,7 @@ def test_product_of_a_2000_state_wts_is_limited(tmp_path):
     path.write_text(json.dumps({"format": "tubeplan-wts/1", "states": states, "initial": ["s0"],
                                 "transitions": transitions}))
     result = tubeplan("synth", path, "--formula", "F[0,100] b", "--max-product-nodes", "20000")
-    refused(result, "", "product grew beyond 20000 nodes")
+    refused(result, "--formula: ", "product grew beyond 20000 nodes")
 
 
 def test_product_limit_can_be_raised(paper_file):

@@ -308,7 +308,7 @@ def cluster_options(fn):
 @command(cli, "check")
 @click.argument("mission", type=click.Path(dir_okay=False, allow_dash=True))
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON instead of text.")
-@click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None, metavar="FILE",
+@click.option("--plot", "plot", type=click.Path(), default=None, metavar="FILE",
               help="Also draw a preview of the mission (.png, .svg or .pdf): regions grown by the tube, the "
                    "tightened workspace, where the robot can be held at rest, and what fails.")
 def check_command(settings, mission, as_json, plot):
@@ -452,8 +452,10 @@ def _progress_bar(settings: Settings, desc: str):
               help="Also write the report as one self-contained HTML page, every figure embedded.")
 @click.option("--wts", "wts", type=click.Path(dir_okay=False), default=None, metavar="FILE",
               help="With --html: the WTS the run was planned on; its transitions and rejected pairs go in the page.")
+@click.option("--max-replay-steps", type=click.IntRange(min=1), default=limits.MAX_REPLAY_STEPS, show_default=True,
+              help="Sampling steps execute replays in all, the trials' included (about 4 ms each).")
 def execute_command(settings, mission, run, output, plots, plot_format, cycles, trials, seed, formula,
-                    allow_mismatch, html, wts):
+                    allow_mismatch, html, wts, max_replay_steps):
     """Replay RUN through the controller on the uncertain system of MISSION and check the formula.
 
     Exit status 0: satisfied (on the realised timed run and on the sampled trajectory); 1: violated;
@@ -465,7 +467,8 @@ def execute_command(settings, mission, run, output, plots, plot_format, cycles, 
     try:
         ex = execute_file(mission, run, output, plots=plots, plot_format=plot_format, cycles=cycles,
                           trials=trials, seed=seed, formula=formula, progress=update,
-                          allow_mismatch=allow_mismatch, warn=settings.warn, html=html, wts=wts)
+                          allow_mismatch=allow_mismatch, warn=settings.warn, html=html, wts=wts,
+                          max_replay_steps=max_replay_steps)
     finally:
         close()
     settings.info(ex.summary())

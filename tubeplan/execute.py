@@ -235,10 +235,17 @@ def _repetitions_needed(run: Run, formula: Formula, cycles: Optional[int]) -> in
     return max(1, math.ceil((reach - start) / run.period) if reach > start else 1)
 
 
-def _refuse_long_replay(mission: Mission, run: Run, formula: Formula, cycles: Optional[int], origin: str) -> None:
+#: What one sampling step of a replay typically costs (a warm FHOCP solve and the interval's checks):
+#: for the estimate in a refusal.
+STEP_SECONDS = 0.004
+
+
+def _refuse_long_replay(mission: Mission, run: Run, formula: Formula, cycles: Optional[int], origin: str,
+                        trials: int = 0, max_steps: int = MAX_REPLAY_STEPS) -> None:
     """Refuse, before any simulation, a replay longer than the limits of :mod:`tubeplan.limits`.
 
-    ``origin`` locates what asked for it: the formula (its time bounds) or ``--cycles``.
+    ``origin`` locates what asked for it: the formula (its time bounds) or ``--cycles``. The steps
+    of every trial count: ``trials`` more replays of the same length.
     """
     def short(x) -> str:  # bounds may have hundreds of digits, beyond any float
         if abs(x) >= 10**15:
@@ -249,12 +256,17 @@ def _refuse_long_replay(mission: Mission, run: Run, formula: Formula, cycles: Op
     end = run.position(len(run.prefix) + reps * len(run.cycle))[1]
     h = mission.nmpc.sampling_time
     steps = end / Fraction(repr(h))
-    if end > MAX_REPLAY_SECONDS or steps > MAX_REPLAY_STEPS:
+    total = steps * (1 + trials)
+    if end > MAX_REPLAY_SECONDS or total > max_steps:
         why = f"{short(reps)} repetitions" if cycles is not None else \
             f"its time bounds (up to {short(formula_horizon(formula))} s) ask for {short(reps)} repetitions"
+        replays = f" in each of {1 + trials} replays (the run and {trials} trials)" if trials else ""
+        minutes = float(total) * STEP_SECONDS / 60
+        cost = f"about {short(round(minutes))} min" if minutes >= 1 else "under a minute"
         raise InputError(f"{origin}: {why} of the run's cycle, {short(end)} s of mission time, "
-                         f"{short(steps)} sampling steps of {h:g} s; execute replays at most "
-                         f"{MAX_REPLAY_SECONDS} s and {MAX_REPLAY_STEPS} steps")
+                         f"{short(steps)} sampling steps of {h:g} s{replays}; that is {cost} at a typical "
+                         f"{1000 * STEP_SECONDS:g} ms per step. execute replays at most {MAX_REPLAY_SECONDS} s "
+                         f"of mission time and {max_steps} steps in all (raise the steps with `max_replay_steps`)")
 
 
 def replay_run(ctx: MissionContext, run: Run, formula: Formula, *, cycles: Optional[int] = None,
@@ -998,7 +1010,8 @@ class Execution:
             if g["reasons"]:
                 lines.append(f"  guarantee: {g['scope']}: " + "; ".join(g["reasons"]))
             else:
-                lines.append(f"  guarantee: {g['scope']} (|d| <= {_shown(g['disturbance_bound'], 'g')}; tube certified by "
+                bound = _shown(g['disturbance_bound'], 'g')
+                lines.append(f"  guarantee: {g['scope']} (|d| <= {bound}; tube certified by "
                              f"{g['certificate']}, nominal run robust to the tube)")
         for w in r["margins"].get("windows", []):
             lines.append("  " + _window_line(w))
@@ -1007,8 +1020,9 @@ class Execution:
             lines.append(f"  least clearance to avoided regions: {_shown(mg['least_avoided_clearance'], '.3f')}")
         if mg.get("tube"):
             tb = mg["tube"]
-            lines.append(f"  deviation from nominal: {_shown(tb['max_e_deviation'], '.3f')} of tube {_shown(tb['e_radius'], '.3f')} "
-                         f"(position), {_shown(tb['max_v_deviation'], '.3f')} of {_shown(tb['v_radius'], '.3f')} (velocity)")
+            e_dev, e_rad = _shown(tb['max_e_deviation'], '.3f'), _shown(tb['e_radius'], '.3f')
+            v_dev, v_rad = _shown(tb['max_v_deviation'], '.3f'), _shown(tb['v_radius'], '.3f')
+            lines.append(f"  deviation from nominal: {e_dev} of tube {e_rad} (position), {v_dev} of {v_rad} (velocity)")
             lines.append(f"  largest input {_shown(mg['input']['ratio'], '.0%')} of its bound, "
                          f"largest velocity {_shown(mg['velocity']['ratio'], '.0%')} of its bound")
         if r.get("trials"):
@@ -1045,8 +1059,8 @@ def _window_line(w: dict) -> str:
     if w["met_at"] is None:
         return f"{name}: never met{where_}"
     end = "" if w["slack_before_end"] is None else f", {w['slack_before_end']:.1f} s before it closed"
-    return (f"{name}: met at {_shown(w['met_at'], '.1f')} s, {_shown(w['slack_after_start'], '.1f')} s after the window opened{end}"
-            f"{where_}")
+    met, after = _shown(w['met_at'], '.1f'), _shown(w['slack_after_start'], '.1f')
+    return f"{name}: met at {met} s, {after} s after the window opened{end}{where_}"
 
 
 def _verdict(formula: Formula, run: Optional[Run], failure: Optional[str]) -> VerdictRecord:
@@ -1061,7 +1075,7 @@ def _verdict(formula: Formula, run: Optional[Run], failure: Optional[str]) -> Ve
 @np.errstate(over="ignore", invalid="ignore")  # a replay that overflows diverged: judged, not warned of
 def execute_run(mission: Mission, run: Run, *, formula: Optional[Formula] = None, cycles: Optional[int] = None,
                 trials: int = 0, seed: int = 0, ctx: Optional[MissionContext] = None, allow_mismatch: bool = False,
-                run_name: str = "the run",
+                run_name: str = "the run", max_replay_steps: int = MAX_REPLAY_STEPS,
                 progress: Optional[Callable[[int, int], None]] = None) -> Execution:
     """Replay ``run`` on ``mission`` under its disturbance (and ``trials`` others) and judge it.
 
@@ -1115,7 +1129,7 @@ def execute_run(mission: Mission, run: Run, *, formula: Optional[Formula] = None
     else:
         line, column = mission.location("specification")
         origin = ":".join(str(x) for x in (mission.source, line, column) if x) + ": specification"
-    _refuse_long_replay(mission, run, formula, cycles, origin)
+    _refuse_long_replay(mission, run, formula, cycles, origin, trials, max_replay_steps)
     started = time.perf_counter()
     ctx = ctx or build_context(mission)
     provenance = check_provenance(mission, ctx.tube, run, allow_mismatch=allow_mismatch, run_name=run_name)

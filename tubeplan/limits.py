@@ -16,7 +16,7 @@ limit                      default    what it bounds (option)
                                       (``--max-formula-size`` of synth and evaluate)
 ``MAX_CLOCK_TICKS``        10^6       a time bound of the formula in ticks of synth's time
                                       unit (``--max-clock-ticks`` of synth)
-``MAX_PRODUCT_NODES``      250,000    nodes of the product synth builds
+``MAX_PRODUCT_NODES``      100,000    nodes of the product synth builds
                                       (``--max-product-nodes`` of synth)
 ``MAX_EXPORT_EDGES``       200,000    edges of an automaton or product that synth exports
                                       (``--max-export-edges`` of synth)
@@ -24,15 +24,21 @@ limit                      default    what it bounds (option)
                                       WTS lasso shorter than the product's (``--max-lasso-search``
                                       of synth); past it, the product's least lasso is kept and
                                       the run file says so under ``least``
-``MAX_HORIZON_STEPS``      1,000      sampling steps of the FHOCP horizon, ``T / h``
+``MAX_HORIZON_STEPS``      200        sampling steps of the FHOCP horizon, ``T / h``
 ``MAX_REPLAY_SECONDS``     10^5       mission time execute replays
-``MAX_REPLAY_STEPS``       10^6       sampling steps execute replays
+``MAX_REPLAY_STEPS``       15,000     sampling steps execute replays, trials included
+                                      (``--max-replay-steps`` of execute)
 =========================  =========  ====================================================
 
-The product limit is set by memory and time: synth keeps about 1.5 kB per product node, and a
-product of 926,000 nodes (``F[0,100] b`` on a 2,000-state WTS without ``b``) took 109 s to build
-and search; 250,000 nodes are about 400 MB and half a minute. The largest product of the
-benchmarks (``benchmarks/synth_scale.py``) has about 41,000 nodes.
+The limits on work are set so that every command ends within about a minute and a GiB on one
+core. The product keeps its nodes and edges, about 2.6 kB per node with its edges, measured as the
+peak memory of ``synth`` (231,000 nodes and 918,000 edges of ``F[0,60] c`` on a 400-state WTS
+took 26 s of CPU and 590 MB; 100,000 nodes of the same took 10 s and 250 MB); a product with more
+edges per node costs more. The largest product of the benchmarks (``benchmarks/synth_scale.py``)
+has about 41,000 nodes. A replay step costs about 4 ms (a warm FHOCP solve and the checks of its
+interval), so 15,000 steps are about a minute. The FHOCP's cost grows with its horizon: two
+pairs of a small mission take 16 s of CPU with 50 steps and 28 s with 100, against about 1 s with
+the examples' 12 to 15.
 """
 from __future__ import annotations
 
@@ -53,9 +59,9 @@ MAX_NESTING = 100
 MAX_YAML_ALIAS_NODES = 10_000
 MAX_FORMULA_SIZE = 500
 MAX_CLOCK_TICKS = 1_000_000
-MAX_PRODUCT_NODES = 250_000
+MAX_PRODUCT_NODES = 100_000
 MAX_EXPORT_EDGES = 200_000
 MAX_LASSO_SEARCH = 20_000
-MAX_HORIZON_STEPS = 1_000
+MAX_HORIZON_STEPS = 200
 MAX_REPLAY_SECONDS = 100_000
-MAX_REPLAY_STEPS = 1_000_000
+MAX_REPLAY_STEPS = 15_000

@@ -954,7 +954,8 @@ def _nmpc(v: _Validator, value, n: int, regions, robot_radius: float) -> NmpcSet
                f"{_show(h)}, got {_show(horizon)} = {float(steps):.6g} sampling times")
     if round(steps) > MAX_HORIZON_STEPS:
         v.fail("nmpc.horizon", f"the horizon {_show(horizon)} s is {round(steps)} sampling times of "
-               f"{_show(h)} s; at most {MAX_HORIZON_STEPS} (the FHOCP has variables for every step)")
+               f"{_show(h)} s; at most {MAX_HORIZON_STEPS}: the FHOCP has variables for every step, and a "
+               f"pair of regions takes about 15 s of CPU at 100 steps (the examples use 12 to 15)")
     Q = v.matrix(value["Q"], "nmpc.Q", 2 * n) if "Q" in value else _eye(2 * n)
     R = v.matrix(value["R"], "nmpc.R", n) if "R" in value else _eye(n)
     P = v.matrix_or_auto(value["P"], "nmpc.P", 2 * n) if "P" in value else _eye(2 * n)

@@ -28,6 +28,7 @@ from typing import Callable, Optional
 
 from tubeplan.errors import InputError, OutputError, printable
 from tubeplan.formats import dumps, ensure_writable, load_run, run_to_dict, write_text_atomic
+from tubeplan.limits import MAX_REPLAY_STEPS
 
 __all__ = ["execute_file", "run_mission", "PipelineResult", "PLOT_FORMATS", "LOCK_NAME"]
 
@@ -88,7 +89,8 @@ def _html(ex, path, shown, warn: Callable[[str], None], *, entries=None, wts=Non
 
 def execute_file(mission_path, run_path, output="-", *, plots=None, plot_format="png", cycles=None,
                  trials=0, seed=0, formula=None, progress: Optional[Callable] = None, allow_mismatch: bool = False,
-                 warn: Callable[[str], None] = log.warning, html=None, wts=None):
+                 warn: Callable[[str], None] = log.warning, html=None, wts=None,
+                 max_replay_steps: int = MAX_REPLAY_STEPS):
     """``tubeplan execute``: replay RUN on MISSION, write the report (and figures, and with ``html``
     the HTML page, with the abstraction's tables when the WTS file ``wts`` is given); return the
     Execution.
@@ -120,7 +122,7 @@ def execute_file(mission_path, run_path, output="-", *, plots=None, plot_format=
         raise InputError("`wts` is only read for `html`")
     parsed = parse(formula) if formula else None  # a malformed --formula has its caret
     ex = execute_run(mission, run, formula=parsed, cycles=cycles, trials=trials, seed=seed,
-                     progress=progress, allow_mismatch=allow_mismatch,
+                     progress=progress, allow_mismatch=allow_mismatch, max_replay_steps=max_replay_steps,
                      run_name="standard input" if str(run_path) == "-" else str(run_path))
     if plots:
         ex = _figures(ex, plots, fmt, warn)

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import heapq
 import math
+import resource
 from dataclasses import dataclass, field
 from fractions import Fraction
 from functools import reduce
@@ -41,13 +42,22 @@ from tubeplan.errors import InputError
 from tubeplan.limits import MAX_PRODUCT_NODES
 from tubeplan.wts import WTS
 
-__all__ = ["time_unit", "Lasso", "Product", "ProductSearch", "shortest_form"]
+__all__ = ["ProductLimitError", "time_unit", "Lasso", "Product", "ProductSearch", "shortest_form"]
 
 
 def _fraction_gcd(a: Fraction, b: Fraction) -> Fraction:
     a, b = Fraction(a), Fraction(b)
     den = a.denominator * b.denominator // math.gcd(a.denominator, b.denominator)
     return Fraction(math.gcd(int(a * den), int(b * den)), den)
+
+
+class ProductLimitError(InputError):
+    """The product grew beyond its node limit (exit status 2): the formula asks too much of the WTS."""
+
+
+def _peak_mb() -> float:
+    """The peak resident memory of this process so far, in MB (Linux reports kB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def time_unit(values) -> Fraction:
@@ -137,7 +147,10 @@ class Product:
         nid = self._ids.get(key)
         if nid is None:
             if self.max_nodes is not None and len(self._keys) >= self.max_nodes:
-                raise InputError(f"product grew beyond {self.max_nodes} nodes; raise `max_product_nodes`")
+                raise ProductLimitError(f"the product grew beyond {self.max_nodes} nodes and {self.edges} edges "
+                                 f"({_peak_mb():.0f} MB so far): the formula's time bounds over the "
+                                 "WTS's durations need more clock values than that; each further node costs "
+                                 "about 2.6 kB; raise `max_product_nodes`, or coarsen durations and bounds")
             nid = self._ids[key] = len(self._keys)
             self._keys.append(key)
             self.dist.append(math.inf)

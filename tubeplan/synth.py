@@ -22,7 +22,7 @@ from tubeplan.errors import FormatError, InputError
 from tubeplan.formats import WTS, Run, RunStep, decimal_number, dumps, load_wts, run_to_dict, where, write_text_atomic
 from tubeplan.lassos import least_lasso
 from tubeplan.limits import MAX_CLOCK_TICKS, MAX_EXPORT_EDGES, MAX_FORMULA_SIZE, MAX_LASSO_SEARCH, MAX_PRODUCT_NODES
-from tubeplan.product import Lasso, Product, time_unit
+from tubeplan.product import Lasso, Product, ProductLimitError, time_unit
 from tubeplan.provenance import decision_record
 
 __all__ = ["SynthResult", "synthesize", "synth_file", "write_exports", "query_path"]
@@ -333,9 +333,9 @@ def synth_file(wts_path: Union[str, Path], formula: Optional[str] = None, output
     try:
         result = synthesize(wts, parsed, text=text, max_product_nodes=max_product_nodes,
                             max_clock_ticks=max_clock_ticks, max_lasso_search=max_lasso_search)
-    except ClockRangeError as exc:  # say where the bound was written
+    except (ClockRangeError, ProductLimitError) as exc:  # say where the formula was written
         origin = "`formula`" if formula is not None else where(wts, "mission.specification")
-        raise ClockRangeError(f"{origin}: {exc}") from None
+        raise type(exc)(f"{origin}: {exc}") from None
     name = wts.mission.get("name") if isinstance(wts.mission, dict) else None
     write_exports(wts, result, export_tba=export_tba, export_product=export_product,
                   name=f"WTS {name}" if isinstance(name, str) else f"WTS {Path(str(wts_path)).name}",
