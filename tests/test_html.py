@@ -353,7 +353,8 @@ def test_the_summary_comes_first_with_a_link_to_every_section(ex):
     assert facts["Verdict"].startswith("satisfied")
     assert facts["Guarantee"].startswith("all admissible disturbances (|d| ≤ 0.05, certificate lmi); "
                                          "1 of 2 premises proven, 1 assumed")
-    assert facts["Plan duration"] == f"{3 * ROWS} s planned, {3 * ROWS} s replayed ({ROWS} steps, the cycle of 1 replayed once)"
+    assert facts["Plan duration"] == (f"{3 * ROWS} s planned, {3 * ROWS} s replayed ({ROWS} steps, the cycle of 1 step "
+                                      "replayed once)")
     # the window with an end of least slack: F[3,15] home, met at 7 s, 1 s after its opening at 6 s
     assert facts["Tightest window"] == "F[3,15] home: slack 1 s after its start (window [6, 18] s, met at 7 s)"
     links = re.findall(r'<a href="#([^"]+)">', summary)

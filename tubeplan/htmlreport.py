@@ -2,11 +2,14 @@
 
 It is ``report.html`` of ``tubeplan run`` and of ``tubeplan execute --html FILE``.
 
-The page holds the verdicts and the guarantee, the plan as a table, the formula with the slack of
-each of its timed operators, the tube certificate, the replayed transitions, the abstraction's
-transitions and rejected pairs (when the WTS is given), the Monte Carlo trials and every figure,
-embedded as a ``data:`` URI. It needs no network and no JavaScript: the CSS is inline, every user
-text is escaped.
+The page opens with a summary (the verdict, the guarantee, the plan's duration, the tightest
+window) and links to its sections: the verdicts and the guarantee, the plan as a table, the
+formula with the slack of each of its timed operators, the tube certificate, the replayed
+transitions, the abstraction's transitions and rejected pairs (when the WTS is given), the Monte
+Carlo trials and every figure, embedded as a ``data:`` URI. It needs no network and no JavaScript:
+the CSS is inline, every user text is escaped. Tables grow with their rows (on a narrow screen each
+row is a card) and print whole; each figure is a link to its file, relative to the page's folder,
+or, for a figure with no file, to itself enlarged over the page.
 """
 from __future__ import annotations
 
@@ -294,7 +297,8 @@ def _duration(ex) -> str:
     rp = ex.replay
     cycle = ""
     if rp.cycle_len and rp.repetitions:
-        cycle = f", the cycle of {rp.cycle_len} replayed {'once' if rp.repetitions == 1 else f'{rp.repetitions} times'}"
+        cycle = (f", the cycle of {rp.cycle_len} step{'s' if rp.cycle_len != 1 else ''} replayed "
+                 f"{'once' if rp.repetitions == 1 else f'{rp.repetitions} times'}")
     if all(t["accepted"] for t in trans) and trans[-1].get("end") is not None and trans[0].get("start") is not None:
         real = f"{_num(trans[-1]['end'] - trans[0]['start'])} s replayed"
     else:
