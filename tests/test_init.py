@@ -1,6 +1,7 @@
 """``tubeplan init``: the template and the example missions, as a user meets them."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -101,3 +102,76 @@ def test_a_file_that_cannot_be_written_is_one_message(tmp_path):
     result = invoke("init", tmp_path / "plain" / "m.yaml")  # a folder that is a file
     assert result.exit_code == 2
     assert result.stderr.startswith("error: ") and result.stderr.count("\n") == 1
+
+
+@pytest.mark.parametrize("kind", ["file", "link-file", "link-dir", "dangling", "loop", "fifo", "socket", "device", "dir"])
+def test_init_keeps_an_entry_of_any_kind_at_file(tmp_path, kind):
+    from pathkinds import make_entry, snapshot
+
+    target = tmp_path / "mission.yaml"
+    if not make_entry(kind, target):
+        pytest.skip("making a device node needs privileges this user does not have")
+    before = snapshot(tmp_path)
+    result = invoke("init", target)
+    assert result.exit_code == 2
+    what = {"link-file": " (a symbolic link)", "dangling": " (a symbolic link)", "loop": " (a symbolic link)",
+            "fifo": " (a FIFO)", "socket": " (a socket)", "device": " (a device)"}.get(kind, "")
+    if kind in ("dir", "link-dir"):
+        assert result.stderr == f"error: {target}: is a folder, not a file to write\n"
+    else:
+        assert result.stderr == f"error: {target}: exists{what}; --force overwrites it\n"
+    assert snapshot(tmp_path) == before
+
+
+def test_force_writes_through_a_link_as_an_output_does_and_refuses_a_loop(tmp_path):
+    from pathkinds import make_entry
+
+    dangling, loop = tmp_path / "new.yaml", tmp_path / "loop.yaml"
+    make_entry("dangling", dangling)
+    make_entry("loop", loop)
+    assert invoke("init", dangling, "--force").exit_code == 0
+    assert dangling.is_symlink() and (tmp_path / os.readlink(dangling)).read_text(encoding="utf-8") == TEMPLATE
+    result = invoke("init", loop, "--force")
+    assert (result.exit_code, result.stderr) == (2, f"error: {loop}: cannot write: Too many levels of symbolic links\n")
+    assert os.readlink(loop) == "loop.yaml"
+
+
+def test_a_file_made_while_init_writes_is_kept(tmp_path, monkeypatch):
+    """Without --force nothing is replaced, not even a file that appears between the look and the write."""
+    import tubeplan.formats
+
+    target = tmp_path / "mission.yaml"
+    real = tubeplan.formats._temporary
+
+    def meanwhile(folder, name):
+        opened = real(folder, name)
+        target.write_text("mine\n", encoding="utf-8")  # after the look, before the file is put in place
+        return opened
+
+    monkeypatch.setattr(tubeplan.formats, "_temporary", meanwhile)
+    result = invoke("init", target)
+    assert (result.exit_code, result.stderr) == (2, f"error: {target}: exists\n")
+    assert target.read_text(encoding="utf-8") == "mine\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["mission.yaml"]
+
+
+@pytest.mark.parametrize("char", ["a", "é", "\U0001F916"])
+def test_init_writes_a_name_of_255_bytes(tmp_path, char):
+    stem = char * ((255 - len(".yaml")) // len(char.encode()))
+    name = stem + "x" * (255 - len(".yaml") - len(stem.encode())) + ".yaml"
+    assert len(name.encode()) == 255
+    assert invoke("init", tmp_path / name).exit_code == 0
+    assert [p.name for p in tmp_path.iterdir()] == [name]
+    assert (tmp_path / name).read_text(encoding="utf-8") == TEMPLATE
+
+
+def test_init_with_a_name_too_long_is_one_message(tmp_path):
+    target = tmp_path / ("m" * 300 + ".yaml")
+    result = invoke("init", target)
+    assert (result.exit_code, result.stderr) == (2, f"error: {target}: cannot write: File name too long\n")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_init_with_an_empty_name_is_refused():
+    result = invoke("init", "")
+    assert (result.exit_code, result.stderr) == (2, "error: an empty file name\n")

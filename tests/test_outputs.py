@@ -469,3 +469,220 @@ def test_log_messages_are_escaped(tmp_path):
                                (FORGED,), None)
     [handler] = logging.getLogger().handlers
     assert handler.format(record) == "shop\\nerror: forged -> home: simulation failed"
+
+
+# ---------------------------------------------------------------------------------------------
+# 14. names as long as a file name may be, and longer; whatever already holds an output's name
+
+
+def _long(length: int, char: str = "a", suffix: str = ".json") -> str:
+    """A file name of ``length`` bytes in UTF-8: ``char`` repeated (a few ASCII letters to make up), then ``suffix``."""
+    room = length - len(suffix.encode())
+    count = room // len(char.encode())
+    return char * count + "b" * (room - count * len(char.encode())) + suffix
+
+
+@pytest.mark.parametrize("char", ["a", "é", "€", "\U0001F916"])
+def test_an_output_name_of_255_bytes_is_written_and_no_temporary_is_left(small, tmp_path, char):
+    name = _long(255, char)
+    assert len(name.encode()) == 255
+    result = invoke("synth", "-q", small / "wts.json", "-o", tmp_path / name)
+    assert result.exit_code == 0, result.output
+    assert os.listdir(tmp_path) == [name]
+    assert same_run((tmp_path / name).read_text(), small / "run.json")
+
+
+def test_an_output_name_too_long_is_one_message_and_nothing_written(small, tmp_path):
+    for name in (_long(256), _long(300, "é"), _long(1000)):
+        out = tmp_path / name
+        result = invoke("synth", "-q", small / "wts.json", "-o", out)
+        assert (result.exit_code, result.output) == (2, f"error: {out}: cannot write: File name too long\n")
+        result = invoke("synth", "-q", small / "wts.json", "-o", tmp_path / "run.json", "--export-tba",
+                        tmp_path / _long(300, suffix=".tck"))
+        assert result.exit_code == 2 and result.output.endswith(": cannot write: File name too long\n")
+        no_traceback(result.output)
+    folder = tmp_path / ("d" * 256) / "run.json"  # a folder on the way whose name is too long
+    result = invoke("synth", "-q", small / "wts.json", "-o", folder)
+    assert (result.exit_code, result.output) == (2, f"error: {folder}: cannot write: File name too long\n")
+    assert os.listdir(tmp_path) == []
+
+
+def test_a_preview_name_too_long_is_a_warning_and_the_check_status_stays(tmp_path):
+    out = tmp_path / _long(300, suffix=".png")
+    result = invoke("check", GOOD, "--plot", out)
+    assert result.exit_code == 0, result.output
+    no_traceback(result.output)
+    assert f"warning: preview not written: {out}: cannot write: File name too long" in result.output.splitlines()
+    assert "ok: no errors" in result.output  # the check itself, in full
+    assert os.listdir(tmp_path) == []
+
+
+def test_a_preview_path_that_cannot_be_written_is_a_warning(tmp_path):
+    (tmp_path / "folder.png").mkdir()
+    (tmp_path / "loop.png").symlink_to("loop.png")
+    for name, why in (("folder.png", "is a folder, not a file to write"),
+                      ("loop.png", "cannot write: Too many levels of symbolic links")):
+        result = invoke("check", GOOD, "--plot", tmp_path / name)
+        assert result.exit_code == 0, result.output
+        assert f"warning: preview not written: {tmp_path / name}: {why}" in result.output.splitlines()
+    assert os.readlink(tmp_path / "loop.png") == "loop.png" and os.listdir(tmp_path / "folder.png") == []
+
+
+@pytest.mark.parametrize("option", ["-o", "--export-tba", "--export-product"])
+def test_an_output_link_that_loops_is_refused_and_kept(small, tmp_path, option):
+    suffix = {"-o": ".json", "--export-tba": ".tck", "--export-product": ".xml"}[option]
+    loop = tmp_path / f"loop{suffix}"
+    loop.symlink_to(loop.name)
+    extra = [] if option == "-o" else ["-o", tmp_path / "run.json"]
+    result = invoke("synth", "-q", small / "wts.json", *extra, option, loop)
+    assert (result.exit_code, result.output) == (2, f"error: {loop}: cannot write: Too many levels of symbolic links\n")
+    assert loop.is_symlink() and os.readlink(loop) == loop.name
+    assert os.listdir(tmp_path) == [loop.name]
+
+
+def test_an_output_socket_is_refused_before_the_work(small, tmp_path):
+    from pathkinds import make_entry
+
+    sock = tmp_path / "run.sock"
+    make_entry("socket", sock)
+    result = invoke("execute", "-q", GOOD, small / "run.json", "-o", sock)
+    assert (result.exit_code, result.output) == (2, f"error: {sock}: is a socket, not a file to write\n")
+    assert stat.S_ISSOCK(os.lstat(sock).st_mode)
+
+
+def test_the_temporary_of_a_long_name_in_a_folder_of_stale_ones_is_cleaned_up(tmp_path):
+    """Temporaries with a shortened name are still named after their writer: a dead one's are removed."""
+    from tubeplan.formats import write_text_atomic
+    from tubeplan.tempfiles import remove_stale, temporary_path
+
+    name = _long(255, "é")
+    tmp = temporary_path(tmp_path / name)
+    assert len(tmp.name.encode()) <= 255 and tmp.name.endswith(".tmp") and "~" in tmp.name
+    tmp.write_text("{")  # this process's: alive
+    # a writer that ended without removing its temporary
+    subprocess.run([sys.executable, "-c", "import sys; from tubeplan.tempfiles import temporary_path; "
+                    "open(temporary_path(sys.argv[1]), 'x').write('{')", str(tmp_path / name)], check=True)
+    assert len(os.listdir(tmp_path)) == 2
+    write_text_atomic(tmp_path / name, "text\n")
+    assert remove_stale(tmp_path) == 1
+    assert sorted(os.listdir(tmp_path)) == sorted([name, tmp.name])
+
+
+# run --out: the folder's own name, and what holds the names inside it
+
+
+def test_run_refuses_an_empty_out_and_leaves_the_current_folder_alone(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    Path("run.json").write_text("mine\n")
+    result = invoke("run", "-q", GOOD, "--out", "", "--workers", 1)
+    assert (result.exit_code, result.output) == (2, "error: --out: an empty folder name (. is the current folder)\n")
+    assert sorted(os.listdir(tmp_path)) == ["run.json"] and Path("run.json").read_text() == "mine\n"
+
+
+@pytest.mark.parametrize("mission", ["missing", "malformed"])
+def test_a_run_refused_for_its_mission_makes_no_folder(tmp_path, mission):
+    path = tmp_path / f"{mission}.yaml"
+    if mission == "malformed":
+        path.write_text("tubeplan: 1\nregions: [\n")
+    before = sorted(os.listdir(tmp_path))
+    result = invoke("run", "-q", path, "--out", tmp_path / "out" / "deeper")
+    assert result.exit_code == 2 and result.output.startswith(f"error: {path}")
+    assert sorted(os.listdir(tmp_path)) == before
+    existing = tmp_path / "existing"
+    existing.mkdir()
+    (existing / "mine.txt").write_text("mine\n")
+    result = invoke("run", "-q", path, "--out", existing)
+    assert result.exit_code == 2
+    assert sorted(os.listdir(existing)) == ["mine.txt"]  # kept, and no lock file left in it
+
+
+def test_a_run_refused_after_making_its_folder_removes_it(tmp_path, monkeypatch):
+    import tempfile
+
+    def no_room(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(tempfile, "mkdtemp", no_room)
+    out = tmp_path / "new" / "out"
+    result = invoke("run", "-q", GOOD, "--out", out, "--workers", 1)
+    assert (result.exit_code, result.output) == (2, f"error: {out}: cannot write into the folder: {ENOSPC}\n")
+    assert os.listdir(tmp_path) == []
+
+
+def _infeasible(tmp_path):
+    return _mission(tmp_path, name="infeasible", replace=[("center: [3, 0]", "center: [2.1, 0]")])
+
+
+@pytest.mark.parametrize("kind", ["file", "fifo", "socket", "dangling", "loop"])
+def test_run_refuses_an_out_that_is_not_a_folder(tmp_path, kind):
+    from pathkinds import make_entry, snapshot
+
+    out = tmp_path / "out"
+    make_entry(kind, out)
+    before = snapshot(tmp_path)
+    result = invoke("run", "-q", _infeasible(tmp_path), "--out", out, "--workers", 1)
+    expected = {"file": f"error: {out}: is a file, not a folder\n",
+                "fifo": f"error: {out}: is a FIFO, not a folder\n",
+                "socket": f"error: {out}: is a socket, not a folder\n",
+                "dangling": f"error: {out}: a symbolic link to a folder that does not exist\n",
+                "loop": f"error: --out: cannot create {out}: Too many levels of symbolic links\n"}[kind]
+    assert (result.exit_code, result.output) == (2, expected)
+    assert {k: v for k, v in snapshot(tmp_path).items() if k != "infeasible.yaml"} == \
+        {k: v for k, v in before.items() if k != "infeasible.yaml"}
+
+
+@pytest.mark.parametrize("name", ["check.json", "wts.json", "report.html"])
+def test_run_refuses_a_folder_where_one_of_its_files_goes_and_keeps_it(tmp_path, name):
+    out = tmp_path / "out"
+    (out / name).mkdir(parents=True)
+    (out / name / "mine.txt").write_text("mine\n")
+    result = invoke("run", "-q", _infeasible(tmp_path), "--out", out, "--workers", 1)
+    assert (result.exit_code, result.output) == (2, f"error: {out / name}: is a folder, not a file to write\n")
+    assert sorted(os.listdir(out)) == [name] and (out / name / "mine.txt").read_text() == "mine\n"
+
+
+@pytest.mark.parametrize("kind", ["link-file", "dangling", "loop", "fifo", "socket", "dir"])
+def test_run_never_follows_nor_opens_a_lock_file_that_is_not_a_file(tmp_path, kind):
+    from pathkinds import make_entry, snapshot
+
+    out = tmp_path / "out"
+    out.mkdir()
+    make_entry(kind, out / ".tubeplan.lock")
+    before = snapshot(out)
+    result = invoke("run", "-q", _infeasible(tmp_path), "--out", out, "--workers", 1)
+    what = {"link-file": "a symbolic link", "dangling": "a symbolic link", "loop": "a symbolic link", "fifo": "a FIFO",
+            "socket": "a socket", "dir": "a folder"}[kind]
+    assert (result.exit_code, result.output) == \
+        (2, f"error: {out / '.tubeplan.lock'}: is {what}, not the run's lock file; remove it\n")
+    assert snapshot(out) == before  # nothing made where a link leads
+
+
+@pytest.mark.parametrize("kind", ["file", "fifo", "dangling"])
+def test_run_refuses_a_pair_cache_that_is_not_a_folder_before_the_check(tmp_path, kind):
+    from pathkinds import make_entry
+
+    out = tmp_path / "out"
+    out.mkdir()
+    make_entry(kind, out / "cache")
+    result = invoke("run", "-q", _infeasible(tmp_path), "--out", out, "--workers", 1)
+    assert result.exit_code == 2, result.output
+    assert result.output.startswith(f"error: {out / 'cache'}: ")
+    assert not (out / "check.json").exists()
+
+
+@pytest.mark.parametrize("kind", ["link-file", "dangling", "loop", "fifo", "socket"])
+def test_run_replaces_an_entry_at_the_name_of_one_of_its_files_never_writing_through(tmp_path, kind):
+    from pathkinds import OLD, make_entry
+
+    out = tmp_path / "out"
+    out.mkdir()
+    make_entry(kind, out / "check.json")
+    make_entry(kind if kind != "loop" else "fifo", out / "wts.json")  # a file the run does not write: removed
+    result = invoke("run", "-q", _infeasible(tmp_path), "--out", out, "--workers", 1)
+    assert result.exit_code == 1, result.output
+    assert stat.S_ISREG(os.lstat(out / "check.json").st_mode)
+    assert json.loads((out / "check.json").read_text())["format"] == "tubeplan-check/1"
+    assert not os.path.lexists(out / "wts.json")
+    for target in out.glob("*.target"):  # a link's own file is left as it was
+        assert target.read_text() == OLD
+    assert not list(out.glob("*.missing"))
