@@ -467,3 +467,12 @@ def test_at_a_phone_width_the_page_reflows_with_figures_full_width(ex, images, t
     assert all(f["width"] >= 450 for f in found["1400"]["figures"])
     # tapping an embedded figure shows it at its own size over the page
     assert found["zoom"]["position"] == "fixed" and found["zoom"]["width"] >= found["zoom"]["natural"] > 420
+
+
+def test_the_summary_names_a_window_that_failed_in_red():
+    failed = hand_built_execution("F[0,2] drop & G !obs")  # drop is reached at 3 s
+    text = render_html(failed, [])
+    summary = re.search(r'<section class="summary"[^>]*>(.*?)</section>', text, re.S).group(1)
+    assert re.search(r'<dt>Verdict</dt><dd><span class="badge bad">violated</span>', summary)
+    assert ('<dt>Tightest window</dt><dd><span class="badge bad">failed</span> <code>F[0,2] drop</code>: never met '
+            "(window [0, 2] s)</dd>") in summary

@@ -267,7 +267,8 @@ def _tightest(report: dict) -> str:
     windows = report.get("margins", {}).get("windows", [])
     for w in windows:
         if w.get("satisfied") is False:
-            when = "" if w.get("violated_at") is None else f" at {_num(w['violated_at'])} s"
+            when = f" at {_num(w['violated_at'])} s" if w.get("violated_at") is not None else (
+                ": never met" if w["operator"] != "G" and w.get("met_at") is None else "")
             return (f'<span class="badge bad">failed</span> <code>{_e(w.get("text", w["conjunct"]))}</code>{when} '
                     f"(window {_window_span(w)})")
     bounded = [w for w in windows if w["window"][1] is not None and w.get("activations", 1)]
