@@ -328,3 +328,80 @@ def test_a_product_beyond_its_limit_is_refused_at_the_formula_with_its_size(tmp_
     assert re.match(rf"error: {re.escape(str(path))}:\d+:\d+: mission.specification: the product grew",
                     located.stderr)
     assert not (tmp_path / "r.json").exists()
+
+
+# -- the JSON readers are as strict as the mission reader ---------------------------------------
+
+
+def test_a_key_twice_in_a_json_object_is_refused_where_it_repeats(tmp_path, planned):
+    text = planned.read_text()
+    at = text.index('"period"')
+    path = tmp_path / "run.json"
+    path.write_text(text[:at] + '"period": -1,\n  ' + text[at:])
+    line = path.read_text()[:path.read_text().index('"period": 5')].count("\n") + 1
+    for args in (["evaluate", path], ["execute", mission(tmp_path), path, "-o", tmp_path / "r.json"]):
+        result = invoke(*args)
+        assert result.exit_code == 2
+        assert result.stderr.startswith(f"error: {path}:{line}:3: period: the key 'period' appears twice")
+    wts = json.loads((planned.parent / "wts.json").read_text())
+    text = json.dumps(wts, indent=1).replace('"format": "tubeplan-wts/1"',
+                                             '"format": "tubeplan-wts/1", "format": "tubeplan-wts/1"')
+    (tmp_path / "w.json").write_text(text)
+    result = invoke("synth", tmp_path / "w.json", "-o", tmp_path / "r.json")
+    assert result.exit_code == 2 and "format: the key 'format' appears twice" in result.stderr
+
+
+@pytest.mark.parametrize("label", ["a b", "true", "", "A", "F"])
+def test_labels_that_are_no_propositions_are_refused(tmp_path, planned, label):
+    wts = json.loads((planned.parent / "wts.json").read_text())
+    wts["states"][1]["labels"] = [label]
+    (tmp_path / "w.json").write_text(json.dumps(wts, indent=1))
+    result = invoke("synth", tmp_path / "w.json", "-o", tmp_path / "r.json")
+    assert result.exit_code == 2
+    assert re.match(rf"error: .*w\.json:\d+:\d+: states\[1\]\.labels\[0\]: {re.escape(repr(label))} is not a "
+                    "proposition", result.stderr)
+    run = json.loads(planned.read_text())
+    run["cycle"][0]["labels"] = [label]
+    (tmp_path / "r.json").write_text(json.dumps(run, indent=1))
+    result = invoke("evaluate", tmp_path / "r.json")
+    assert result.exit_code == 2 and "cycle[0].labels[0]" in result.stderr
+
+
+def test_an_empty_state_id_and_no_initial_state_are_malformed(tmp_path, planned):
+    wts = json.loads((planned.parent / "wts.json").read_text())
+    for change, words in ((lambda d: d["states"][0].update(id=""), "states[0].id: must not be empty"),
+                          (lambda d: d.update(initial=[]), "initial: must list at least one initial state")):
+        doc = json.loads(json.dumps(wts))
+        change(doc)
+        (tmp_path / "w.json").write_text(json.dumps(doc, indent=1))
+        result = invoke("synth", tmp_path / "w.json", "-o", tmp_path / "r.json")
+        assert result.exit_code == 2 and words in result.stderr
+    run = json.loads(planned.read_text())
+    run["cycle"][0]["state"] = ""
+    (tmp_path / "r.json").write_text(json.dumps(run, indent=1))
+    assert "cycle[0].state: must not be empty" in invoke("evaluate", tmp_path / "r.json").stderr
+
+
+def test_a_label_mismatch_is_located_in_both_files(tmp_path, planned):
+    run = json.loads(planned.read_text())
+    k = next(i for i, s in enumerate(run["cycle"]) if s["labels"] == ["a"])
+    run["cycle"][k]["labels"] = []
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps(run, indent=1))
+    m = mission(tmp_path)
+    result = invoke("execute", m, path, "-o", tmp_path / "report.json")
+    assert result.exit_code == 2
+    assert re.match(rf"error: {re.escape(str(path))}:\d+:\d+: cycle\[{k}\]\.labels: ", result.stderr)
+    assert f"but in {m}:8:" in result.stderr and "(regions[1].labels) it carries {a}" in result.stderr
+
+
+@pytest.mark.parametrize("args, words", [
+    (["execute", "{mission}", "{run}", "--formula", ""], "the formula is empty"),
+    (["abstract", "{mission}", "--pairs", ""], "--pairs is empty"),
+    (["synth", "{wts}", "--formula", "  "], "the formula is empty"),
+])
+def test_empty_options_are_refused(tmp_path, planned, args, words):
+    names = {"mission": mission(tmp_path), "run": planned, "wts": planned.parent / "wts.json"}
+    result = invoke(*[a.format(**names) for a in args], "-o", tmp_path / "out.json")
+    assert result.exit_code == 2 and words in result.stderr
+    assert not (tmp_path / "out.json").exists()

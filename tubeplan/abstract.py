@@ -176,6 +176,9 @@ class PairOutcome:
 
 def parse_pairs(text: str) -> list:
     """``"A:B,C:D"`` -> ``[("A", "B"), ("C", "D")]``; malformed text raises :class:`InputError`."""
+    if not text.strip():
+        raise InputError("`pairs` is empty: give SOURCE:TARGET pairs separated by commas, or leave the option out "
+                         "for every pair")
     out = []
     for i, item in enumerate(t.strip() for t in text.split(",")):
         parts = item.split(":")
@@ -973,7 +976,7 @@ def abstract_file(mission_path, output="-", *, workers: Optional[int] = None, sc
     from tubeplan.check import check_errors_summary, check_mission
     from tubeplan.mission import load_mission
 
-    only = parse_pairs(pairs) if pairs else None
+    only = parse_pairs(pairs) if pairs is not None else None
     mission = load_mission(mission_path)
     ensure_writable(output)
     report = check_mission(mission)

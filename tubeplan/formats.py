@@ -20,6 +20,7 @@ from typing import Any, Callable, NoReturn, Optional
 from tubeplan.decimals import decimal_number
 from tubeplan.errors import FormatError, OutputError
 from tubeplan.limits import MAX_NESTING
+from tubeplan.mitl import is_proposition
 from tubeplan.run import Run, RunStep
 from tubeplan.shapes import Shapes
 from tubeplan.streams import STDOUT, write_stdout
@@ -118,6 +119,22 @@ def _read_text(path, name: str, what: str) -> str:
         raise FormatError(f"{name}:{line}:{column}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
 
 
+class _DuplicateKey(ValueError):
+    def __init__(self, key: str):
+        super().__init__(key)
+        self.key = key
+
+
+def _unique_keys(pairs: list) -> dict:
+    """An object of the JSON reader, refusing a key that appears twice (the last one would win)."""
+    out: dict = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(key)
+        out[key] = value
+    return out
+
+
 def read_json(path, what: str) -> tuple:
     """Read JSON from ``path`` (``-`` is stdin) with exact numbers; return ``(data, text)``.
 
@@ -131,7 +148,16 @@ def read_json(path, what: str) -> tuple:
         line, column = _line_column(text, deep)
         raise FormatError(f"{name}:{line}:{column}: nested more than {MAX_NESTING} levels deep")
     try:
-        data = json.loads(text, parse_float=_exact_number, parse_int=_exact_number, parse_constant=_refuse_constant)
+        data = json.loads(text, parse_float=_exact_number, parse_int=_exact_number, parse_constant=_refuse_constant,
+                          object_pairs_hook=_unique_keys)
+    except _DuplicateKey as exc:
+        try:
+            _value_offsets(text, duplicates=True)
+        except _Stop as found:
+            line, column = _line_column(text, found.offset)
+            raise FormatError(f"{name}:{line}:{column}: {found.path}: the key {exc.key!r} appears twice in one "
+                              "object (JSON readers disagree on which one counts)") from None
+        raise FormatError(f"{name}: the key {exc.key!r} appears twice in one object") from None
     except json.JSONDecodeError as exc:
         raise FormatError(f"{name}:{exc.lineno}:{exc.colno}: not valid JSON: {exc.msg}") from None
     except _RefusedNumber as exc:
@@ -183,11 +209,12 @@ def _line_column(text: str, offset: int) -> tuple:
     return text.count("\n", 0, offset) + 1, offset - text.rfind("\n", 0, offset)
 
 
-def _value_offsets(text: str, stop=None) -> dict:
+def _value_offsets(text: str, stop=None, duplicates: bool = False) -> dict:
     """The offset of every value of the valid JSON document ``text``, by key path (``states[0].id``).
 
     With ``stop`` (a test of a scalar's text), raises :class:`_Stop` at the first scalar it accepts,
-    in reading order: the document need only be valid up to there.
+    in reading order: the document need only be valid up to there. With ``duplicates``, raises
+    :class:`_Stop` at the first key that its object has already (its path and the key's offset).
     """
     out: dict[str, int] = {}
 
@@ -204,10 +231,16 @@ def _value_offsets(text: str, stop=None) -> dict:
                 raise _Stop(path, i)
             return end
         close, i, k = "]" if text[i] == "[" else "}", skip(i + 1), 0
+        keys: set[str] = set()
         while text[i] != close:
             if close == "}":
+                start = i
                 key, i = _scanstring(text, i + 1)
-                i = value(skip(i) + 1, f"{path}.{key}" if path else key)  # past the colon
+                child = f"{path}.{key}" if path else key
+                if duplicates and key in keys:
+                    raise _Stop(child, start)
+                keys.add(key)
+                i = value(skip(i) + 1, child)  # past the colon
             else:
                 i = value(i, f"{path}[{k}]")
                 k += 1
@@ -266,8 +299,23 @@ class _Checker(Shapes[Fraction]):
             self.fail(path, "is out of range (beyond the largest number, about 1.8e308)")
 
     def labels(self, value, path: str) -> frozenset:
+        """A list of propositions (``[a-z_][a-z0-9_]*``, no keyword), as a mission's labels are."""
         items = self.sequence(value, path)
-        return frozenset(self.string(x, f"{path}[{i}]") for i, x in enumerate(items))
+        out = []
+        for i, x in enumerate(items):
+            label = self.string(x, f"{path}[{i}]")
+            if not is_proposition(label):
+                self.fail(f"{path}[{i}]", f"{label!r} is not a proposition: a label is [a-z_][a-z0-9_]* and "
+                          "none of the words true false not and or implies next eventually always until inf")
+            out.append(label)
+        return frozenset(out)
+
+    def identifier(self, value, path: str) -> str:
+        """A state id: a string that is not empty."""
+        text = self.string(value, path)
+        if not text:
+            self.fail(path, "must not be empty")
+        return text
 
 
 def _plain(value):
@@ -297,7 +345,7 @@ def wts_from_dict(data: Any, name: str = "<wts>", sha256: Optional[str] = None,
     for i, s in enumerate(c.sequence(c.require(data, "states", ""), "states")):
         p = f"states[{i}]"
         c.mapping(s, p)
-        sid = c.string(c.require(s, "id", p), f"{p}.id")
+        sid = c.identifier(c.require(s, "id", p), f"{p}.id")
         if sid in seen:
             c.fail(f"{p}.id", f"duplicate state id {sid!r}")
         seen.add(sid)
@@ -317,6 +365,8 @@ def wts_from_dict(data: Any, name: str = "<wts>", sha256: Optional[str] = None,
         if sid not in seen:
             c.fail(f"initial[{i}]", f"unknown state {sid!r}")
         initial.append(sid)
+    if not initial:
+        c.fail("initial", "must list at least one initial state")
     transitions, pairs = [], set()
     for i, t in enumerate(c.sequence(c.require(data, "transitions", ""), "transitions")):
         p = f"transitions[{i}]"
@@ -385,7 +435,7 @@ def run_from_dict(data: Any, name: str = "<run>", text: Optional[str] = None) ->
         for i, s in enumerate(c.sequence(c.require(data, key, ""), key)):
             p = f"{key}[{i}]"
             c.mapping(s, p)
-            sid = c.string(c.require(s, "state", p), f"{p}.state")
+            sid = c.identifier(c.require(s, "state", p), f"{p}.state")
             time = c.number(c.require(s, "time", p), f"{p}.time")
             labels = c.labels(s.get("labels", []), f"{p}.labels")
             out.append(RunStep(sid, time, labels))

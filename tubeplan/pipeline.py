@@ -120,7 +120,7 @@ def execute_file(mission_path, run_path, output="-", *, plots=None, plot_format=
             wts_from_dict(wts_doc, str(wts))  # a malformed WTS is refused before the replay
     elif wts is not None:
         raise InputError("`wts` is only read for `html`")
-    parsed = parse(formula) if formula else None  # a malformed --formula has its caret
+    parsed = parse(formula) if formula is not None else None  # a malformed --formula has its caret
     ex = execute_run(mission, run, formula=parsed, cycles=cycles, trials=trials, seed=seed,
                      progress=progress, allow_mismatch=allow_mismatch, max_replay_steps=max_replay_steps,
                      run_name="standard input" if str(run_path) == "-" else str(run_path))

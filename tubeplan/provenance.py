@@ -16,6 +16,7 @@ import json
 from typing import Optional
 
 from tubeplan.errors import InputError
+from tubeplan.formats import where
 
 __all__ = ["decision_hash", "decision_record", "run_decision", "check_provenance"]
 
@@ -67,21 +68,27 @@ def check_provenance(mission, tube, run, *, allow_mismatch: bool = False, run_na
     """
     here = decision_hash(mission, tube)
     record = run_decision(run)
-    problems = []
+    problems, located = [], None
     if record is not None and record["decision"] != here:
+        located = where(run, "mission.decision")
         problems.append(f"{run_name} was planned on mission {record.get('name', '?')!r} (content "
                         f"{record['decision'][:12]}), but {mission.source or 'the mission'} is mission "
                         f"{mission.name!r} (content {here[:12]})")
-    labels = {r.id: r.labels for r in mission.regions}
-    for step in list(run.prefix) + list(run.cycle):
-        if step.state in labels and step.labels != labels[step.state]:
+    index = {r.id: i for i, r in enumerate(mission.regions)}
+    steps = [("prefix", i, s) for i, s in enumerate(run.prefix)] + [("cycle", i, s) for i, s in enumerate(run.cycle)]
+    for key, i, step in steps:
+        region = mission.regions[index[step.state]] if step.state in index else None
+        if region is not None and step.labels != region.labels:
+            path = f"regions[{index[step.state]}].labels"
+            line, column = mission.location(path)
+            there = ":".join(str(x) for x in (mission.source or "the mission", line, column) if x)
+            located = located or where(run, f"{key}[{i}].labels")
             problems.append(f"{run_name} labels state {step.state!r} with {{{', '.join(sorted(step.labels))}}}, "
-                            f"but in {mission.source or 'the mission'} it carries "
-                            f"{{{', '.join(sorted(labels[step.state]))}}}")
+                            f"but in {there} ({path}) it carries {{{', '.join(sorted(region.labels))}}}")
             break
     if problems and not allow_mismatch:
-        raise InputError("; ".join(problems) + ": the plan does not belong to this mission (execute it anyway "
-                         "with `allow_mismatch`)")
+        raise InputError(f"{located}: " + "; ".join(problems) + ": the plan does not belong to this mission "
+                         "(execute it anyway with `allow_mismatch`)")
     status = "mismatch" if problems else ("matches" if record is not None else "unknown")
     return {"status": status, "mission_decision": here,
             "run_decision": record["decision"] if record is not None else None,
