@@ -135,12 +135,19 @@ def test_minimal_mission_defaults_and_unused_proposition_warning():
     assert float(d(1.0, [0.3], [0.0], [0.5])) == 0.0
 
 
-def test_unused_proposition_is_a_warning_with_status_0(tmp_path):
+def test_unused_proposition_is_refused_as_run_refuses_it_unless_allowed(tmp_path):
     file = tmp_path / "m.yaml"
-    file.write_text(GOOD.read_text().replace('F[0,20] goal"', 'F[0,20] goal & F treasure"'))
+    text = GOOD.read_text().replace('F[0,20] goal"', 'F[0,20] goal & F treasure"')
+    file.write_text(text)
     result = run_check(file)
-    assert result.exit_code == 0
-    assert "warning:" in result.stdout and "'treasure'" in result.stdout
+    assert result.exit_code == 2
+    line = next(i for i, s in enumerate(text.splitlines(), 1) if "treasure" in s)
+    column = text.splitlines()[line - 1].index("treasure") + 1  # at the proposition, inside the formula
+    assert result.stderr.startswith(f"error: {file}:{line}:{column}: specification: proposition 'treasure' ")
+    assert "--allow-unused-propositions goes on" in result.stderr
+    allowed = run_check(file, "--allow-unused-propositions")
+    assert allowed.exit_code == 0
+    assert f"warning: {file}:{line}:{column}: specification:" in allowed.stdout and "'treasure'" in allowed.stdout
 
 
 def test_mission_pickles_and_rebuilds_its_functions():

@@ -195,7 +195,7 @@ def test_an_unused_proposition_suggests_the_label_meant(tmp_path):
     typo = tmp_path / "typo.yaml"
     typo.write_text(FIVE.replace('specification: "F goal"', 'specification: "F gaol"'))
     result = invoke("check", typo)
-    assert result.exit_code == 0
+    assert result.exit_code == 2  # refused, as run refuses it
     assert "proposition 'gaol' of the formula is carried by no region" in result.output
     assert "did you mean 'goal'?" in result.output
 

@@ -40,7 +40,7 @@ import numpy as np
 from tubeplan import mitl
 from tubeplan.decimals import finite_or_none, format_vector
 from tubeplan.dynamics import HOLD_TOLERANCE, holding_input
-from tubeplan.errors import MissionError, printable
+from tubeplan.errors import InputError, MissionError, printable
 from tubeplan.expr import free_names, parse_expr
 from tubeplan.interval import Interval, enclose, entry_name, evaluate
 from tubeplan.limits import MAX_REPLAY_SECONDS
@@ -199,7 +199,7 @@ def check_mission(mission: Mission) -> CheckReport:
              f"{_vec(mission.robot.initial_position)} in region {mission.initial_region}; "
              f"{len(mission.regions)} regions; formula {mission.specification}")
     for w in mission.warnings:
-        add.finding("warning", w.code, w.message, w.path)
+        add.finding("warning", w.code, w.message, w.path, at=(w.line, w.column) if w.line is not None else None)
     _check_tube(add, mission, tube, sampled)
     _check_disturbance(add, mission)
     _check_sets(add, mission, tube, sets)
@@ -212,19 +212,28 @@ def check_mission(mission: Mission) -> CheckReport:
     return report
 
 
-def check_file(path) -> CheckReport:
-    """Load the mission at ``path`` (``-``: stdin) and check it; malformed input raises MissionError."""
+def check_file(path, allow_unused_propositions: bool = True) -> CheckReport:
+    """Load the mission at ``path`` (``-``: stdin) and check it; malformed input raises MissionError.
+
+    Unless ``allow_unused_propositions``, a formula that names a proposition no region carries is
+    refused (:class:`InputError`, exit status 2) as ``tubeplan run`` refuses it: almost always a
+    misspelt label.
+    """
     from tubeplan.mission import load_mission
 
-    return check_mission(load_mission(path))
+    mission = load_mission(path)
+    unused = [w for w in mission.warnings if w.code == "unused-proposition"]
+    if unused and not allow_unused_propositions:
+        raise InputError(f"{unused[0]} (`allow_unused_propositions` goes on)")
+    return check_mission(mission)
 
 
 class _Adder:
     def __init__(self, report: CheckReport):
         self.report = report
 
-    def finding(self, severity, code, message, path="", text_column=None):
-        line, column = self.report.mission.location(path) if path else (None, None)
+    def finding(self, severity, code, message, path="", text_column=None, at=None):
+        line, column = at or (self.report.mission.location(path) if path else (None, None))
         if text_column is not None:  # a column inside the text of the scalar at ``path``
             line, column = self.report.mission.text_location(path, text_column)
         self.report.findings.append(Finding(severity, code, message, path, line, column))

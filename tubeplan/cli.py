@@ -311,7 +311,10 @@ def cluster_options(fn):
 @click.option("--plot", "plot", type=click.Path(), default=None, metavar="FILE",
               help="Also draw a preview of the mission (.png, .svg or .pdf): regions grown by the tube, the "
                    "tightened workspace, where the robot can be held at rest, and what fails.")
-def check_command(settings, mission, as_json, plot):
+@click.option("--allow-unused-propositions", is_flag=True,
+              help="Go on when the formula names a proposition that no region carries (it is false everywhere); "
+                   "without it that is refused, as by run.")
+def check_command(settings, mission, as_json, plot, allow_unused_propositions):
     """Validate MISSION and report whether the tube-NMPC method can work on it.
 
     The report goes to stdout (text, or JSON with --json). Exit status 0: no errors (warnings
@@ -331,7 +334,7 @@ def check_command(settings, mission, as_json, plot):
         except OutputError as exc:  # a preview is a by-product: the check goes on (README.md)
             settings.warn(f"preview not written: {exc}")
             plot = None
-    report = check_file(mission)
+    report = check_file(mission, allow_unused_propositions=allow_unused_propositions)
     write_stdout(dumps(report.to_dict()) if as_json else report.render())
     if plot is not None:
         from tubeplan.preview import write_preview

@@ -1013,13 +1013,15 @@ def _check_formula(v: _Validator, specification: str, regions) -> list:
                              exc.caret) from None
     carried = frozenset().union(*(r.labels for r in regions))
     warnings = []
-    line, column = v.r.text_start("specification")
     for prop in sorted(mitl.propositions(formula) - carried):
         close = difflib.get_close_matches(prop, sorted(carried), n=1)
         hint = f"; did you mean {close[0]!r}?" if close else ""
+        # a proposition is a whole word, but an operator letter may touch it (`Fgoal`)
+        found = re.search(rf"(?<![a-z0-9_]){re.escape(prop)}(?![a-z0-9_])", specification)
+        at = v.r.text_error("specification", 1 + found.start() if found else 1, "")
         warnings.append(MissionWarning(
             "unused-proposition",
             f"proposition {prop!r} of the formula is carried by no region, so it is false everywhere "
             f"(labels in use: {', '.join(sorted(carried)) or 'none'}){hint}",
-            file=v.r.file, path="specification", line=line, column=column))
+            file=v.r.file, path="specification", line=at.line, column=at.column))
     return warnings
