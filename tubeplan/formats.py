@@ -143,6 +143,11 @@ def read_json(path, what: str) -> tuple:
     """
     name = _display_name(path)
     text = _read_text(path, name, what)
+    if not text.strip():
+        if str(path) == "-":
+            raise FormatError(f"{name}:1:1: standard input is empty, where a {what} file was expected: the command "
+                              f"before this one in the pipe probably failed (its message is above)")
+        raise FormatError(f"{name}:1:1: the file is empty, where a {what} file was expected")
     deep = _too_deep(text, MAX_NESTING)
     if deep is not None:
         line, column = _line_column(text, deep)
@@ -159,7 +164,13 @@ def read_json(path, what: str) -> tuple:
                               "object (JSON readers disagree on which one counts)") from None
         raise FormatError(f"{name}: the key {exc.key!r} appears twice in one object") from None
     except json.JSONDecodeError as exc:
-        raise FormatError(f"{name}:{exc.lineno}:{exc.colno}: not valid JSON: {exc.msg}") from None
+        hint = ""
+        if re.search(r"^(tubeplan|workspace|robot|dynamics|regions|specification)\s*:", text, re.M):
+            made = {"WTS": "made by `tubeplan abstract MISSION -o wts.json`",
+                    "run": "made by `tubeplan synth WTS -o run.json`"}.get(what, "")
+            hint = f"; this looks like a mission file (YAML), but a {what} file (JSON{', ' + made if made else ''}) " \
+                   "is read here"
+        raise FormatError(f"{name}:{exc.lineno}:{exc.colno}: not valid JSON: {exc.msg}{hint}") from None
     except _RefusedNumber as exc:
         try:
             _value_offsets(text, stop=_refused)
