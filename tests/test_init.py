@@ -12,9 +12,9 @@ from tubeplan.init import TEMPLATE, example_names, example_text
 
 REPO = Path(__file__).resolve().parent.parent
 EXAMPLES = ["crossing", "deadline", "paper", "paper-feasible", "patrol", "unreachable", "warehouse"]
-# `tubeplan check` statuses: only paper.yaml is infeasible as stated (its start cannot be held);
-# unreachable.yaml is well-posed, and fails later, in synth (missions/expected.txt lists run's statuses).
-CHECK_STATUS = {"paper": 1, "paper-feasible": 0, "patrol": 0, "deadline": 0, "unreachable": 0, "crossing": 0,
+# `tubeplan check` statuses: paper.yaml is infeasible as stated (its start cannot be held), and
+# unreachable.yaml's deadline is shorter than any motion the boxes allow (missions/expected.txt lists run's).
+CHECK_STATUS = {"paper": 1, "paper-feasible": 0, "patrol": 0, "deadline": 0, "unreachable": 1, "crossing": 0,
                 "warehouse": 0}
 
 

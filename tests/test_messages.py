@@ -37,3 +37,41 @@ def test_an_empty_standard_input_points_at_the_command_before(tmp_path):
     empty.write_text("")
     result = invoke("evaluate", empty)
     assert result.exit_code == 2 and f"{empty}:1:1: the file is empty, where a run file was expected" in result.stderr
+
+
+def test_a_deadline_no_motion_can_meet_is_found_by_check_before_abstract():
+    path = ROOT / "missions" / "unreachable.yaml"
+    result = invoke("check", path)
+    assert result.exit_code == 1
+    [line] = [s for s in result.stdout.splitlines() if "[deadline-unreachable]" in s]
+    text = path.read_text().splitlines()
+    row = next(i for i, s in enumerate(text, 1) if s.startswith("specification:"))
+    assert line.startswith(f"error: {path}:{row}:{text[row - 1].index('goal') + 1}: specification: F[0,1.5] goal: "
+                           "no run can be in a goal region before 1.65 s")
+
+
+def test_the_least_travel_time_is_that_of_full_acceleration_then_cruise():
+    from tubeplan.check import _least_travel_time
+
+    # from rest, a = 2, v_max = 4: 2 s and 4 m to reach v_max, then cruise
+    assert _least_travel_time(4.0, 0.0, 4.0, 2.0) == pytest.approx(2.0)
+    assert _least_travel_time(12.0, 0.0, 4.0, 2.0) == pytest.approx(4.0)
+    assert _least_travel_time(1.0, 0.0, 4.0, 2.0) == pytest.approx(1.0)  # d = a t^2 / 2
+    assert _least_travel_time(3.0, 1.0, 4.0, 2.0) == pytest.approx((13 ** 0.5 - 1) / 2)  # t + t^2 = 3
+    assert _least_travel_time(0.0, 0.0, 4.0, 2.0) == 0.0
+
+
+def test_synth_names_the_earliest_arrival_a_deadline_misses(tmp_path):
+    import json
+
+    wts = {"format": "tubeplan-wts/1", "initial": ["home"],
+           "states": [{"id": "home", "labels": []}, {"id": "mid", "labels": []}, {"id": "rack", "labels": ["pick"]}],
+           "transitions": [{"source": "home", "target": "mid", "duration": 2.5},
+                           {"source": "mid", "target": "rack", "duration": 2.4},
+                           {"source": "rack", "target": "home", "duration": 3}]}
+    path = tmp_path / "w.json"
+    path.write_text(json.dumps(wts))
+    result = invoke("synth", path, "--formula", "F[0,2] pick & G F pick")
+    assert result.exit_code == 1
+    assert "F[0,2] pick: no run reaches a pick state between 0 s and 2 s: the earliest any run arrives at one " \
+           "is 4.9 s" in result.output

@@ -209,6 +209,7 @@ def check_mission(mission: Mission) -> CheckReport:
     _check_geometry(add, mission, tube)
     _check_holdability(add, mission, sets, report)
     _check_labels(add, mission)
+    _check_deadlines(add, mission)
     return report
 
 
@@ -615,6 +616,75 @@ def _check_labels(add: _Adder, m: Mission) -> None:
     if unused:
         add.info("labels-unused", f"labels carried by regions but not used by the formula: {', '.join(unused)}",
                  "regions")
+
+
+def _acceleration_bound(m: Mission) -> float:
+    """A bound on ``|v'| = |f(chi, v, u) + d|`` over workspace x velocity box x input box (inf: none)."""
+    d = m.dynamics
+    box = {}
+    for names, b in ((d.position, m.workspace), (d.velocity, m.velocity), (d.input, m.input)):
+        box.update({name: (float(lo), float(hi)) for name, lo, hi in zip(names, b.lower, b.upper)})
+    ends = []
+    with np.errstate(all="ignore"):
+        for text in d.f_text:
+            used = free_names(parse_expr(text))
+            ends.append(enclose(text, {k: box[k] for k in used}, budget=256).value)
+    bound = math.hypot(*(max(abs(lo), abs(hi)) for lo, hi in ends)) + d.disturbance_bound
+    return bound if math.isfinite(bound) else math.inf
+
+
+def _least_travel_time(distance: float, v0: float, v_max: float, a_max: float) -> float:
+    """The least time to move ``distance`` starting at speed ``v0``, with speed <= v_max and |v'| <= a_max."""
+    if distance <= 0:
+        return 0.0
+    if not math.isfinite(a_max):
+        return distance / v_max
+    v0 = min(v0, v_max)
+    ramp = (v_max ** 2 - v0 ** 2) / (2 * a_max)  # the distance covered while speeding up to v_max
+    if distance >= ramp:
+        return (v_max - v0) / a_max + (distance - ramp) / v_max
+    return (-v0 + math.sqrt(v0 ** 2 + 2 * a_max * distance)) / a_max
+
+
+def _check_deadlines(add: _Adder, m: Mission) -> None:
+    """A deadline ``F[a,b] p`` of a top-level conjunct that no motion allowed by the boxes can meet.
+
+    The robot's ball lies in a region of centre ``c`` and radius ``R`` only when its centre is within
+    ``R - r`` of ``c``. Its speed is at most the norm of the velocity box's largest corner, and its
+    acceleration at most the interval bound on ``|f| + d~`` over the boxes, so no run arrives before
+    the least time to cover ``|c - x0| - (R - r)`` under both bounds, whatever the WTS.
+    """
+    x0 = np.asarray(m.robot.initial_position, float)
+    v_max = float(np.linalg.norm(np.maximum(np.abs(m.velocity.lower), np.abs(m.velocity.upper))))
+    if not v_max > 0:
+        return
+    deadlines = [part for part in mitl.conjuncts(m.formula()) if isinstance(part, mitl.Eventually)
+                 and isinstance(part.arg, mitl.Prop) and part.interval.hi is not None]
+    if not deadlines:
+        return
+    a_max = _acceleration_bound(m)
+    v0 = float(np.linalg.norm(m.robot.initial_velocity))
+    for part in deadlines:
+        label, deadline = part.arg.name, float(part.interval.hi)
+        reaches = []
+        for i, region in enumerate(m.regions):
+            if label in region.labels:
+                gap = max(0.0, float(np.linalg.norm(np.asarray(region.center, float) - x0))
+                          - (region.radius - m.robot.radius))
+                reaches.append((_least_travel_time(gap, v0, v_max, a_max), gap, i, region))
+        if not reaches:
+            continue
+        earliest, gap, i, region = min(reaches, key=lambda r: r[0])
+        if earliest > deadline or (earliest == deadline and not part.interval.hi_closed):
+            found = re.search(rf"(?<![a-z0-9_]){re.escape(label)}(?![a-z0-9_])", m.specification)
+            limits = f"a speed of at most {v_max:.3g}" + (f" and an acceleration of at most {a_max:.3g}"
+                                                         if math.isfinite(a_max) else "")
+            add.finding("error", "deadline-unreachable",
+                        f"{mitl.format_formula(part)}: no run can be in {'an' if label[:1] in 'aeiou' else 'a'} "
+                        f"{label} region before {earliest:.3g} s: the nearest, {region.id} (regions[{i}]), is "
+                        f"{gap:.3g} away (to where the robot's ball lies inside it), and the boxes allow {limits} "
+                        "(|f| + disturbance_bound); no abstraction can do better: widen the window or start nearer",
+                        "specification", text_column=1 + found.start() if found else None)
 
 
 def check_errors_summary(report) -> str:

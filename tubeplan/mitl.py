@@ -243,7 +243,7 @@ def _chain(kind: type, operands) -> list:
     stack = list(reversed(operands))
     while stack:
         f = stack.pop()
-        if type(f) is kind:
+        if type(f) is kind and isinstance(f, (And, Or)):
             stack.extend((f.right, f.left))
         else:
             items.append(f)

@@ -9,6 +9,7 @@ smallest top-level conjunct that no run of the WTS satisfies on its own, if ther
 """
 from __future__ import annotations
 
+import heapq
 import logging
 import time
 from dataclasses import dataclass
@@ -112,11 +113,43 @@ def _a(name: str) -> str:
     return f"{'an' if name[:1] in 'aeiou' else 'a'} {name}"
 
 
-def _explain(f: mitl.Formula) -> str:
+def earliest_arrival(wts: WTS, label: str) -> Optional[Fraction]:
+    """The earliest time at which some run of ``wts`` is at a state labelled ``label`` (None: never).
+
+    Dijkstra from the initial states (time 0) over the transitions' durations.
+    """
+    succ: dict = {}
+    for t in wts.transitions:
+        succ.setdefault(t.source, []).append((t.target, Fraction(t.duration)))
+    labelled = {s.id for s in wts.states if label in s.labels}
+    best: dict = {sid: Fraction(0) for sid in wts.initial}
+    heap = [(Fraction(0), sid) for sid in sorted(wts.initial)]
+    while heap:
+        time_, sid = heapq.heappop(heap)
+        if time_ > best.get(sid, time_):
+            continue
+        if sid in labelled:
+            return time_
+        for nxt, duration in succ.get(sid, ()):
+            arrival = time_ + duration
+            if arrival < best.get(nxt, arrival + 1):
+                best[nxt] = arrival
+                heapq.heappush(heap, (arrival, nxt))
+    return None
+
+
+def _explain(f: mitl.Formula, wts: Optional[WTS] = None) -> str:
     """A plain-words reason why no run satisfies the conjunct ``f``."""
     if isinstance(f, mitl.Eventually) and isinstance(f.arg, mitl.Prop):
         ever = " ever" if f.interval.is_default else ""
-        return f"no run{ever} reaches {_a(f.arg.name)} state{_window_words(f.interval)}"
+        reason = f"no run{ever} reaches {_a(f.arg.name)} state{_window_words(f.interval)}"
+        if wts is not None and not f.interval.is_default:
+            first = earliest_arrival(wts, f.arg.name)
+            if first is None:
+                reason += ": no run reaches one at all"
+            elif f.interval.hi is not None and first > f.interval.hi:
+                reason += f": the earliest any run arrives at one is {decimal_number(first)} s"
+        return reason
     if isinstance(f, mitl.Always) and isinstance(f.arg, mitl.Not) and isinstance(f.arg.arg, mitl.Prop):
         return f"every run visits {_a(f.arg.arg.name)} state{_window_words(f.interval)}"
     if isinstance(f, mitl.Always) and isinstance(f.arg, mitl.Prop):
@@ -133,10 +166,10 @@ def _reason(wts: WTS, formula: mitl.Formula, limits: _Limits) -> str:
         return "the WTS has no infinite run: every path ends in a state without outgoing transitions"
     parts = mitl.conjuncts(formula)
     if len(parts) == 1:
-        return f"{mitl.format_formula(formula)}: {_explain(formula)}"
+        return f"{mitl.format_formula(formula)}: {_explain(formula, wts)}"
     for part in sorted(parts, key=_size):
         if _search(wts, part, limits).lasso is None:
-            return f"{mitl.format_formula(part)}: {_explain(part)}"
+            return f"{mitl.format_formula(part)}: {_explain(part, wts)}"
     return "no run of the WTS satisfies all conjuncts together, though each one alone is satisfiable"
 
 
