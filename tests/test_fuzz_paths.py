@@ -1,9 +1,10 @@
 """A seeded fuzzer over the paths tubeplan writes: long names, and entries of every kind at every output.
 
 Every output path of every command is a *slot*: init's FILE (with and without ``--force``), ``-o``
-of synth, execute and abstract, ``--export-tba``, ``--export-product``, ``check --plot``,
-``execute --html`` and ``--plots``, ``run --out`` and each name ``run`` writes inside its folder
-(its files, ``plots``, the pair cache and the lock file). Two generators fill the slots:
+of synth, execute and abstract, ``--export-tba``, ``--export-product`` (and the ``.q`` file beside
+an ``.xml``), ``check --plot``, ``execute --html`` and ``--plots``, ``run --out`` and each name
+``run`` writes inside its folder (its files, ``plots``, the pair cache and the lock file). Two
+generators fill the slots:
 
 - entries: a regular file, a symlink to a file, to a folder, one that leads nowhere, one that
   loops, a FIFO (with a reader), a socket, a null device (when this user may make one), a folder,
@@ -43,7 +44,8 @@ CHARS = ["a", "é", "€", "\U0001F916", "mix"]
 LENGTHS = [200, 240, 250, 254, 255, 256, 300, 1000]
 RUN_NAMES = ["check.json", "wts.json", "run.json", "report.json", "report.html", "plots", "cache", ".tubeplan.lock"]
 FAST_SLOTS = ["init", "init --force", "synth -o", "synth --export-tba .tck", "synth --export-tba .dot",
-              "synth --export-tba .json", "synth --export-product .tck", "synth --export-product .xml"]
+              "synth --export-tba .json", "synth --export-product .tck", "synth --export-product .xml",
+              "synth --export-product .xml's .q"]
 SLICE_ENTRIES = 40
 SLICE_NAMES = 30
 SLICE_SLOW = 6  # of the other slots but the figures' and the page's (seconds each), in the default slice
@@ -67,6 +69,7 @@ def _slots() -> dict:
              Slot("synth -o", ".json", "output", 0.1)]
     slots += [Slot(f"synth --export-tba {s}", s, "output", 0.2) for s in (".tck", ".dot", ".json")]
     slots += [Slot(f"synth --export-product {s}", s, "output", 0.2) for s in (".tck", ".xml")]
+    slots += [Slot("synth --export-product .xml's .q", ".q", "output", 0.2)]  # the query file beside it
     slots += [Slot(f"check --plot {s}", s, "preview", 2.5) for s in (".png", ".svg")]
     slots += [Slot("execute -o", ".json", "output", 2), Slot("execute --html", ".html", "output", 3),
               Slot("execute --plots", "", "folder", 5), Slot("abstract -o", ".json", "output", 2),
@@ -88,6 +91,8 @@ def _args(slot: Slot, path: Path, files: dict, scratch: Path) -> list:
         return ["init", "--force", path]
     if name == "synth -o":
         return ["synth", "-q", wts, "-o", path]
+    if name == "synth --export-product .xml's .q":
+        return ["synth", "-q", wts, "-o", scratch / "run.json", "--export-product", path.with_suffix(".xml")]
     if name.startswith("synth --export"):
         return ["synth", "-q", wts, "-o", scratch / "run.json", name.split()[1], path]
     if name.startswith("check --plot"):
@@ -259,7 +264,8 @@ def _judge(case, path, folder, before, status, output, wrong, reader) -> str:
         return "hangs: over the time limit"
     if wrong:
         return f"tracebacks: {wrong}"
-    too_long = any(len(os.fsencode(part)) > NAME_MAX for part in path.parts)
+    written = [path, path.with_suffix(".xml")] if case.slot.suffix == ".q" else [path]  # the .q's .xml too
+    too_long = any(len(os.fsencode(part)) > NAME_MAX for p in written for part in p.parts)
     if status not in _expected(case, too_long):
         return f"wrong statuses: {status}, expected {sorted(_expected(case, too_long))}: {output.strip()[-300:]}"
     if status == 2 and not _names_the_path(output, path):

@@ -686,3 +686,32 @@ def test_run_replaces_an_entry_at_the_name_of_one_of_its_files_never_writing_thr
     for target in out.glob("*.target"):  # a link's own file is left as it was
         assert target.read_text() == OLD
     assert not list(out.glob("*.missing"))
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root searches any folder: the refusal is for other users")
+def test_an_output_in_a_folder_that_may_not_be_searched_is_one_message(small, tmp_path):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o600)  # listed, not searched
+    try:
+        for args in (["synth", "-q", small / "wts.json", "-o", locked / "run.json"], ["init", locked / "m.yaml"]):
+            result = invoke(*args)
+            assert (result.exit_code, result.output) == (2, f"error: {args[-1]}: cannot write: Permission denied\n")
+        result = invoke("check", GOOD, "--plot", locked / "preview.png")
+        assert result.exit_code == 0
+        assert f"warning: preview not written: {locked / 'preview.png'}: cannot write: Permission denied" in \
+            result.output.splitlines()
+    finally:
+        locked.chmod(0o700)
+
+
+@pytest.mark.parametrize("kind", ["dir", "loop", "socket"])
+def test_an_xml_export_whose_query_file_cannot_be_written_writes_neither(small, tmp_path, kind):
+    from pathkinds import make_entry, snapshot
+
+    make_entry(kind, tmp_path / "product.q")
+    before = snapshot(tmp_path)
+    result = invoke("synth", "-q", small / "wts.json", "--export-product", tmp_path / "product.xml",
+                    "-o", tmp_path / "run.json")
+    assert result.exit_code == 2 and result.output.startswith(f"error: {tmp_path / 'product.q'}: ")
+    assert snapshot(tmp_path) == before  # no .xml without its .q, and no run file

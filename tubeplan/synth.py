@@ -326,11 +326,15 @@ def write_exports(wts: WTS, result: SynthResult, *, export_tba=None, export_prod
     (:func:`tubeplan.exports.explore_wts`); an ``.xml`` product gets its query file beside it.
     """
     from tubeplan import exports
+    from tubeplan.formats import ensure_writable
 
     tba_kind = _export_kind(export_tba, _TBA_KINDS, "automaton")
     product_kind = _export_kind(export_product, _PRODUCT_KINDS, "product")
     if tba_kind is None and product_kind is None:
         return
+    for path in (export_tba, export_product, query_path(export_product) if product_kind == "xml" else None):
+        if path is not None:
+            ensure_writable(path)  # all or none of the files: an .xml without its .q is no export
     started = time.perf_counter()
     exp = exports.explore_wts(result.automaton, wts, result.unit, max_nodes=max_product_nodes,
                               max_edges=max_export_edges, progress=progress)
