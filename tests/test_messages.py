@@ -1,6 +1,8 @@
 """Messages a newcomer meets: each says what went wrong, where, and what would help."""
 from __future__ import annotations
 
+import math
+import re
 from pathlib import Path
 
 import pytest
@@ -75,3 +77,24 @@ def test_synth_names_the_earliest_arrival_a_deadline_misses(tmp_path):
     assert result.exit_code == 1
     assert "F[0,2] pick: no run reaches a pick state between 0 s and 2 s: the earliest any run arrives at one " \
            "is 4.9 s" in result.output
+
+
+@pytest.mark.slow  # the tube advice scans input boxes: about 15 s
+def test_dynamics_no_tube_holds_for_are_located_at_f_with_the_part_of_the_box(tmp_path):
+    text = PATROL.read_text()
+    f_line = next(s for s in text.splitlines() if "ux - 0.5*vx" in s or "- ux" in s)
+    assert "ux" in f_line
+    path = tmp_path / "m.yaml"
+    path.write_text(text.replace(f_line, f_line.replace("ux", "ux*cos(y)", 1)))
+    result = invoke("check", path)
+    assert result.exit_code == 1
+    lines = result.stdout.splitlines()
+    [k] = [i for i, s in enumerate(lines) if "[tube-not-certified]" in s]
+    assert re.match(rf"error: {re.escape(str(path))}:\d+:\d+: dynamics.f: ", lines[k])
+    gain = lines[k + 1]
+    assert "the input gain d(vx')/d(ux) ranges over" in gain and "reaches 0 on the box, where y in" in gain
+    # cos(y) <= 0 exactly for |y| >= pi/2: the slices reported contain that part and little more
+    parts = [tuple(map(float, p.split(", "))) for p in re.findall(r"\[(-?[\d.]+, -?[\d.]+)\]", gain.split("where")[1])]
+    assert any(a <= -1.6 and b >= -math.pi / 2 - 0.1 for a, b in parts) and any(a <= math.pi / 2 + 0.1 for a, b in parts)
+    assert all(not (a > -1.5 and b < 1.5) for a, b in parts)
+    assert "still none" not in result.stdout

@@ -275,8 +275,11 @@ def _check_tube(add: _Adder, m: Mission, tube: Tube, sampled: JacobianBounds) ->
     else:
         which = {"lmi": "the LMI does not certify the tube", "lemma": "Lemma 1 does not certify the tube"}.get(
             m.tube.mode, "neither the LMI nor Lemma 1 certifies a tube")
+        gains = _vanishing_gains(m, tube)
+        # at the tube settings when the file has them; else at the dynamics, which decide it
+        at = "tube" if m.location("tube") != (None, None) else "dynamics.f"
         add.error("tube-not-certified", f"{which}: " + "; ".join(tube.problems)
-                  + (f"\n{premises}" if premises else ""), "tube")
+                  + "".join(f"\n{g}" for g in gains) + (f"\n{premises}" if premises else ""), at)
     if tube.enclosure is not None and tube.enclosure.finite and tube.mode != "given":
         enc = tube.enclosure
         entries = [f"{entry_name(m.dynamics, i, j)} in [{enc.lo[i][j]:.4g}, {enc.hi[i][j]:.4g}]"
@@ -432,6 +435,80 @@ def _check_disturbance(add: _Adder, m: Mission) -> None:
                  f"{enclosed:.4g}", "dynamics.disturbance_bound")
 
 
+def _runs(values: np.ndarray, bad: np.ndarray) -> list:
+    """The intervals ``[lo, hi]`` of sorted grid ``values`` over which ``bad`` holds, as contiguous runs."""
+    runs, start = [], None
+    for k, flag in enumerate(bad):
+        if flag and start is None:
+            start = k
+        if not flag and start is not None:
+            runs.append((values[start], values[k - 1]))
+            start = None
+    if start is not None:
+        runs.append((values[start], values[-1]))
+    return runs
+
+
+#: Slices of each coordinate in which the part of the box where an input gain reaches 0 is located.
+_GAIN_SLICES = 60
+
+
+def _vanishing_gains(m: Mission, tube: Tube) -> list:
+    """Lines naming each input gain ``d(v_i')/d(u_i)`` that reaches 0 on the box, and where.
+
+    A tube needs every input to keep its effect on its velocity bounded away from 0 over the whole
+    workspace x velocity box x input box; where the gain is 0 the input cannot push back. The
+    part of the box is located by interval arithmetic on slices of each coordinate the gain
+    depends on: the slices on which its enclosure reaches 0 or the other sign (so the part is
+    contained in the union of those slices).
+    """
+    enc = tube.enclosure
+    n, d = m.n, m.dynamics
+    if enc is None:
+        return []
+    box = {}
+    for names, b in ((d.position, m.workspace), (d.velocity, m.velocity), (d.input, m.input)):
+        box.update({name: (float(lo), float(hi)) for name, lo, hi in zip(names, b.lower, b.upper)})
+    lines = []
+    for i in range(n):
+        lo, hi = enc.lo[i][2 * n + i], enc.hi[i][2 * n + i]
+        if not (lo <= 0 <= hi):
+            continue
+        tree = parse_expr(d.f_text[i])
+        used = list(free_names(tree))
+        sign = 1.0 if hi >= -lo else -1.0
+        where = []
+        with np.errstate(all="ignore"):
+            for name in used:
+                a, b = box[name]
+                if not b > a:
+                    continue
+                edges = np.linspace(a, b, _GAIN_SLICES + 1)
+                flags = []
+                for k in range(_GAIN_SLICES):
+                    sub = {u: (edges[k], edges[k + 1]) if u == name else box[u] for u in used}
+                    g = enclose(tree, sub, budget=64).gradient.get(d.input[i], (0.0, 0.0))
+                    flags.append(not (sign * g[0] > 0 and sign * g[1] > 0))
+                if any(flags) and not all(flags):
+                    runs, k = [], 0
+                    while k < _GAIN_SLICES:
+                        if flags[k]:
+                            j = k
+                            while j + 1 < _GAIN_SLICES and flags[j + 1]:
+                                j += 1
+                            runs.append(f"[{edges[k]:.3g}, {edges[j + 1]:.3g}]")
+                            k = j + 1
+                        else:
+                            k += 1
+                    where.append(f"{name} in {' or '.join(runs)}")
+        part = f", where {'; '.join(where)}" if where else ""
+        lines.append(f"the input gain {entry_name(d, i, 2 * n + i)} ranges over [{lo:.4g}, {hi:.4g}] and reaches 0 "
+                     f"on the box{part}: there {d.input[i]} cannot move {d.velocity[i]}, so no tube holds; what "
+                     f"would help: boxes on which the gain keeps one sign, or an f in which {d.input[i]} enters "
+                     "with a gain bounded away from 0")
+    return lines
+
+
 def _check_sets(add: _Adder, m: Mission, tube: Tube, sets: TightenedSets) -> None:
     r, e, v = m.robot.radius, tube.e_radius, tube.v_radius
     if not math.isfinite(e):
@@ -488,10 +565,11 @@ def _report_advice(add: _Adder, m: Mission, advice: TubeAdvice) -> None:
     elif advice.worst >= 1:
         parts.append(f"no input box up to 64 times the stated one suffices for d~ = {d:g}")
     if advice.dominant:
-        parts.append("the Jacobian entries that cost the most (worst relative tightening with the entry fixed at "
-                     "its midpoint, now " + (f"{advice.worst:.3g}" if math.isfinite(advice.worst) else "none") + "): "
-                     + ", ".join(f"{name} in [{a:.4g}, {b:.4g}] ({w:.3g})" if math.isfinite(w) else
-                                 f"{name} in [{a:.4g}, {b:.4g}] (still none)"
+        now = f"now {advice.worst:.3g}" if math.isfinite(advice.worst) else "now no certificate"
+        parts.append("the Jacobian entries that cost the most, each with the worst relative tightening of the "
+                     f"certificate found when that entry alone is fixed at its midpoint ({now}): "
+                     + ", ".join(f"{name} in [{a:.4g}, {b:.4g}]: {w:.3g}" if math.isfinite(w) else
+                                 f"{name} in [{a:.4g}, {b:.4g}]: still no certificate"
                                  for name, (a, b), w in advice.dominant))
     add.info("tube-advice", "what would help: " + "; ".join(parts), "dynamics.disturbance_bound")
 
