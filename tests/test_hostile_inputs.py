@@ -405,3 +405,10 @@ def test_empty_options_are_refused(tmp_path, planned, args, words):
     result = invoke(*[a.format(**names) for a in args], "-o", tmp_path / "out.json")
     assert result.exit_code == 2 and words in result.stderr
     assert not (tmp_path / "out.json").exists()
+
+
+def test_a_disturbance_with_poles_between_the_samples_is_a_warning(tmp_path):
+    result = invoke("check", "--json", mission(tmp_path, "0.01*tan(t)"))
+    assert result.exit_code == 0
+    [found] = findings(result, "disturbance-may-be-undefined")
+    assert found["severity"] == "warning" and "tan of an interval that may reach a pole" in found["message"]

@@ -415,8 +415,19 @@ def _check_disturbance(add: _Adder, m: Mission) -> None:
     for name, lo, hi in zip(d.input, m.input.lower, m.input.upper):
         box[name] = (float(lo), float(hi))
     with np.errstate(all="ignore"):
-        ends = [enclose(text, {k: box[k] for k in free_names(parse_expr(text))}, budget=256).value
-                for text in d.disturbance_text]
+        enclosures = [enclose(text, {k: box[k] for k in free_names(parse_expr(text))}, budget=256)
+                      for text in d.disturbance_text]
+    for i, (text, enc) in enumerate(zip(d.disturbance_text, enclosures)):
+        if enc.undefined:  # the samples missed it: a pole between them, or the bound's own overestimate
+            why, column = re.sub(r"\s*\(not finite on [^)]*\)", "", enc.reasons.get(None, "undefined")), None
+            found = _TEXT_COLUMN.search(why)
+            plain = " ".join(_TEXT_COLUMN.sub("", why).split())
+            add.finding("warning", "disturbance-may-be-undefined",
+                        f"the disturbance {text!r} is finite at every sampled point of {horizon}, but its "
+                        f"interval bound there is undefined ({plain}): it may not "
+                        "be finite everywhere (a pole between the samples)", f"dynamics.disturbance[{i}]",
+                        text_column=int(found.group(1)) if found else column)
+    ends = [enc.value for enc in enclosures]
     enclosed = math.hypot(*(max(abs(lo), abs(hi)) for lo, hi in ends))
     norms = np.hypot.reduce(values, axis=0) if values.shape[0] > 1 else np.abs(values[0])
     j = int(np.argmax(norms))
