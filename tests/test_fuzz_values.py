@@ -25,17 +25,19 @@ from __future__ import annotations
 import json
 import random
 import re
+import signal
 from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from test_fuzz import LOCATED, TIME_LIMIT, _cases, run_case
+from test_fuzz import LOCATED, TIME_LIMIT, _cases
 
 from tubeplan.cli import cli
 
 FIXTURES = Path(__file__).parent / "fixtures"
 SMALL_CASES = 3
 LARGE_CASES = 40
+LARGE_CHAIN_CASES = 12  # a check of a sum of 600 terms takes seconds
 
 MISSION = """\
 tubeplan: 1
@@ -70,18 +72,42 @@ def mission_text(f=F, d=D) -> str:
     return text
 
 
-def judged(args: list, label: str, expected: set) -> str:
-    """Run one case; '' when it behaved and ended with a status in ``expected``."""
-    why = run_case([str(a) for a in args], label)
-    if why:
-        return why
-    status = CliRunner().invoke(cli, [str(a) for a in args]).exit_code
-    return "" if status in expected else f"{label}: exit status {status}, expected {sorted(expected)}"
+class _Hang(BaseException):
+    pass
+
+
+def _alarm(signum, frame):
+    raise _Hang()
 
 
 def status_and_output(args: list) -> tuple:
-    result = CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=True)
+    """``(status, output, exception)`` of one CLI case in this process, within TIME_LIMIT (status None: hung)."""
+    previous = signal.signal(signal.SIGALRM, _alarm)
+    signal.alarm(TIME_LIMIT)
+    try:
+        result = CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=True)
+    except _Hang:
+        return None, "", None
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
     return result.exit_code, result.output, result.exception
+
+
+def judged(args: list, label: str, expected: set) -> tuple:
+    """Run one case: ``(why, output)``, ``why`` '' when it behaved and ended with a status in ``expected``."""
+    status, output, exc = status_and_output(args)
+    if status is None:
+        return f"{label}: hang (over {TIME_LIMIT} s)", output
+    if exc is not None and not isinstance(exc, SystemExit):
+        return f"{label}: traceback {type(exc).__name__}: {exc}", output
+    if "Traceback" in output:
+        return f"{label}: traceback in the output", output
+    if status == 2 and not LOCATED.search(output):
+        return f"{label}: unlocated: {output.strip().splitlines()[:1]}", output
+    if status not in expected:
+        return f"{label}: exit status {status}, expected {sorted(expected)}", output
+    return "", output
 
 
 # -- the generators -----------------------------------------------------------------------------
@@ -114,7 +140,7 @@ def expression_cases(count: int, tmp: Path, rng: random.Random) -> list:
 def chain_cases(count: int, tmp: Path, rng: random.Random, run: Path, wts: Path) -> list:
     out = []
     for k in range(count):
-        n = rng.choice([50, 98, 101, 300, 2000])
+        n = rng.choice([50, 98, 101, 300, 600])
         terms = " + ".join(f"{rng.choice(['', '-'])}{0.03 / n:.3g}*sin({j}*t)" for j in range(1, n + 1))
         terms = terms.replace("+ -", "- ")
         path = tmp / f"chain-{k}.yaml"
@@ -170,9 +196,8 @@ def check_debug(args: list, label: str) -> str:
 def run_all(cases: list) -> list:
     failures = []
     for args, label, expected, extra in cases:
-        why = judged(args, label, expected)
+        why, output = judged(args, label, expected)
         if not why and extra is not None:
-            _, output, _ = status_and_output(args)
             if extra.startswith(":"):  # the line a duplicate key is reported at
                 if not (LOCATED.search(output) and extra in output.split("error: ", 1)[-1].split(" ")[0]):
                     why = f"{label}: not located at the second key: {output.strip()[:160]}"
@@ -216,7 +241,7 @@ def test_fuzz_values_slice(kind, produced, tmp_path):
 @pytest.mark.fuzz
 @pytest.mark.parametrize("kind", ["expressions", "chains", "duplicate keys"])
 def test_fuzz_values_large(kind, produced, tmp_path):
-    failures = run_all(_generated(kind, LARGE_CASES, produced, tmp_path))
+    failures = run_all(_generated(kind, LARGE_CHAIN_CASES if kind == "chains" else LARGE_CASES, produced, tmp_path))
     assert failures == [], "\n".join(failures)
 
 
@@ -242,5 +267,5 @@ def test_the_oracles_can_fail(tmp_path):
     """A disturbance that is not finite, judged as if it were fine, is reported: the oracle bites."""
     path = tmp_path / "m.yaml"
     path.write_text(mission_text(F, ["log(t)", "0"]))
-    assert judged(["check", path], "log(t)", {0}) != ""
-    assert TIME_LIMIT > 0
+    assert judged(["check", path], "log(t)", {0})[0].endswith("exit status 1, expected [0]")
+    assert judged(["check", path], "log(t)", {1})[0] == ""

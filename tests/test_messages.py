@@ -98,3 +98,23 @@ def test_dynamics_no_tube_holds_for_are_located_at_f_with_the_part_of_the_box(tm
     assert any(a <= -1.6 and b >= -math.pi / 2 - 0.1 for a, b in parts) and any(a <= math.pi / 2 + 0.1 for a, b in parts)
     assert all(not (a > -1.5 and b < 1.5) for a, b in parts)
     assert "still none" not in result.stdout
+
+
+@pytest.mark.parametrize("change, at, words", [
+    (("  velocity: [vx, vy]", "   velocity: [vx, vy]"), ":4: ", "this line is indented to column 4, which matches no key"),
+    (("  velocity: [vx, vy]", "\tvelocity: [vx, vy]"), ":1: ", "a tab: YAML indents with spaces only"),
+    (("disturbance_bound: 0.075", "disturbance_bound 0.075"), ":3: ", "a line without ':' where a key was expected"),
+    (("velocity: [vx, vy]", "velocity: [vx, vy"), ":8: ", "a list in brackets is not closed here (opened at line"),
+    (("name: patrol", "name: patrol: two"), ":13: ", "a ':' followed by a space inside a value: put the value in"),
+])
+def test_yaml_errors_say_what_is_wrong_and_the_likely_fix(tmp_path, change, at, words):
+    path = tmp_path / "m.yaml"
+    text = PATROL.read_text()
+    assert change[0] in text
+    path.write_text(text.replace(change[0], change[1], 1))
+    result = invoke("check", path)
+    assert result.exit_code == 2
+    first = result.stderr.splitlines()[0]
+    assert re.match(rf"error: {re.escape(str(path))}:\d+{at}invalid YAML: ", first), first
+    assert words in first
+    assert "<block" not in result.stderr and "token" not in result.stderr

@@ -467,6 +467,44 @@ class _Loader(yaml.SafeLoader):
         return node
 
 
+def _indent_of_line(text: str, line: int) -> int:
+    """How many spaces line ``line`` (0-based) of ``text`` starts with."""
+    lines = text.split("\n")
+    return len(lines[line]) - len(lines[line].lstrip(" ")) if 0 <= line < len(lines) else 0
+
+
+def _yaml_problem(exc: yaml.MarkedYAMLError, text: str) -> tuple:
+    """PyYAML's complaint in plain words with the likely fix, and the mark to point at."""
+    problem = exc.problem or exc.context or "malformed YAML"
+    mark, context = exc.problem_mark or exc.context_mark, exc.context_mark
+    opened = f" (opened at line {context.line + 1}, column {context.column + 1})" if context else ""
+    if "expected <block end>" in problem or "expected <block mapping start>" in problem:
+        above = [k for k in range(mark.line - 1, -1, -1) if text.split("\n")[k].strip()
+                 and not text.split("\n")[k].lstrip().startswith("#")] if mark else []
+        here = _indent_of_line(text, mark.line) if mark else 0
+        near = f" (the line above starts at column {_indent_of_line(text, above[0]) + 1})" if above else ""
+        return (f"this line is indented to column {here + 1}, which matches no key above it{near}: keys of one "
+                "mapping start in the same column, and a nested mapping is indented further than its key"), mark
+    if "cannot start any token" in problem and "\\t" in problem:
+        return "a tab: YAML indents with spaces only; replace the tab by spaces", mark
+    if "could not find expected ':'" in problem:
+        where = context or mark
+        return ("a line without ':' where a key was expected: write `key: value` (a plain value on its own line "
+                "is not allowed in a mapping)"), where
+    if "expected ',' or ']'" in problem:
+        return f"a list in brackets is not closed here{opened}: add the missing ']' (or the ',' between items)", mark
+    if "expected ',' or '}'" in problem:
+        return f"a mapping in braces is not closed here{opened}: add the missing '}}' (or the ',' between items)", mark
+    if "while scanning a quoted scalar" in (exc.context or ""):
+        return f"a quoted string is not closed{opened}: add the closing quote", context or mark
+    if "mapping values are not allowed here" in problem:
+        return ("a ':' followed by a space inside a value: put the value in quotes, or start a nested mapping on "
+                "the next line, indented"), mark
+    if "found duplicate" in problem or "found undefined" in problem:
+        return problem, mark
+    return problem, mark
+
+
 def _line_column(text: str, offset: int) -> tuple:
     """1-based line and column of the character at ``offset``."""
     return text.count("\n", 0, offset) + 1, offset - text.rfind("\n", 0, offset)
@@ -496,8 +534,7 @@ class _Reader:
                                "control characters other than tab and line breaks)", file=file, line=line,
                                column=column, context=_caret_line(text, line, column)) from None
         except yaml.MarkedYAMLError as exc:
-            mark = exc.problem_mark or exc.context_mark
-            problem = exc.problem or exc.context or "malformed YAML"
+            problem, mark = _yaml_problem(exc, text)
             line, column = (mark.line + 1, mark.column + 1) if mark else (None, None)
             raise MissionError(f"invalid YAML: {problem}", file=file, line=line, column=column,
                                context=_caret_line(text, line, column)) from None
