@@ -279,7 +279,7 @@ def test_a_compile_under_way_elsewhere_is_not_waited_for(tmp_path, monkeypatch):
 
     monkeypatch.setattr(fhocp, "_CompileChild", _StalledCompile)
     monkeypatch.setattr(fhocp, "COMPILE_POLL", 0.0)
-    monkeypatch.setattr(fhocp, "_have_compiler", lambda: True)
+    monkeypatch.setattr(fhocp, "have_compiler", lambda: True)
     nlp = FhocpNlp(data(double_integrator(), N=4))
     compiling = FatropBackend(nlp, SolverOptions(), cache_dir=tmp_path, background=True)
     waiting = FatropBackend(nlp, SolverOptions(), cache_dir=tmp_path)  # does not block on the lock

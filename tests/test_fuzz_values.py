@@ -26,6 +26,7 @@ import json
 import random
 import re
 import signal
+import warnings
 from pathlib import Path
 
 import pytest
@@ -85,13 +86,16 @@ def status_and_output(args: list) -> tuple:
     previous = signal.signal(signal.SIGALRM, _alarm)
     signal.alarm(TIME_LIMIT)
     try:
-        result = CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=True)
+        with warnings.catch_warnings(record=True) as caught:  # what a user's stderr would show
+            warnings.simplefilter("always")
+            result = CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=True)
     except _Hang:
         return None, "", None
     finally:
         signal.alarm(0)
         signal.signal(signal.SIGALRM, previous)
-    return result.exit_code, result.output, result.exception
+    shown = "".join(f"\n{w.category.__name__}: {w.message}" for w in caught if issubclass(w.category, RuntimeWarning))
+    return result.exit_code, result.output + shown, result.exception
 
 
 def judged(args: list, label: str, expected: set) -> tuple:
@@ -103,6 +107,8 @@ def judged(args: list, label: str, expected: set) -> tuple:
         return f"{label}: traceback {type(exc).__name__}: {exc}", output
     if "Traceback" in output:
         return f"{label}: traceback in the output", output
+    if "RuntimeWarning" in output:
+        return f"{label}: a raw numpy warning: {output.split('RuntimeWarning', 1)[1][:80]}", output
     if status == 2 and not LOCATED.search(output):
         return f"{label}: unlocated: {output.strip().splitlines()[:1]}", output
     if status not in expected:

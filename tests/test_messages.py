@@ -118,3 +118,25 @@ def test_yaml_errors_say_what_is_wrong_and_the_likely_fix(tmp_path, change, at, 
     assert re.match(rf"error: {re.escape(str(path))}:\d+{at}invalid YAML: ", first), first
     assert words in first
     assert "<block" not in result.stderr and "token" not in result.stderr
+
+
+@pytest.mark.slow  # two abstracts in fresh processes, one compiling the solver
+def test_without_a_c_compiler_abstract_says_so_once(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    mission = tmp_path / "m.yaml"
+    mission.write_text((ROOT / "tests" / "fixtures" / "five.yaml").read_text())
+    empty = tmp_path / "bin"
+    empty.mkdir()
+    env = dict(os.environ, PATH=str(empty), TUBEPLAN_CACHE=str(tmp_path / "cache"))
+    args = [sys.executable, "-m", "tubeplan", "abstract", str(mission), "--pairs", "A:C,C:A", "--workers", "2",
+            "-o", str(tmp_path / "w.json")]
+    result = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr.count("no C compiler (gcc or cc) on PATH") == 1
+    assert "apt-get install gcc" in result.stderr
+    with_compiler = subprocess.run(args, env=dict(env, PATH=os.environ["PATH"]), capture_output=True, text=True,
+                                   timeout=300)
+    assert with_compiler.returncode == 0 and "no C compiler" not in with_compiler.stderr

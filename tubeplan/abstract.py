@@ -573,6 +573,21 @@ class _Cache:
 # ---------------------------------------------------------------------------------------------
 # all pairs
 
+_TOLD_NO_COMPILER: list = []
+
+
+def _say_once_without_compiler() -> None:
+    """Warn, once per process, that no C compiler is on PATH, so the FHOCP solver runs uncompiled."""
+    from tubeplan.fhocp import have_compiler
+
+    if _TOLD_NO_COMPILER or have_compiler():
+        return
+    _TOLD_NO_COMPILER.append(True)
+    log.warning("no C compiler (gcc or cc) on PATH: the FHOCP solver runs uncompiled, which made the main job "
+                "about 1.2 to 1.6 times slower where measured (docs/performance.md); install one (Debian: "
+                "apt-get install gcc) and the next run compiles it once and caches it")
+
+
 
 def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = None,
                      scheduler: Optional[str] = None, cache_dir=None, pairs: Optional[list] = None,
@@ -632,6 +647,8 @@ def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = N
                              "`pairs` or raise `max_pairs`")
     t_start = time.perf_counter()
     settings = options.settings()
+    if settings.solver.compile and settings.solver.backend != "ipopt":
+        _say_once_without_compiler()
     ctx = build_context(mission, tube, settings=settings, background_compile=True)  # compiles while pairs run
     holdable = {rid: res < HOLD_TOLERANCE for rid, (_, res) in ctx.hold.items()}
     tasks, refused = plan_pairs(mission, tube, holdable, options, pairs)

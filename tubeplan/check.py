@@ -491,10 +491,10 @@ def _vanishing_gains(m: Mission, tube: Tube) -> list:
         where = []
         with np.errstate(all="ignore"):
             for name in used:
-                a, b = box[name]
-                if not b > a:
+                first, last = box[name]
+                if not last > first:
                     continue
-                edges = np.linspace(a, b, _GAIN_SLICES + 1)
+                edges = np.linspace(first, last, _GAIN_SLICES + 1)
                 flags = []
                 for k in range(_GAIN_SLICES):
                     sub = {u: (edges[k], edges[k + 1]) if u == name else box[u] for u in used}
@@ -754,6 +754,7 @@ def _check_deadlines(add: _Adder, m: Mission) -> None:
     a_max = _acceleration_bound(m)
     v0 = float(np.linalg.norm(m.robot.initial_velocity))
     for part in deadlines:
+        assert isinstance(part, mitl.Eventually) and isinstance(part.arg, mitl.Prop) and part.interval.hi is not None
         label, deadline = part.arg.name, float(part.interval.hi)
         reaches = []
         for i, region in enumerate(m.regions):

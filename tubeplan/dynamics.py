@@ -154,7 +154,7 @@ def holding_input(mission: Mission, point, box: Box) -> tuple[float, tuple, tupl
             sol = solver(x0=start, p=list(point), lbx=lower, ubx=upper)
             u = np.clip(np.array(sol["x"]).ravel(), lower, upper)
             a = np.array(acc(list(point), u)).ravel()
-        residual = float(np.linalg.norm(a))
+        residual = math.hypot(*map(float, a))  # no overflow to inf for huge but finite f
         if best is None or residual < best[0]:
             best = (residual, tuple(float(x) for x in u), tuple(float(x) for x in a))
         if residual < HOLD_TOLERANCE * 1e-3:

@@ -583,7 +583,7 @@ class FatropBackend(_NlpBackend):
         self._pending: Optional[_PendingCompile] = None
         opts = self._solver_options()
         solver = None
-        if options.compile and _have_compiler():
+        if options.compile and have_compiler():
             solver = self._compiled(opts, background)
         self.compiled = solver is not None
         if solver is None:
@@ -935,7 +935,8 @@ def _load_solver(path: Path):
         return None
 
 
-def _have_compiler() -> bool:
+def have_compiler() -> bool:
+    """Whether a C compiler (gcc or cc) is on PATH, to compile the fatrop solver with."""
     return shutil.which("gcc") is not None or shutil.which("cc") is not None
 
 
