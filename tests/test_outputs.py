@@ -715,3 +715,10 @@ def test_an_xml_export_whose_query_file_cannot_be_written_writes_neither(small, 
                     "-o", tmp_path / "run.json")
     assert result.exit_code == 2 and result.output.startswith(f"error: {tmp_path / 'product.q'}: ")
     assert snapshot(tmp_path) == before  # no .xml without its .q, and no run file
+
+
+def test_run_into_folders_that_cannot_all_be_made_leaves_none_of_them(tmp_path):
+    out = tmp_path / "a" / "b" / ("c" * 256)  # a and b can be made, the last cannot
+    result = invoke("run", "-q", GOOD, "--out", out, "--workers", 1)
+    assert (result.exit_code, result.output) == (2, f"error: --out: cannot create {out}: File name too long\n")
+    assert os.listdir(tmp_path) == []

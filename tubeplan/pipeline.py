@@ -206,8 +206,20 @@ def _make_folders(out: Path) -> list:
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
+        _remove_folders(missing)  # those made before the one that could not be
         raise InputError(f"`out`: cannot create {out}: {exc.strerror or exc}") from None
     return missing
+
+
+def _remove_folders(folders: list) -> None:
+    """Remove the empty ``folders``, innermost first, up to the first that cannot be (not empty, or gone)."""
+    for folder in folders:
+        if not os.path.lexists(folder):  # never made
+            continue
+        try:
+            os.rmdir(folder)
+        except OSError:
+            break
 
 
 @contextmanager
@@ -302,11 +314,7 @@ def run_mission(mission_path, out, *, workers=None, scheduler=None, plot_format=
                     shutil.rmtree(staging, ignore_errors=True)
     except BaseException:
         if not started:  # refused before any stage: the folders this run made go again
-            for folder in made:
-                try:
-                    os.rmdir(folder)
-                except OSError:
-                    break
+            _remove_folders(made)
         raise
 
 
