@@ -2,9 +2,9 @@
 
 Every output path of every command is a *slot*: init's FILE (with and without ``--force``), ``-o``
 of synth, execute and abstract, ``--export-tba``, ``--export-product`` (and the ``.q`` file beside
-an ``.xml``), ``check --plot``, ``execute --html`` and ``--plots``, ``run --out`` and each name
-``run`` writes inside its folder (its files, ``plots``, the pair cache and the lock file). Two
-generators fill the slots:
+an ``.xml``), ``check --plot``, ``execute --html``, ``--plots`` and a figure in it, ``run --out``
+and each name ``run`` writes inside its folder (its files, ``plots``, the pair cache and the lock
+file). Two generators fill the slots:
 
 - entries: a regular file, a symlink to a file, to a folder, one that leads nowhere, one that
   loops, a FIFO (with a reader), a socket, a null device (when this user may make one), a folder,
@@ -72,7 +72,8 @@ def _slots() -> dict:
     slots += [Slot("synth --export-product .xml's .q", ".q", "output", 0.2)]  # the query file beside it
     slots += [Slot(f"check --plot {s}", s, "preview", 2.5) for s in (".png", ".svg")]
     slots += [Slot("execute -o", ".json", "output", 2), Slot("execute --html", ".html", "output", 3),
-              Slot("execute --plots", "", "folder", 5), Slot("abstract -o", ".json", "output", 2),
+              Slot("execute --plots", "", "folder", 5), Slot("execute --plots/workspace.png", ".png", "preview", 8),
+              Slot("abstract -o", ".json", "output", 2),
               Slot("run --out", "", "run-folder", 1.5)]
     slots += [Slot(f"run --out/{n}", "", "run-entry", 1.5) for n in RUN_NAMES]
     return {s.name: s for s in slots}
@@ -103,6 +104,8 @@ def _args(slot: Slot, path: Path, files: dict, scratch: Path) -> list:
         return ["execute", "-q", mission, run, "-o", scratch / "report.json", "--html", path]
     if name == "execute --plots":
         return ["execute", "-q", mission, run, "-o", scratch / "report.json", "--plots", path]
+    if name == "execute --plots/workspace.png":  # not -q: a figure not written is a warning
+        return ["execute", mission, run, "-o", scratch / "report.json", "--plots", path.parent]
     if name == "abstract -o":
         return ["abstract", "-q", mission, "--pairs", "A:C", "--workers", "1", "-o", path]
     if name.startswith("run --out"):
@@ -188,6 +191,8 @@ def name_cases(slots, rng: random.Random, count: int) -> list:
         length, char = rng.choice(LENGTHS + [NAME_MAX] * 2), rng.choice(CHARS)
         if slot.policy == "run-entry":  # the folder's name is the long one
             slot = SLOTS["run --out"]
+        elif slot.name == "execute --plots/workspace.png":
+            slot = SLOTS["execute --plots"]
         name = _long_name(length, char, slot.suffix, rng)
         deep = i % 7 == 6  # now and then a folder on the way has the long name
         cases.append(Case(slot, "deep" if deep else "name", name, f"{slot.name} named {len(name.encode())} bytes "
@@ -240,6 +245,9 @@ def run_cases(cases: list, files: dict, tmp: Path) -> tuple:
         elif slot.policy == "run-entry":
             path = folder / "out" / slot.name.split("/", 1)[1]
             path.parent.mkdir()
+        elif slot.name == "execute --plots/workspace.png":
+            path = folder / "plots" / "workspace.png"
+            path.parent.mkdir()
         else:
             path = folder / case.name
         if case.kind in KINDS and not make_entry(case.kind, path):
@@ -280,7 +288,9 @@ def _judge(case, path, folder, before, status, output, wrong, reader) -> str:
 def _effect(case, path, folder, before, after, status, output, reader) -> str:
     policy, kind = case.slot.policy, case.kind
     rel = str(path.relative_to(folder))
-    if status == 2 or "warning: preview not written" in output or "warning: figures not written" in output:
+    if case.slot.name == "execute --plots/workspace.png":  # the other figures are written beside it
+        before, after = ({k: v for k, v in d.items() if k.startswith(rel)} for d in (before, after))
+    if status == 2 or re.search(r"^warning: (preview|figures|figure workspace) not written", output, re.M):
         if after != before:  # refused: everything as it was
             changed = sorted(set(after.items()) ^ set(before.items()), key=str)
             return f"wrong effects: refused but changed {[c[0] for c in changed][:4]}"
