@@ -1100,6 +1100,9 @@ def execute_run(mission: Mission, run: Run, *, formula: Optional[Formula] = None
         ``provenance`` says so. Otherwise such a run is refused with :class:`InputError`.
     run_name : str
         How messages name the run (a file name).
+    max_replay_steps : int
+        Sampling steps the replays may take in all, the trials' included; a longer replay is refused
+        before it starts, with its estimated cost (:data:`~tubeplan.limits.MAX_REPLAY_STEPS`).
     progress : callable, optional
         Called with ``(steps done, steps in all)`` as the replay goes.
 
