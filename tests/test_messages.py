@@ -140,3 +140,29 @@ def test_without_a_c_compiler_abstract_says_so_once(tmp_path):
     with_compiler = subprocess.run(args, env=dict(env, PATH=os.environ["PATH"]), capture_output=True, text=True,
                                    timeout=300)
     assert with_compiler.returncode == 0 and "no C compiler" not in with_compiler.stderr
+
+
+def test_the_earliest_arrival_is_the_shortest_path_to_a_labelled_state():
+    import random
+    from fractions import Fraction
+
+    import networkx as nx
+
+    from tubeplan.synth import earliest_arrival
+    from tubeplan.wts import WTS, State, Transition
+
+    rng = random.Random(7)
+    for _ in range(200):
+        n = rng.randint(1, 8)
+        states = tuple(State(f"s{i}", frozenset(["p"]) if rng.random() < 0.25 else frozenset()) for i in range(n))
+        pairs = {(rng.randrange(n), rng.randrange(n)) for _ in range(rng.randint(0, 3 * n))}
+        transitions = tuple(Transition(f"s{a}", f"s{b}", Fraction(rng.randint(1, 30), 10), {})
+                            for a, b in sorted(pairs) if a != b)
+        initial = tuple(sorted({f"s{rng.randrange(n)}" for _ in range(rng.randint(1, 2))}))
+        wts = WTS(states=states, initial=initial, transitions=transitions)
+        graph = nx.DiGraph()
+        graph.add_nodes_from(s.id for s in states)
+        graph.add_weighted_edges_from((t.source, t.target, t.duration) for t in transitions)
+        lengths = nx.multi_source_dijkstra_path_length(graph, set(initial))
+        targets = [lengths[s.id] for s in states if "p" in s.labels and s.id in lengths]
+        assert earliest_arrival(wts, "p") == (min(targets) if targets else None)

@@ -122,7 +122,8 @@ def test_unsatisfiable_reason_names_the_conjunct():
     f = mitl.And(paper_formula(), mitl.Eventually(I(Fr(1), Fr(2), True, True), mitl.Prop("goal2")))
     run = synthesize(wts, f).run
     assert not run.satisfiable
-    assert run.reason == "F[1,2] goal2: no run reaches a goal2 state between 1 s and 2 s"
+    assert run.reason == ("F[1,2] goal2: no run reaches a goal2 state between 1 s and 2 s: the earliest any run "
+                          "arrives at one is 6 s")
 
 
 def test_exact_time_open_and_closed_bounds():
@@ -185,7 +186,8 @@ def test_cli_no_run_exit_1_with_reason(paper_file, tmp_path):
     assert result.exit_code == 1
     run = load_run(out)
     assert not run.satisfiable
-    assert run.reason == "F[1,2] goal2: no run reaches a goal2 state between 1 s and 2 s"
+    assert run.reason == ("F[1,2] goal2: no run reaches a goal2 state between 1 s and 2 s: the earliest any run "
+                          "arrives at one is 6 s")
     assert "no accepting run: F[1,2] goal2" in result.stderr
 
 
@@ -251,7 +253,8 @@ def test_cli_caret_under_the_bad_column(paper_file):
 
 @pytest.mark.parametrize("spec, reason", [
     ("G !obs & F goal1 & F[0.5,1.5] goal1 & F[40,50] goal2 & G[0,1] !goal2",
-     "F[0.5,1.5] goal1: no run reaches a goal1 state between 0.5 s and 1.5 s"),
+     "F[0.5,1.5] goal1: no run reaches a goal1 state between 0.5 s and 1.5 s: the earliest any run arrives at one "
+     "is 2 s"),
     ("F[0,30] goal2 & G !goal2", "G !goal2: every run visits a goal2 state"),
     ("F[0,2] goal1 & G !obs",
      "no run of the WTS satisfies all conjuncts together, though each one alone is satisfiable"),

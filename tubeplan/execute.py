@@ -261,7 +261,7 @@ def _refuse_long_replay(mission: Mission, run: Run, formula: Formula, cycles: Op
         why = f"{short(reps)} repetitions" if cycles is not None else \
             f"its time bounds (up to {short(formula_horizon(formula))} s) ask for {short(reps)} repetitions"
         replays = f" in each of {1 + trials} replays (the run and {trials} trials)" if trials else ""
-        minutes = float(total) * STEP_SECONDS / 60
+        minutes = total * Fraction(repr(STEP_SECONDS)) / 60  # exact: a bound may have hundreds of digits
         cost = f"about {short(round(minutes))} min" if minutes >= 1 else "under a minute"
         raise InputError(f"{origin}: {why} of the run's cycle, {short(end)} s of mission time, "
                          f"{short(steps)} sampling steps of {h:g} s{replays}; that is {cost} at a typical "
