@@ -50,6 +50,7 @@ def test_pairs_cover_all_ordered_pairs_dwells_and_skip_labels():
         assert len(t.starts) == (2 if t.source == "A" else 1)
 
 
+@pytest.mark.slow
 def test_cache_recomputes_only_the_pairs_an_edit_affects(tmp_path):
     text = (FIXTURES / "five.yaml").read_text()
     m1 = load_mission_text(text, "five")
@@ -182,6 +183,7 @@ def run_cli(*args):
     return CliRunner().invoke(cli, ["abstract", *map(str, args)], catch_exceptions=False)
 
 
+@pytest.mark.slow
 def test_two_runs_write_identical_files_apart_from_stats(tmp_path):
     a, b = tmp_path / "a.json", tmp_path / "b.json"
     for out in (a, b):

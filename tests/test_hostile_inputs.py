@@ -291,6 +291,7 @@ def test_a_replay_of_too_many_steps_is_refused_with_an_estimate(tmp_path, planne
     assert not (tmp_path / "r.json").exists()
 
 
+@pytest.mark.slow
 def test_the_trials_count_towards_the_replay_limit(tmp_path, planned):
     args = ["execute", mission(tmp_path), planned, "--formula", "F[0,150] a", "-o", tmp_path / "r.json"]
     refused = invoke(*args, "--trials", "10")

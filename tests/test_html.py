@@ -172,6 +172,7 @@ def test_user_text_is_escaped(ex):
     assert "a &lt;-&gt; b" in text
 
 
+@pytest.mark.slow
 def test_figures_written_as_files_are_embedded_from_them(ex, tmp_path):
     paths = plots.save_figures(ex, tmp_path / "plots", "svg")
     entries = [plots.figure_entry(ex, p.stem, p) for p in paths]
@@ -224,6 +225,7 @@ def browser_check(page: Path, name: str, widths=(1400,)) -> dict:
     return found
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="no Chromium browser installed (Debian: apt-get install chromium)")
 def test_a_browser_loads_the_page_with_no_broken_image(ex, tmp_path):
     page = write_html(ex, tmp_path / "report.html")
@@ -364,6 +366,7 @@ def test_the_summary_comes_first_with_a_link_to_every_section(ex):
         assert re.search(rf'<h2 id="{anchor}">', text), anchor
 
 
+@pytest.mark.slow
 def test_links_to_figure_files_are_relative_to_the_page(ex, tmp_path, monkeypatch):
     work, out = tmp_path / "work", tmp_path / "out"
     work.mkdir()
@@ -451,6 +454,7 @@ def layout(page_text: str, folder: Path, widths=(420, 1400)) -> dict:
     return json.loads(html.unescape(m.group(1)))
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="no Chromium browser installed (Debian: apt-get install chromium)")
 def test_at_a_phone_width_the_page_reflows_with_figures_full_width(ex, images, tmp_path):
     long_ex, wts = long_page(ex)

@@ -341,6 +341,7 @@ def test_a_plots_folder_that_cannot_be_made_is_a_warning_in_the_report(small, tm
     assert [line for line in result.output.splitlines() if line.startswith("warning")] == [f"warning: {warning}"]
 
 
+@pytest.mark.slow
 def test_run_replaces_whatever_holds_the_name_of_one_of_its_outputs(tmp_path):
     out = tmp_path / "out"
     out.mkdir()

@@ -62,6 +62,7 @@ def test_the_holdability_shading_matches_the_hand_condition(paper_report):
         assert r == pytest.approx(by_hand, abs=1e-5)
 
 
+@pytest.mark.slow
 def test_check_plot_writes_the_preview_and_keeps_the_status(tmp_path):
     out = tmp_path / "preview.png"
     result = CliRunner().invoke(cli, ["check", str(PAPER), "--plot", str(out)])
