@@ -285,6 +285,14 @@ def _judge(case, path, folder, before, status, output, wrong, reader) -> str:
     return _effect(case, path, folder, before, after, status, output, reader)
 
 
+def _is_file(path: Path) -> bool:
+    """Whether a regular file is at ``path`` itself (not a link to one)."""
+    try:
+        return stat.S_ISREG(os.lstat(path).st_mode)
+    except OSError:
+        return False
+
+
 def _effect(case, path, folder, before, after, status, output, reader) -> str:
     policy, kind = case.slot.policy, case.kind
     rel = str(path.relative_to(folder))
@@ -296,7 +304,7 @@ def _effect(case, path, folder, before, after, status, output, reader) -> str:
             return f"wrong effects: refused but changed {[c[0] for c in changed][:4]}"
         return ""
     if kind in ("name", "deep"):
-        if policy in ("output", "exclusive", "preview") and not stat.S_ISREG(os.lstat(path).st_mode):
+        if policy in ("output", "exclusive", "preview") and not _is_file(path):
             return "wrong effects: not written"
         return ""
     if policy in ("output", "exclusive", "preview"):
@@ -311,7 +319,7 @@ def _effect(case, path, folder, before, after, status, output, reader) -> str:
             target = path.parent / os.readlink(path)
             if not target.is_file() or target.read_text(errors="replace") == OLD:
                 return "wrong effects: the link's file was not written"
-        elif not stat.S_ISREG(os.lstat(path).st_mode) or path.read_text(errors="replace") == OLD:
+        elif not _is_file(path) or path.read_text(errors="replace") == OLD:
             return "wrong effects: the file was not written"
         return ""
     if policy == "folder" and kind in ("dir", "link-dir"):
@@ -320,7 +328,7 @@ def _effect(case, path, folder, before, after, status, output, reader) -> str:
         return ""
     if policy in ("run-entry", "run-folder"):
         out = path if policy == "run-folder" else path.parent
-        if not stat.S_ISREG(os.lstat(out / "check.json").st_mode):
+        if not _is_file(out / "check.json"):
             return "wrong effects: no check.json"
         for name, (mode, detail) in before.items():  # a link's file or folder, beside the entry: untouched
             if Path(name).name.endswith((".target", ".folder")) and after.get(name) != (mode, detail):
