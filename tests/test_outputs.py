@@ -723,3 +723,44 @@ def test_run_into_folders_that_cannot_all_be_made_leaves_none_of_them(tmp_path):
     result = invoke("run", "-q", GOOD, "--out", out, "--workers", 1)
     assert (result.exit_code, result.output) == (2, f"error: --out: cannot create {out}: File name too long\n")
     assert os.listdir(tmp_path) == []
+
+
+def _waits_on_the_fifo(pid: int, limit: float = 60.0) -> None:
+    """Return once process ``pid`` waits for the other end of a FIFO (or, where the kernel does not say, after 3 s)."""
+    import time
+
+    start = time.monotonic()
+    while time.monotonic() - start < limit:
+        try:
+            with open(f"/proc/{pid}/wchan") as fh:
+                where = fh.read().strip()
+        except OSError:
+            where = ""
+        if where == "wait_for_partner":
+            return
+        if where in ("", "0") and time.monotonic() - start > 3:
+            return
+        time.sleep(0.05)
+
+
+@pytest.mark.parametrize("end", ["an output with no reader", "an input with no writer"])
+def test_a_fifo_waits_as_in_a_shell_and_ctrl_c_ends_the_wait(small, tmp_path, end):
+    import signal
+
+    fifo = tmp_path / "fifo.json"
+    os.mkfifo(fifo)
+    args = ["synth", "-q", small / "wts.json", "-o", fifo] if end.startswith("an output") else ["synth", fifo]
+    proc = subprocess.Popen([sys.executable, "-m", "tubeplan", *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # as a terminal's
+    try:
+        _waits_on_the_fifo(proc.pid)
+        assert proc.poll() is None  # waiting, as `cat > fifo` or `cat fifo` would
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert (proc.returncode, out, err) == (130, "", "interrupted\n")
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode) and os.listdir(tmp_path) == ["fifo.json"]
