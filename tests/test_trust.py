@@ -215,7 +215,7 @@ def test_a_run_that_stops_early_removes_the_previous_runs_results(tmp_path):
     cached = sorted(p.name for p in (out / "cache").iterdir())
     # the same mission, a formula no run meets: synth stops the run
     late = tmp_path / "late.yaml"
-    late.write_text(FIVE.replace('specification: "F goal"', 'specification: "F[0,0.5] goal"'))
+    late.write_text(FIVE.replace('specification: "F goal"', 'specification: "F goal & G !goal"'))
     result = invoke("run", "-q", late, "--out", out, "--workers", "1")
     assert result.exit_code == 1 and "synth: no accepting run" in result.output
     names = {p.name for p in out.iterdir() if not p.name.startswith(".")}
