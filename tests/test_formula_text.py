@@ -8,54 +8,21 @@ from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
-from hypothesis import strategies as st
+from test_mitl import formulas as mitl_formulas
 
 from tubeplan import mitl
 from tubeplan.mitl import (
-    Always,
     And,
-    Const,
     Eventually,
-    Iff,
-    Implies,
     Interval,
-    Next,
-    Not,
-    Or,
     Prop,
-    Until,
     parse,
 )
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"
 
-_decimals = st.builds(lambda n, k: Fraction(n, 10**k), st.integers(0, 500), st.integers(0, 3))
-
-
-@st.composite
-def intervals(draw):
-    lo = draw(_decimals)
-    if draw(st.booleans()):
-        return Interval(lo, None, draw(st.booleans()), False)
-    return Interval(lo, lo + draw(_decimals), draw(st.booleans()), draw(st.booleans()))
-
-
-formulas = st.recursive(
-    st.one_of(st.sampled_from(["a", "b", "obs", "goal1", "_p", "x_9", "notp", "fx"]).map(Prop),
-              st.booleans().map(Const)),
-    lambda sub: st.one_of(
-        sub.map(Not),
-        st.builds(And, sub, sub),
-        st.builds(Or, sub, sub),
-        st.builds(Implies, sub, sub),
-        st.builds(Iff, sub, sub),
-        st.builds(Next, intervals(), sub),
-        st.builds(Eventually, intervals(), sub),
-        st.builds(Always, intervals(), sub),
-        st.builds(Until, intervals(), sub, sub),
-    ),
-    max_leaves=16,
-)
+#: random formulas: the strategy of the printer's round-trip test
+formulas = mitl_formulas
 
 
 @settings(max_examples=400, deadline=None)
