@@ -206,6 +206,7 @@ def test_a_clean_run_leaves_no_temporaries_and_removes_stale_ones(tmp_path, monk
 # -- 12: the solver cache path never reaches a shell ------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["with space", "cache;touch INJ;#", "q'uote\"$(touch INJ)`touch INJ`&x|y"])
 def test_the_solver_cache_path_never_reaches_a_shell(tmp_path, monkeypatch, name):
     cache = tmp_path / name
@@ -489,6 +490,7 @@ def test_ctrl_c_in_abstract_on_a_dask_cluster_exits_130_at_any_moment(tmp_path):
 # -- 17: the pair count and time before a long abstraction; a limit ------------------------------
 
 
+@pytest.mark.slow
 def test_abstract_says_how_many_pairs_and_about_how_long(tmp_path):
     cache = tmp_path / "pairs"
     res = run_cli("abstract", FIVE, "--pairs", "A:B,B:A", "--cache", cache, "--workers", 1, "-o", tmp_path / "a.json")

@@ -155,6 +155,7 @@ def test_other_ignored_exceptions_are_still_reported_as_python_does():
     assert "Exception ignored in" in res.stderr and "ValueError: in a callback" in res.stderr
 
 
+@pytest.mark.slow
 def test_a_ctrl_c_while_the_command_line_is_imported_ends_without_a_traceback(tmp_path):
     """From the moment the ``tubeplan`` command's entry point runs (the interpreter's own start-up
     before it is Python's business): SIGINT at 25 moments spread over the imports and the start of

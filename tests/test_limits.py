@@ -237,7 +237,7 @@ def test_execute_refuses_too_many_cycles(tmp_path):
 # item 18: deep inputs and other tracebacks
 
 
-@pytest.mark.parametrize("depth", [200, 490, 100_000])
+@pytest.mark.parametrize("depth", [200, 490, pytest.param(100_000, marks=pytest.mark.slow)])
 def test_deep_formulas_are_refused_by_synth_and_evaluate(tmp_path, paper_file, depth):
     text = "F " * depth + "goal1"
     refused(tubeplan("synth", paper_file, "--formula", text), "formula syntax error at column 201: ",
@@ -360,6 +360,7 @@ def test_a_run_file_without_a_run_is_located(tmp_path):
     refused(tubeplan("execute", PATROL, run), f"{run}:{at}: satisfiable: ", "the run file holds no run")
 
 
+@pytest.mark.slow
 def test_a_run_state_that_is_no_region_is_located(tmp_path):
     run = patrol_run(tmp_path, first="R1")
     text = run.read_text()

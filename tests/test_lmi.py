@@ -250,6 +250,7 @@ def test_a_cached_certificate_is_the_scans_to_the_last_bit_without_the_scan(pape
     assert len(list(tmp_path.glob("*.json"))) == 1
 
 
+@pytest.mark.slow
 def test_other_inputs_are_another_entry(paper_scan, tmp_path, monkeypatch):
     args, kw, _ = paper_scan
     calls = counting_scans(monkeypatch)
@@ -269,11 +270,11 @@ def _tamper(entry):
 @pytest.mark.parametrize("damage", [
     pytest.param(_tamper, id="a certificate that fails its check, with a consistent checksum"),
     pytest.param(lambda e: json.dumps(dict(e, rate=e["rate"] * 10)), id="a changed number, old checksum"),
-    pytest.param(lambda e: json.dumps(e)[:200], id="a truncated file"),
-    pytest.param(lambda e: json.dumps(dict(e, key="0" * 32)), id="another key"),
-    pytest.param(lambda e: json.dumps(dict(e, format=99)), id="another format"),
-    pytest.param(lambda e: json.dumps([e]), id="not an object"),
-    pytest.param(lambda e: "\udcff", id="not UTF-8"),
+    pytest.param(lambda e: json.dumps(e)[:200], id="a truncated file", marks=pytest.mark.slow),
+    pytest.param(lambda e: json.dumps(dict(e, key="0" * 32)), id="another key", marks=pytest.mark.slow),
+    pytest.param(lambda e: json.dumps(dict(e, format=99)), id="another format", marks=pytest.mark.slow),
+    pytest.param(lambda e: json.dumps([e]), id="not an object", marks=pytest.mark.slow),
+    pytest.param(lambda e: "\udcff", id="not UTF-8", marks=pytest.mark.slow),
 ])
 def test_a_bad_entry_is_computed_again_and_replaced(paper_scan, tmp_path, monkeypatch, damage):
     args, kw, fresh = paper_scan
@@ -319,6 +320,7 @@ def test_the_cache_keeps_at_most_its_number_of_entries(paper_scan, tmp_path, mon
     assert len(list(tmp_path.glob("*.json"))) == 2
 
 
+@pytest.mark.slow
 def test_check_says_the_same_from_the_cache(tmp_path, monkeypatch):
     """``tubeplan check --json`` reads the same from a fresh scan and from the cached certificate."""
     monkeypatch.setenv("TUBEPLAN_CACHE", str(tmp_path))

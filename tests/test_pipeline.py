@@ -120,6 +120,7 @@ specification: "F goal"
 """
 
 
+@pytest.mark.slow
 def test_run_on_a_line_writes_the_figures_that_need_no_plane(tmp_path):
     mission = tmp_path / "line.yaml"
     mission.write_text(LINE)

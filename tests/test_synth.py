@@ -339,6 +339,7 @@ def test_the_products_least_lasso_agrees_with_a_layered_graph_search(wts, text):
     assert lasso.cost <= found[0]
 
 
+@pytest.mark.slow
 def test_the_cycle_searches_grow_with_the_accepting_nodes_not_with_the_component(monkeypatch):
     import sys
     sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
