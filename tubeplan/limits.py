@@ -37,8 +37,8 @@ took 26 s of CPU and 590 MB; 100,000 nodes of the same took 10 s and 250 MB); a 
 edges per node costs more. The largest product of the benchmarks (``benchmarks/synth_scale.py``)
 has about 41,000 nodes. A replay step costs about 4 ms (a warm FHOCP solve and the checks of its
 interval), so 15,000 steps are about a minute. The FHOCP's cost grows with its horizon: two
-pairs of a small mission take 16 s of CPU with 50 steps and 28 s with 100, against about 1 s with
-the examples' 12 to 15.
+pairs of a small mission take 16 s of CPU with 50 steps, 28 s with 100 and 61 s (600 MB) with 200,
+against about 1 s with the examples' 12 to 15.
 """
 from __future__ import annotations
 
