@@ -38,6 +38,7 @@ from typing import Optional
 import numpy as np
 
 from tubeplan import mitl
+from tubeplan.casadi_calls import deferred_sigint
 from tubeplan.decimals import finite_or_none, format_vector
 from tubeplan.dynamics import HOLD_TOLERANCE, holding_input
 from tubeplan.errors import InputError, MissionError, printable
@@ -358,8 +359,8 @@ def _disturbance_samples(m: Mission):
     else:
         t, x = times, np.repeat(states[:, :1], times.size, axis=1)
     n = m.n
-    d = m.dynamics.disturbance_function().map(t.size)
-    with np.errstate(all="ignore"):
+    with deferred_sigint(), np.errstate(all="ignore"):  # a Ctrl-C inside CasADi surfaces after it
+        d = m.dynamics.disturbance_function().map(t.size)
         values = np.asarray(d(t[None, :], x[:n], x[n:2 * n], x[2 * n:]), dtype=float).reshape(n, t.size)
     return np.vstack([t[None, :], x]), values
 
