@@ -344,6 +344,15 @@ _DISTURBANCE_STATES = 64
 _TEXT_COLUMN = re.compile(r"\(column (\d+)\)")
 
 
+def _domain_box(m: Mission) -> dict:
+    """Each coordinate's name -> ``(lower, upper)`` over workspace x velocity box x input box."""
+    d = m.dynamics
+    box = {}
+    for names, b in ((d.position, m.workspace), (d.velocity, m.velocity), (d.input, m.input)):
+        box.update({name: (float(lo), float(hi)) for name, lo, hi in zip(names, b.lower, b.upper)})
+    return box
+
+
 def _disturbance_samples(m: Mission):
     """Sampled ``(t, chi, v, u)`` points (rows t, chi, v, u) and the disturbance at each (n rows)."""
     from tubeplan.tube import sample_points
@@ -408,13 +417,7 @@ def _check_disturbance(add: _Adder, m: Mission) -> None:
     if not finite.all():
         return
     bound = d.disturbance_bound
-    box = {"t": (0.0, float(MAX_REPLAY_SECONDS))}
-    for name, lo, hi in zip(d.position, m.workspace.lower, m.workspace.upper):
-        box[name] = (float(lo), float(hi))
-    for name, lo, hi in zip(d.velocity, m.velocity.lower, m.velocity.upper):
-        box[name] = (float(lo), float(hi))
-    for name, lo, hi in zip(d.input, m.input.lower, m.input.upper):
-        box[name] = (float(lo), float(hi))
+    box = {"t": (0.0, float(MAX_REPLAY_SECONDS)), **_domain_box(m)}
     with np.errstate(all="ignore"):
         enclosures = [enclose(text, {k: box[k] for k in free_names(parse_expr(text))}, budget=256)
                       for text in d.disturbance_text]
@@ -478,9 +481,7 @@ def _vanishing_gains(m: Mission, tube: Tube) -> list:
     n, d = m.n, m.dynamics
     if enc is None:
         return []
-    box = {}
-    for names, b in ((d.position, m.workspace), (d.velocity, m.velocity), (d.input, m.input)):
-        box.update({name: (float(lo), float(hi)) for name, lo, hi in zip(names, b.lower, b.upper)})
+    box = _domain_box(m)
     lines = []
     for i in range(n):
         lo, hi = enc.lo[i][2 * n + i], enc.hi[i][2 * n + i]
@@ -711,9 +712,7 @@ def _check_labels(add: _Adder, m: Mission) -> None:
 def _acceleration_bound(m: Mission) -> float:
     """A bound on ``|v'| = |f(chi, v, u) + d|`` over workspace x velocity box x input box (inf: none)."""
     d = m.dynamics
-    box = {}
-    for names, b in ((d.position, m.workspace), (d.velocity, m.velocity), (d.input, m.input)):
-        box.update({name: (float(lo), float(hi)) for name, lo, hi in zip(names, b.lower, b.upper)})
+    box = _domain_box(m)
     ends = []
     with np.errstate(all="ignore"):
         for text in d.f_text:
