@@ -4,7 +4,7 @@ Run ``python benchmarks/synth_scale.py``; it prints one table row per case. Time
 plain run, peak memory (Python allocations, tracemalloc) in a second run of the same case.
 Goal: every case under 2 s and 500 MB. The column ``least`` says whether the plan is proven the least
 WTS lasso (``proven``) or is the product's least lasso because the search for a shorter WTS lasso
-reached its budget (``bound``).
+reached its budget (``>=B``: no shorter plan than B seconds exists).
 """
 from __future__ import annotations
 
@@ -117,10 +117,11 @@ def measure(wts, f):
 
 
 def least(run) -> str:
-    """``proven`` when the plan is the least WTS lasso, ``bound`` when the WTS-lasso search hit its budget."""
+    """``proven`` when the plan is the least WTS lasso, ``>=B`` (a lower bound) when the search hit its budget."""
     if not run.satisfiable:
         return "-"
-    return "bound" if "least" in run.extra else "proven"
+    least = run.extra["least"]
+    return "proven" if least["proven"] else f">={least['lower_bound']}"
 
 
 def main():

@@ -376,8 +376,11 @@ def test_the_lasso_search_limit_keeps_the_products_answer_and_says_so(tmp_path):
     formula = mitl.parse("G[0,10] !obs")
     unlimited = synthesize(wts, formula).run
     limited = synthesize(wts, formula, max_lasso_search=0).run
-    assert cost(unlimited) == 6 and "least" not in unlimited.extra
-    assert cost(limited) == 13 and "max_lasso_search" in limited.extra["least"]
+    assert cost(unlimited) == 6 and unlimited.extra["least"] == {"proven": True}
+    assert cost(limited) == 13 and limited.extra["least"]["proven"] is False
+    assert "max_lasso_search" in limited.extra["least"]["why"]
+    # the lower bound is honest: the least plan (6 s) is not below it
+    assert 0 <= limited.extra["least"]["lower_bound"] <= 6
     assert check_holds(formula, limited) and check_holds(formula, unlimited)
     # on the command line the limit is --max-lasso-search
     path = tmp_path / "wts.json"
@@ -386,6 +389,6 @@ def test_the_lasso_search_limit_keeps_the_products_answer_and_says_so(tmp_path):
     res = synth_cli(path, "--formula", "G[0,10] !obs", "-o", out, "--max-lasso-search", "0")
     assert res.exit_code == 0, res.output
     run = load_run(out)
-    assert cost(run) == 13 and "least" in run.extra
+    assert cost(run) == 13 and run.extra["least"]["proven"] is False
     res = synth_cli(path, "--formula", "G[0,10] !obs", "-o", out)
     assert res.exit_code == 0 and cost(load_run(out)) == 6

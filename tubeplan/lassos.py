@@ -9,7 +9,9 @@ be shortened may cost less in the product than one that is a WTS cycle repeated 
 :func:`least_lasso` closes the gap exactly, with the product's answer of cost ``S`` (in shortest
 form) as the bound. Every WTS lasso ``(p, c)`` in shortest form is the path ``p c`` closed by the
 edge from its last state back to the first state of ``c``, of cost ``|p c| + closing``. Paths are
-grown best-first by duration, and each closing is queued as a candidate at its cost in the same
+grown best-first by a lower bound on the cost of any lasso they lead to (their duration, plus the
+least way back to the cycle's start, or, before the cycle has begun, the least way on to some state
+and round a cycle through it), and each closing is queued as a candidate at its cost in the same
 queue, so candidates come out in order of cost. A candidate is decided by the reference evaluator
 (:mod:`tubeplan.evaluator`) on the exact lasso; the first one satisfied is a least WTS lasso. Only
 candidates cheaper than ``S`` are tried, so when none is satisfied the product's answer is least.
@@ -19,12 +21,14 @@ can reach; an empty set means no accepting run starts with that path, so neither
 extension of it, nor any lasso it closes, can satisfy the formula. A candidate that is not in its
 own shortest form is skipped: its shortest form is a cheaper candidate, tried already. ``budget``
 bounds the number of paths and candidates; when it is reached the search stops and says so, and the
-product's answer is kept.
+product's answer is kept. The queue's least bound at that moment is then a proven lower bound on the
+least WTS lasso: every lasso not yet tried comes from an entry of the queue and costs at least its bound.
 """
 from __future__ import annotations
 
 import heapq
 import itertools
+import math
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import Optional
@@ -49,6 +53,7 @@ class LassoSearch:
     paths: int
     candidates: int
     evaluated: int
+    lower_bound: int  # no WTS lasso that satisfies the formula costs less (ticks)
 
 
 def _run(lasso: Lasso, unit: Fraction, labels: dict) -> Run:
@@ -57,24 +62,87 @@ def _run(lasso: Lasso, unit: Fraction, labels: dict) -> Run:
                lasso.period * unit)
 
 
+def _reverse_distances(product: Product, target: int) -> list:
+    """Per WTS state index, the least duration (ticks) of a WTS path from it to ``target`` (inf: none)."""
+    pred: list = [[] for _ in product.states]
+    for s, out in enumerate(product.succ):
+        for t, d in out:
+            pred[t].append((s, d))
+    dist = [math.inf] * len(product.states)
+    dist[target] = 0
+    heap = [(0, target)]
+    while heap:
+        d, t = heapq.heappop(heap)
+        if d > dist[t]:
+            continue
+        for s, w in pred[t]:
+            if d + w < dist[s]:
+                dist[s] = d + w
+                heapq.heappush(heap, (d + w, s))
+    return dist
+
+
+def _lasso_bounds(product: Product) -> list:
+    """Per WTS state index, a lower bound on ``prefix duration + period`` of a WTS lasso that goes on from it.
+
+    A cycle through ``s0`` leaves ``s0`` by one transition and comes back by one, so it lasts at
+    least the sum of the shortest of each (the self-loop alone, if that is shorter); the bound from
+    ``s`` is the least over ``s0`` of the way from ``s`` to ``s0`` plus that. It never exceeds the
+    true remaining cost, and along a transition it drops by at most the transition's duration.
+    """
+    n = len(product.states)
+    out_min = [min((d for _, d in out), default=math.inf) for out in product.succ]
+    in_min = [math.inf] * n
+    loop = [math.inf] * n
+    pred: list = [[] for _ in range(n)]
+    for s, out in enumerate(product.succ):
+        for t, d in out:
+            in_min[t] = min(in_min[t], d)
+            pred[t].append((s, d))
+            if s == t:
+                loop[s] = min(loop[s], d)
+    bound = [min(loop[s], out_min[s] + in_min[s]) for s in range(n)]
+    heap = [(b, s) for s, b in enumerate(bound) if b < math.inf]
+    heapq.heapify(heap)
+    while heap:
+        b, t = heapq.heappop(heap)
+        if b > bound[t]:
+            continue
+        for s, w in pred[t]:
+            if b + w < bound[s]:
+                bound[s] = b + w
+                heapq.heappush(heap, (b + w, s))
+    return bound
+
+
 def least_lasso(product: Product, formula, bound: int, budget: int = DEFAULT_BUDGET) -> LassoSearch:
     """A WTS lasso cheaper than ``bound`` ticks that satisfies ``formula``, the cheapest of all, or None."""
     wts = product.wts
     index = {sid: i for i, sid in enumerate(product.states)}
     labels = {s.id: s.labels for s in wts.states}
+    onward = _lasso_bounds(product)
+    back: dict = {}  # cycle start -> distances back to it
 
     def step(nodes: frozenset, target: int, ticks: int) -> frozenset:
         return frozenset(tid for nid in nodes for tid, d in product.successors(nid)
                          if d == ticks and product.state_index(tid) == target)
 
+    def to_start(s: int, first: int) -> float:
+        table = back.get(first)
+        if table is None:
+            table = back[first] = _reverse_distances(product, first)
+        return table[s]
+
     counter = itertools.count()
     heap: list = []
-    # entries: (cost, kind, tiebreak, path, nodes, cycle start); kind 0 = candidate, 1 = path
+    # entries: (lower bound, kind, tiebreak, cost, path, nodes, cycle start); kind 0 = candidate, 1 = path.
+    # A path's lower bound is its duration plus a bound on what closing it still costs, so entries
+    # come out in order of the least cost of any lasso they lead to, and candidates (exact) in order of cost.
     for sid in wts.initial:
         s = index[sid]
         nodes = product.initial_nodes(s)
         if nodes:
-            heapq.heappush(heap, (0, 1, next(counter), ((s, 0),), nodes, None))
+            heapq.heappush(heap, (onward[s], 1, next(counter), 0, ((s, 0),), nodes, None))
     # A prefix that reaches the same WTS state with the same product nodes as a cheaper one is
     # dominated: any lasso continuing it is accepted iff the same continuation of the cheaper one is
     # (the accepting run goes through one of those nodes). Paths whose cycle has begun are not
@@ -82,11 +150,12 @@ def least_lasso(product: Product, formula, bound: int, budget: int = DEFAULT_BUD
     settled: set = set()
     paths = candidates = evaluated = 0
     while heap:
-        if paths + candidates >= budget:
-            return LassoSearch(None, False, paths, candidates, evaluated)
-        cost, kind, _, path, nodes, start = heapq.heappop(heap)
-        if cost >= bound:
+        low = heap[0][0]
+        if low >= bound:
             break
+        if paths + candidates >= budget:
+            return LassoSearch(None, False, paths, candidates, evaluated, low)
+        _, kind, _, cost, path, nodes, start = heapq.heappop(heap)
         if kind == 0:  # a candidate: the path closed back to position ``start``
             candidates += 1
             lasso = Lasso([(product.states[s], t) for s, t in path[:start]],
@@ -95,7 +164,7 @@ def least_lasso(product: Product, formula, bound: int, budget: int = DEFAULT_BUD
                 continue
             evaluated += 1
             if evaluate(formula, _run(lasso, product.unit, labels)).satisfied:
-                return LassoSearch(lasso, True, paths, candidates, evaluated)
+                return LassoSearch(lasso, True, paths, candidates, evaluated, cost)
             continue
         s, t = path[-1]
         if start is None:  # still in the prefix: dominance applies
@@ -112,10 +181,13 @@ def least_lasso(product: Product, formula, bound: int, budget: int = DEFAULT_BUD
                 continue  # no accepting run starts with this path
             # close a cycle back to its start (or, from the prefix, to this very position)
             first = start if start is not None else len(path) - 1
-            if path[first][0] == target:
-                heapq.heappush(heap, (t + d, 0, next(counter), path, nodes, first))
+            head = path[first][0]
+            if head == target:
+                heapq.heappush(heap, (t + d, 0, next(counter), t + d, path, nodes, first))
+            longer = path + ((target, t + d),)
             if start is None:
-                heapq.heappush(heap, (t + d, 1, next(counter), path + ((target, t + d),), nxt, None))
-            heapq.heappush(heap, (t + d, 1, next(counter), path + ((target, t + d),), nxt,
-                                  first if start is not None else len(path) - 1))
-    return LassoSearch(None, True, paths, candidates, evaluated)
+                heapq.heappush(heap, (t + d + onward[target], 1, next(counter), t + d, longer, nxt, None))
+            low_cycle = t + d + to_start(target, head)
+            if low_cycle < bound:
+                heapq.heappush(heap, (low_cycle, 1, next(counter), t + d, longer, nxt, first))
+    return LassoSearch(None, True, paths, candidates, evaluated, bound)

@@ -230,7 +230,9 @@ def synthesize(wts: WTS, formula: mitl.Formula, *, explain: bool = True, text: O
         :class:`~tubeplan.automaton.ClockRangeError`.
     max_lasso_search : int
         Most paths and candidates of the search for a WTS lasso shorter than the product's; past
-        it the product's least lasso is kept and the run's ``extra["least"]`` says so.
+        it the product's least lasso is kept, and the run's ``extra["least"]`` says
+        ``{"proven": false, "lower_bound": ...}``: no WTS lasso that satisfies the formula is shorter
+        than the bound. Otherwise it says ``{"proven": true}``.
 
     Returns
     -------
@@ -263,9 +265,16 @@ def synthesize(wts: WTS, formula: mitl.Formula, *, explain: bool = True, text: O
         least = least_lasso(product, formula, lasso.cost, max_lasso_search)
         extra["statistics"]["wts_lassos"] = {"complete": least.complete, "paths": least.paths,
                                             "candidates": least.candidates, "evaluated": least.evaluated}
-        if not least.complete:
-            extra["least"] = (f"least among the product's lassos; the search for a shorter WTS lasso stopped "
-                              f"after {least.paths + least.candidates} paths and candidates (`max_lasso_search`)")
+        if least.complete:
+            extra["least"] = {"proven": True}
+        else:
+            extra["least"] = {
+                "proven": False,
+                "lower_bound": decimal_number(least.lower_bound * unit),
+                "why": f"the search for a shorter WTS lasso stopped after {least.paths + least.candidates} paths "
+                       f"and candidates (`max_lasso_search`): no WTS lasso costs less than the lower bound, and "
+                       f"the plan is the least of the product's lassos",
+            }
         if least.lasso is not None:
             log.info("synth: a WTS lasso of %s s beats the product's %s s", least.lasso.cost * unit,
                      lasso.cost * unit)
