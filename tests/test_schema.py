@@ -210,7 +210,7 @@ def test_the_mission_schema_names_exactly_the_keys_the_loader_accepts():
     # the paths the loader reads mappings at: a new one must be added here, and to the schema
     assert set(loader) == {"", "dynamics", "workspace", "robot", "robot.initial", "constraints",
                            "constraints.velocity", "constraints.input", "bounds", "tube", "regions[]",
-                           "nmpc", "abstraction"}
+                           "nmpc", "abstraction", "planning"}
     expected = {path: (sorted(required), sorted(required + optional)) for path, (required, optional) in loader.items()}
     assert schema_keys(schema("mission")) == expected
 

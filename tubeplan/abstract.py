@@ -947,7 +947,8 @@ def _wts(mission: Mission, tube: Tube, ctx: MissionContext, tasks, refused, outc
         transitions=tuple(transitions),
         rejected=tuple(rejected),
         mission={"name": mission.name, "sha256": mission.sha256, "specification": mission.specification,
-                 "decision": decision_hash(mission, tube)},
+                 "decision": decision_hash(mission, tube),
+                 **({"time_margin": decimal_number(mission.time_margin)} if mission.time_margin else {})},
         tube=tube.to_dict(),
         nmpc={
             "sampling_time": nm.sampling_time, "horizon": nm.horizon, "terminal": nm.terminal,

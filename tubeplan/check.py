@@ -46,6 +46,7 @@ from tubeplan.expr import free_names, parse_expr
 from tubeplan.interval import Interval, enclose, entry_name, evaluate
 from tubeplan.limits import MAX_REPLAY_SECONDS
 from tubeplan.mission import AUTO, Box, Mission
+from tubeplan.timemargin import has_upper_bounded_window
 from tubeplan.tube import (
     JacobianBounds,
     TightenedSets,
@@ -211,6 +212,7 @@ def check_mission(mission: Mission) -> CheckReport:
     _check_holdability(add, mission, sets, report)
     _check_labels(add, mission)
     _check_deadlines(add, mission)
+    _check_time_margin(add, mission)
     return report
 
 
@@ -782,3 +784,14 @@ def check_errors_summary(report) -> str:
     first = report.errors[0]
     where = f"{first.path}: " if first.path else ""
     return f"{len(report.errors)} error(s) make the mission infeasible; first: {where}{first.message}"
+
+
+def _check_time_margin(add: _Adder, m: Mission) -> None:
+    """A formula with a deadline and no ``planning.time_margin``: the plan may meet it with no time to spare."""
+    if m.time_margin > 0 or not has_upper_bounded_window(m.formula()):
+        return
+    add.finding("warning", "time-margin-zero",
+                "the formula has windows that close, and planning.time_margin is 0: the least plan may meet a "
+                "window with no time to spare, so a robot that runs late on any leg can miss it; set "
+                "planning.time_margin (seconds of delay every plan must tolerate) or see the report's "
+                "time robustness", "planning" if "planning" in m.locations else "specification")

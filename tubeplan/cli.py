@@ -15,6 +15,7 @@ import signal
 import sys
 import threading
 import traceback
+from fractions import Fraction
 
 import click
 
@@ -368,8 +369,12 @@ def check_command(settings, mission, as_json, plot, allow_unused_propositions):
 @click.option("--max-lasso-search", type=click.IntRange(min=0), default=limits.MAX_LASSO_SEARCH, show_default=True,
               help="Most paths and candidates examined in the search for a WTS lasso shorter than the product's; "
                    "past it the product's least lasso is kept and the run file says so under 'least'.")
+@click.option("--time-margin", type=click.FloatRange(min=0), default=None, metavar="SECONDS",
+              help="Delay the plan must tolerate: the least plan whose arrivals may all be this much later in "
+                   "total, leg by leg, with the formula still met (default: the mission's planning.time_margin, "
+                   "or 0).")
 def synth_command(settings, wts, formula, output, export_tba, export_product, max_formula_size, max_product_nodes,
-                  max_clock_ticks, max_export_edges, max_lasso_search):
+                  max_clock_ticks, max_export_edges, max_lasso_search, time_margin):
     """Find a run of WTS of least duration that satisfies the MITL formula.
 
     Exit status 0: run found; 1: no accepting run (the run file says why); 2: malformed input.
@@ -381,7 +386,8 @@ def synth_command(settings, wts, formula, output, export_tba, export_product, ma
         run = synth_file(wts, formula, output, export_tba, export_product=export_product,
                          max_formula_size=max_formula_size, max_product_nodes=max_product_nodes,
                          max_clock_ticks=max_clock_ticks, max_export_edges=max_export_edges,
-                         max_lasso_search=max_lasso_search, progress=update)
+                         max_lasso_search=max_lasso_search, progress=update,
+                         time_margin=None if time_margin is None else Fraction(repr(time_margin)))
     finally:
         close()
     if not run.satisfiable:
@@ -390,6 +396,11 @@ def synth_command(settings, wts, formula, output, export_tba, export_product, ma
     prefix = run.cycle[0].time
     settings.info(f"run found: prefix {float(prefix):g} s + period {float(run.period):g} s = "
                   f"{run.extra['duration']} s (product: {run.extra['product']['nodes']} nodes built)")
+    margin = run.extra.get("time_margin")
+    if margin:
+        kept = margin["per_leg_right"]
+        kept = "any delay" if kept == "inf" else "n/a" if kept is None else f"{kept} s"
+        settings.info(f"time margin: asked {margin['required']} s, the plan keeps {kept} (per-leg delays)")
 
 
 @command(cli, "abstract")

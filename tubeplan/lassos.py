@@ -31,7 +31,7 @@ import itertools
 import math
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import Optional
+from typing import Callable, Optional
 
 from tubeplan.evaluator import evaluate
 from tubeplan.limits import MAX_LASSO_SEARCH
@@ -115,8 +115,15 @@ def _lasso_bounds(product: Product) -> list:
     return bound
 
 
-def least_lasso(product: Product, formula, bound: int, budget: int = DEFAULT_BUDGET) -> LassoSearch:
-    """A WTS lasso cheaper than ``bound`` ticks that satisfies ``formula``, the cheapest of all, or None."""
+def least_lasso(product: Product, formula, bound, budget: int = DEFAULT_BUDGET,
+                accepts: Optional[Callable[[Run], bool]] = None) -> LassoSearch:
+    """A WTS lasso cheaper than ``bound`` ticks that satisfies ``formula``, the cheapest of all, or None.
+
+    ``accepts`` decides a candidate in place of the reference evaluator (it must imply that
+    ``formula`` holds: the product of ``formula`` prunes the search); ``bound`` may be ``math.inf``.
+    """
+    if accepts is None:
+        accepts = lambda run: evaluate(formula, run).satisfied  # noqa: E731
     wts = product.wts
     index = {sid: i for i, sid in enumerate(product.states)}
     labels = {s.id: s.labels for s in wts.states}
@@ -163,7 +170,7 @@ def least_lasso(product: Product, formula, bound: int, budget: int = DEFAULT_BUD
             if shortest_form(lasso).cost < cost:
                 continue
             evaluated += 1
-            if evaluate(formula, _run(lasso, product.unit, labels)).satisfied:
+            if accepts(_run(lasso, product.unit, labels)):
                 return LassoSearch(lasso, True, paths, candidates, evaluated, cost)
             continue
         s, t = path[-1]

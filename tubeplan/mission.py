@@ -330,6 +330,8 @@ class Mission:
     initial_region: str
     specification: str
     warnings: tuple = ()
+    #: ``planning.time_margin``: seconds of delay (per leg, adding up) every plan must tolerate.
+    time_margin: Fraction = Fraction(0)
     #: key path -> (line, column), 1-based, of the node in the file; for locating later findings.
     locations: dict = field(default_factory=dict, compare=False, hash=False, repr=False)
     #: key path of a scalar -> (line, column) of the first character of its text (inside quotes).
@@ -784,7 +786,7 @@ class _Validator(Shapes[float]):
 
 
 _TOP_REQUIRED = ("tubeplan", "workspace", "robot", "dynamics", "constraints", "nmpc", "regions", "specification")
-_TOP_OPTIONAL = ("name", "description", "bounds", "tube", "abstraction", "initial_region")
+_TOP_OPTIONAL = ("name", "description", "bounds", "tube", "abstraction", "initial_region", "planning")
 
 
 def load_mission(path: Union[str, Path]) -> Mission:
@@ -878,6 +880,7 @@ def load_mission_text(text: str, name: str = "mission", file: Optional[str] = No
     regions = _regions(v, data["regions"], n, workspace, radius)
     nmpc = _nmpc(v, data["nmpc"], n, regions, radius)
     abstraction = _abstraction(v, data.get("abstraction"))
+    time_margin = _planning(v, data.get("planning"))
     initial_region = _initial_region(v, data, regions, robot)
 
     specification = v.string(data["specification"], "specification")
@@ -889,6 +892,7 @@ def load_mission_text(text: str, name: str = "mission", file: Optional[str] = No
         workspace=workspace, robot=robot, dynamics=dynamics, velocity=velocity_box, input=input_box,
         bounds=bounds, tube=tube, nmpc=nmpc, abstraction=abstraction, regions=regions,
         initial_region=initial_region, specification=specification, warnings=tuple(warnings),
+        time_margin=time_margin,
         locations=dict(reader.marks),
         text_starts={path: reader.text_start(path) for path in reader.scalars},
     )
@@ -1017,6 +1021,17 @@ def _abstraction(v: _Validator, value) -> Abstraction:
     skip = v.sequence(value.get("skip_labels") or [], "abstraction.skip_labels", "a list of labels")
     labels = tuple(v.string(s, f"abstraction.skip_labels[{i}]") for i, s in enumerate(skip))
     return Abstraction(dwell, labels)
+
+
+def _planning(v: _Validator, value) -> Fraction:
+    """``planning.time_margin`` as the exact decimal written (0 when absent)."""
+    if value is None:
+        return Fraction(0)
+    v.mapping(value, "planning", (), ("time_margin",))
+    if "time_margin" not in value:
+        return Fraction(0)
+    margin = v.number(value["time_margin"], "planning.time_margin", nonnegative=True)
+    return Fraction(repr(margin))
 
 
 def _initial_region(v: _Validator, data, regions, robot: Robot) -> str:

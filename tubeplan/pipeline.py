@@ -391,7 +391,7 @@ def _run_stages(mission, out: Path, *, final: Path, loaded: float, workers, sche
         f"({st['simulated']} simulated, {st['cached']} from cache) in {seconds['abstract']:.1f} s")
 
     t0 = time.perf_counter()
-    result = synthesize(wts, mission.formula())
+    result = synthesize(wts, mission.formula(), time_margin=mission.time_margin)
     write_text_atomic(out / "run.json", dumps(run_to_dict(result.run)))
     seconds["synth"] = time.perf_counter() - t0
     if not result.run.satisfiable:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import heapq
 import logging
+import math
 import time
 from dataclasses import dataclass
 from fractions import Fraction
@@ -25,6 +26,7 @@ from tubeplan.lassos import least_lasso
 from tubeplan.limits import MAX_CLOCK_TICKS, MAX_EXPORT_EDGES, MAX_FORMULA_SIZE, MAX_LASSO_SEARCH, MAX_PRODUCT_NODES
 from tubeplan.product import Lasso, Product, ProductLimitError, time_unit
 from tubeplan.provenance import decision_record
+from tubeplan.timemargin import tightened
 
 __all__ = ["SynthResult", "synthesize", "synth_file", "write_exports", "query_path"]
 
@@ -173,6 +175,107 @@ def _reason(wts: WTS, formula: mitl.Formula, limits: _Limits) -> str:
     return "no run of the WTS satisfies all conjuncts together, though each one alone is satisfiable"
 
 
+#: Most paths and candidates searched for a plan that keeps a margin when no plan satisfies the
+#: tightened formula (then nothing bounds the search; the tightening is exact for most formulas).
+UNBOUNDED_MARGIN_SEARCH = 1000
+
+
+def _robust_enough(formula: mitl.Formula, margin: Fraction, strong: mitl.Formula):
+    """The exact test of a candidate plan: the formula holds and keeps ``margin`` per leg.
+
+    Where the exact robustness search reaches its node limit, the tightened formula decides (it
+    implies the margin, so no plan without it is ever accepted).
+    """
+    from tubeplan.evaluator import evaluate
+    from tubeplan.robustness import RobustnessLimitError, per_leg_right_at_least
+
+    def accepts(run: Run) -> bool:
+        if not evaluate(formula, run).satisfied:
+            return False
+        try:
+            return per_leg_right_at_least(formula, run, margin)
+        except RobustnessLimitError:
+            return evaluate(strong, run).satisfied
+    return accepts
+
+
+def _largest_margin(wts: WTS, formula: mitl.Formula, below: Fraction, unit: Fraction, limits: _Limits) -> tuple:
+    """The largest multiple ``m`` of ``unit`` below ``below`` whose tightened formula has a plan, that
+    plan's search, and the smallest top-level conjunct that ``m + unit`` leaves without a plan."""
+    lo, hi = 0, int(below / unit) + (0 if (below / unit).denominator == 1 else 1)  # lo: has a plan; hi: none
+    best = _search(wts, formula, limits)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        found = _search(wts, tightened(formula, mid * unit), limits)
+        if found.lasso is not None:
+            lo, best = mid, found
+        else:
+            hi = mid
+    limiting = None
+    for part in sorted(mitl.conjuncts(formula), key=_size):
+        if _search(wts, tightened(part, hi * unit), limits).lasso is None:
+            limiting = part
+            break
+    return lo * unit, best, limiting
+
+
+def _plan_with_margin(wts: WTS, formula: mitl.Formula, found: _Search, margin: Fraction, limits: _Limits,
+                      budget: int, extra: dict) -> tuple:
+    """The least WTS lasso whose per-leg right time robustness is at least ``margin``, or (None, reason).
+
+    The tightened formula (:func:`tubeplan.timemargin.tightened`) has plans that keep the margin;
+    its least product lasso bounds an exact best-first search of the WTS's lassos, pruned by the
+    product of ``formula`` itself and decided by the exact robustness, so that a shorter plan that
+    keeps the margin without satisfying the tightened formula is found too.
+    """
+    from tubeplan.robustness import RobustnessLimitError, per_leg_robustness
+
+    strong = tightened(formula, margin)
+    bounded = _search(wts, strong, limits)
+    product, unit = found.product, found.unit
+    bound = math.inf if bounded.lasso is None else Fraction(bounded.lasso.cost * bounded.unit) / unit
+    if bounded.lasso is None:  # nothing bounds the search: look a little way for a plan tightening misses
+        budget = min(budget, UNBOUNDED_MARGIN_SEARCH)
+    least = least_lasso(product, formula, bound, budget, accepts=_robust_enough(formula, margin, strong))
+    extra["statistics"]["wts_lassos"] = {"complete": least.complete, "paths": least.paths,
+                                        "candidates": least.candidates, "evaluated": least.evaluated}
+    lasso = least.lasso
+    if lasso is None and bounded.lasso is not None:
+        lasso = _in_unit(bounded.lasso, bounded.unit, unit)
+    if lasso is None:
+        reached, best, limiting = _largest_margin(wts, formula, margin, unit, limits)
+        plan = "" if best.lasso is None or not reached else \
+            f" (a plan of {decimal_number(best.lasso.cost * best.unit)} s)"
+        which = (f"; {mitl.format_formula(limiting)} limits it" if limiting is not None else
+                 "; the conjuncts together limit it")
+        searched = "" if least.complete else (f", and a search of {least.paths + least.candidates} paths and "
+                                              f"candidates found no other plan that keeps it")
+        return None, (f"no plan keeps a time margin of {decimal_number(margin)} s (per-leg delays): the "
+                      f"largest margin a plan keeps is {decimal_number(reached)} s{plan}{which}{searched}")
+    if least.complete or least.lasso is not None:
+        extra["least"] = {"proven": True}
+    else:
+        extra["least"] = {"proven": False, "lower_bound": decimal_number(least.lower_bound * unit),
+                          "why": f"the search for a shorter plan that keeps the margin stopped after "
+                                 f"{least.paths + least.candidates} paths and candidates (`max_lasso_search`)"}
+    run = Run(True, tuple(RunStep(s, t * unit, wts.labels(s)) for s, t in lasso.prefix),
+              tuple(RunStep(s, t * unit, wts.labels(s)) for s, t in lasso.cycle), lasso.period * unit)
+    try:
+        kept: Any = per_leg_robustness(formula, run).to_dict()["right"]
+    except RobustnessLimitError:
+        kept = None
+    extra["time_margin"] = {"required": decimal_number(margin), "per_leg_right": kept}
+    return lasso, None
+
+
+def _in_unit(lasso: Lasso, unit: Fraction, target: Fraction) -> Lasso:
+    """``lasso`` (ticks of ``unit``) in ticks of ``target``, a unit that divides every one of its times."""
+    scale = unit / target
+    ticks = lambda t: int(t * scale)  # noqa: E731
+    return Lasso([(s, ticks(t)) for s, t in lasso.prefix], [(s, ticks(t)) for s, t in lasso.cycle],
+                 ticks(lasso.period))
+
+
 def _unwritable(x) -> Optional[str]:
     """Why the exact number ``x`` cannot go into a run file, or None."""
     try:
@@ -210,7 +313,7 @@ def _time_unit_number(wts: WTS, unit: Fraction):
 def synthesize(wts: WTS, formula: mitl.Formula, *, explain: bool = True, text: Optional[str] = None,
                max_product_nodes: Optional[int] = MAX_PRODUCT_NODES,
                max_clock_ticks: Optional[int] = MAX_CLOCK_TICKS,
-               max_lasso_search: int = MAX_LASSO_SEARCH) -> SynthResult:
+               max_lasso_search: int = MAX_LASSO_SEARCH, time_margin=0) -> SynthResult:
     """Find an accepting lasso of least prefix duration + period, in its shortest form.
 
     Parameters
@@ -233,6 +336,11 @@ def synthesize(wts: WTS, formula: mitl.Formula, *, explain: bool = True, text: O
         it the product's least lasso is kept, and the run's ``extra["least"]`` says
         ``{"proven": false, "lower_bound": ...}``: no WTS lasso that satisfies the formula is shorter
         than the bound. Otherwise it says ``{"proven": true}``.
+    time_margin : number
+        Seconds of delay the plan must tolerate: the least lasso whose per-leg right time
+        robustness (:mod:`tubeplan.robustness`) is at least this; the run's ``extra["time_margin"]``
+        gives the margin asked for and the plan's own. With none, the run is unsatisfiable and its
+        ``reason`` gives the largest margin a plan keeps and the window that limits it.
 
     Returns
     -------
@@ -261,7 +369,11 @@ def synthesize(wts: WTS, formula: mitl.Formula, *, explain: bool = True, text: O
         "statistics": {"synth_seconds": round(elapsed, 6)},
     }
     text = text if text is not None else mitl.format_formula(formula)
-    if lasso is not None:
+    margin = Fraction(time_margin)
+    reason: Optional[str] = None
+    if lasso is not None and margin > 0:
+        lasso, reason = _plan_with_margin(wts, formula, found, margin, limits, max_lasso_search, extra)
+    elif lasso is not None:
         least = least_lasso(product, formula, lasso.cost, max_lasso_search)
         extra["statistics"]["wts_lassos"] = {"complete": least.complete, "paths": least.paths,
                                             "candidates": least.candidates, "evaluated": least.evaluated}
@@ -280,7 +392,8 @@ def synthesize(wts: WTS, formula: mitl.Formula, *, explain: bool = True, text: O
                      lasso.cost * unit)
             lasso = least.lasso
     if lasso is None:
-        reason = _reason(wts, formula, limits) if explain else "no accepting run"
+        if reason is None:
+            reason = _reason(wts, formula, limits) if explain else "no accepting run"
         extra["statistics"]["total_seconds"] = round(time.perf_counter() - started, 6)
         return SynthResult(Run(False, formula=text, reason=reason, extra=extra), tba, product, unit, None)
     labels = {s.id: s.labels for s in wts.states}
@@ -364,12 +477,13 @@ def synth_file(wts_path: Union[str, Path], formula: Optional[str] = None, output
                max_product_nodes: Optional[int] = MAX_PRODUCT_NODES,
                max_clock_ticks: Optional[int] = MAX_CLOCK_TICKS,
                max_export_edges: Optional[int] = MAX_EXPORT_EDGES, max_lasso_search: int = MAX_LASSO_SEARCH,
-               progress=None) -> Run:
+               progress=None, time_margin=None) -> Run:
     """``tubeplan synth``: read the WTS, synthesise, write the run file (and the exports).
 
     ``export_tba`` (``.tck``, ``.dot``, ``.json``) and ``export_product`` (``.tck``, or ``.xml``
     with a ``.q`` file beside it) are written before the run file; ``progress(done, known)``
-    follows the exploration of the product they are built from.
+    follows the exploration of the product they are built from. ``time_margin`` (None: the WTS's
+    ``mission.time_margin``, or 0) is passed to :func:`synthesize`.
     """
     _export_kind(export_tba, _TBA_KINDS, "automaton")
     _export_kind(export_product, _PRODUCT_KINDS, "product")
@@ -378,7 +492,8 @@ def synth_file(wts_path: Union[str, Path], formula: Optional[str] = None, output
     parsed = mitl.parse(text, max_size=max_formula_size)
     try:
         result = synthesize(wts, parsed, text=text, max_product_nodes=max_product_nodes,
-                            max_clock_ticks=max_clock_ticks, max_lasso_search=max_lasso_search)
+                            max_clock_ticks=max_clock_ticks, max_lasso_search=max_lasso_search,
+                            time_margin=wts.time_margin if time_margin is None else time_margin)
     except (ClockRangeError, ProductLimitError) as exc:  # say where the formula was written
         origin = "`formula`" if formula is not None else where(wts, "mission.specification")
         raise type(exc)(f"{origin}: {exc}") from None

@@ -68,6 +68,12 @@ class WTS:
     def specification(self) -> Optional[str]:
         return (self.mission or {}).get("specification")
 
+    @property
+    def time_margin(self) -> Fraction:
+        """The mission's ``planning.time_margin`` (0 when it has none)."""
+        value = (self.mission or {}).get("time_margin")
+        return Fraction(str(value)) if isinstance(value, (int, float)) and not isinstance(value, bool) else Fraction(0)
+
     def to_dict(self) -> dict:
         """The WTS file's content (docs/formats.md), ready for :func:`tubeplan.formats.dumps`."""
         out = {
