@@ -71,6 +71,25 @@ def test_synth_agrees_with_brute_force(wts, formula):
         # the plan is the least WTS lasso: never longer than any lasso brute force finds
         best = min(satisfying, key=cost)
         assert cost(run) <= cost(best), (cost(run), cost(best))
+    assert run.extra["least"] == {"proven": True}
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(wts_strategy(), formula_strategy(), st.integers(0, 12))
+def test_a_search_cut_short_gives_a_lower_bound_no_lasso_beats(wts, formula, budget):
+    """With a budget of a few paths, the plan is the product's and ``least`` says how far below it a
+    plan could be: no lasso that brute force finds is shorter than the lower bound."""
+    run = synthesize(wts, formula, explain=False, max_lasso_search=budget).run
+    if not run.satisfiable:
+        return
+    satisfying = [r for r in all_lassos(wts) if check_holds(formula, r)]
+    least = run.extra["least"]
+    if least["proven"]:
+        assert all(cost(run) <= cost(r) for r in satisfying)
+    else:
+        event("cut short")
+        assert least["lower_bound"] <= cost(run)
+        assert all(least["lower_bound"] <= cost(r) for r in satisfying)
 
 
 def test_a_long_bounded_always_costs_no_more_than_the_unbounded_one():
@@ -392,3 +411,27 @@ def test_the_lasso_search_limit_keeps_the_products_answer_and_says_so(tmp_path):
     assert cost(run) == 13 and run.extra["least"]["proven"] is False
     res = synth_cli(path, "--formula", "G[0,10] !obs", "-o", out)
     assert res.exit_code == 0 and cost(load_run(out)) == 6
+
+
+@pytest.mark.slow
+def test_five_timed_goals_on_twenty_states_are_met_by_a_repeated_cycle_proven_least():
+    """The 20-state case of benchmarks/synth_scale.py: the product's least lasso takes 53.4 s, but a
+    39.8 s lasso meets the later windows on its cycle's second turn; the search proves it least."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("synth_scale", Path(__file__).parents[1] / "benchmarks" /
+                                                  "synth_scale.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    goals = {f"R{i}": [f"g{k}"] for k, i in enumerate((3, 7, 11, 15, 19))}
+    wts = bench.grid_wts(20, goals, seed=2)
+    windows = [(5, 25), (15, 40), (25, 60), (35, 80), (45, 100)]
+    text = " & ".join(f"F[{a},{b}] g{k}" for k, (a, b) in enumerate(windows))
+    result = synthesize(wts, mitl.parse(text), explain=False)
+    run = result.run
+    products = synthesize(wts, mitl.parse(text), explain=False, max_lasso_search=0).run
+    assert cost(products) == Fraction("53.4") and products.extra["least"]["proven"] is False
+    assert cost(run) == Fraction("39.8") and run.extra["least"] == {"proven": True}
+    assert check_holds(mitl.parse(text), run)
+    # the later goals are met only on later turns of the cycle: its period is shorter than their windows' ends
+    assert run.period < 45

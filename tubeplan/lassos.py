@@ -5,16 +5,24 @@ projection in shortest form. That is not always the least *WTS* lasso: a product
 several turns of a WTS cycle before the automaton's clocks pass their bounds (``G[0,100] !obs``
 needs the clock of its obligation to pass 100 s), and then a product lasso whose projection cannot
 be shortened may cost less in the product than one that is a WTS cycle repeated from the start.
+Deadlines do the same: a cycle may meet a later window on its second or third turn, so that the
+robot pays for one turn where the product pays for all of them (five windows on a 20-state WTS:
+53.4 s in the product, 39.8 s for the robot).
 
 :func:`least_lasso` closes the gap exactly, with the product's answer of cost ``S`` (in shortest
 form) as the bound. Every WTS lasso ``(p, c)`` in shortest form is the path ``p c`` closed by the
 edge from its last state back to the first state of ``c``, of cost ``|p c| + closing``. Paths are
-grown best-first by a lower bound on the cost of any lasso they lead to (their duration, plus the
-least way back to the cycle's start, or, before the cycle has begun, the least way on to some state
-and round a cycle through it), and each closing is queued as a candidate at its cost in the same
-queue, so candidates come out in order of cost. A candidate is decided by the reference evaluator
-(:mod:`tubeplan.evaluator`) on the exact lasso; the first one satisfied is a least WTS lasso. Only
-candidates cheaper than ``S`` are tried, so when none is satisfied the product's answer is least.
+grown best-first by a lower bound on the cost of any lasso they lead to, and each closing is queued
+as a candidate at its cost in the same queue, so candidates come out in order of cost. The bound is
+the path's duration plus the least way on that still visits every *required* label (a proposition
+``q`` of a top-level ``F_I q``, ``f U_I q`` or ``G F q``) the path has not visited: back to the
+cycle's start, or, before the cycle has begun, on to some state and round a cycle through it. Every
+satisfying run carries ``q`` somewhere, and every position after the first turn of the cycle
+repeats one of the cycle's, so ``p c`` itself visits ``q``. A candidate is decided on the exact
+lasso by the product (the graph of its product nodes at each cycle position has an accepting
+strongly connected part), and the plan returned is confirmed by the reference evaluator
+(:mod:`tubeplan.synth`); the first candidate accepted is a least WTS lasso. Only candidates cheaper
+than ``S`` are tried, so when none is accepted the product's answer is least.
 
 Pruning keeps this small and exact: with each path goes the set of product nodes that reading it
 can reach; an empty set means no accepting run starts with that path, so neither the path nor any
@@ -33,8 +41,10 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import Callable, Optional
 
-from tubeplan.evaluator import evaluate
+import networkx as nx
+
 from tubeplan.limits import MAX_LASSO_SEARCH
+from tubeplan.mitl import Always, Eventually, Prop, Until, conjuncts
 from tubeplan.product import Lasso, Product, shortest_form
 from tubeplan.run import Run, RunStep
 
@@ -60,26 +70,6 @@ def _run(lasso: Lasso, unit: Fraction, labels: dict) -> Run:
     step = lambda sid, ticks: RunStep(sid, ticks * unit, labels[sid])
     return Run(True, tuple(step(s, t) for s, t in lasso.prefix), tuple(step(s, t) for s, t in lasso.cycle),
                lasso.period * unit)
-
-
-def _reverse_distances(product: Product, target: int) -> list:
-    """Per WTS state index, the least duration (ticks) of a WTS path from it to ``target`` (inf: none)."""
-    pred: list = [[] for _ in product.states]
-    for s, out in enumerate(product.succ):
-        for t, d in out:
-            pred[t].append((s, d))
-    dist = [math.inf] * len(product.states)
-    dist[target] = 0
-    heap = [(0, target)]
-    while heap:
-        d, t = heapq.heappop(heap)
-        if d > dist[t]:
-            continue
-        for s, w in pred[t]:
-            if d + w < dist[s]:
-                dist[s] = d + w
-                heapq.heappush(heap, (d + w, s))
-    return dist
 
 
 def _lasso_bounds(product: Product) -> list:
@@ -115,6 +105,151 @@ def _lasso_bounds(product: Product) -> list:
     return bound
 
 
+def required_labels(formula) -> tuple:
+    """Propositions some position of every satisfying run carries: each top-level conjunct ``F_I q``,
+    ``f U_I q`` or ``G F q`` with ``q`` a proposition asks for a position labelled ``q``."""
+    out = []
+    for part in conjuncts(formula):
+        if isinstance(part, Always) and part.interval.hi is None:
+            part = part.arg
+        target = part.arg if isinstance(part, Eventually) else part.right if isinstance(part, Until) else None
+        if isinstance(target, Prop) and target.name not in out:
+            out.append(target.name)
+    return tuple(out)
+
+
+#: Most (state, labels still to visit) pairs of a heuristic table; beyond it fewer labels are used.
+MAX_LABEL_TABLE = 200_000
+#: Most WTS states for a table of the way back to each cycle start through the labels still to visit.
+MAX_JOINT_STATES = 200
+
+
+class _Visits:
+    """Lower bounds on the rest of a lasso's paid walk (its prefix and one turn of its cycle) that must
+    still visit the required labels: a label any satisfying run carries is carried in that walk,
+    since every later position repeats one of the cycle's.
+
+    ``cycle(s, missing, s0)``: the least walk from ``s`` that visits every label of ``missing`` and
+    ends at ``s0``; ``prefix(s, missing)``: the least walk from ``s`` that visits them (ending
+    anywhere). Both are Dijkstra searches backwards over (state, labels missing), made once each.
+    """
+
+    def __init__(self, product: Product, labels: tuple):
+        n = len(product.states)
+        while labels and n << len(labels) > MAX_LABEL_TABLE:
+            labels = labels[:-1]
+        self.bit = {name: 1 << k for k, name in enumerate(labels)}
+        self.full = (1 << len(labels)) - 1
+        self.carries = [sum(self.bit.get(q, 0) for q in product.wts.labels(sid)) for sid in product.states]
+        self.pred: list = [[] for _ in range(n)]
+        for a, out in enumerate(product.succ):
+            for b, d in out:
+                self.pred[b].append((a, d))
+        self._prefix = self._table([(x, 0) for x in range(n)])
+        self._cycles: dict = {}
+
+    def mask(self, state: int) -> int:
+        return self.carries[state]
+
+    def _table(self, sources: list) -> dict:
+        """Least cost of (state, missing) for walks ending at a source with nothing missing."""
+        best: dict = {}
+        heap = []
+        for x, c in sources:
+            best[(x, 0)] = c
+            heap.append((c, x, 0))
+        heapq.heapify(heap)
+        while heap:
+            c, t, missing = heapq.heappop(heap)
+            if c > best[(t, missing)]:
+                continue
+            # (s, m) -> (t, m minus what t carries): m is missing plus any part of t's labels
+            own = self.carries[t] & self.full
+            sub = own
+            while True:
+                before = missing | sub
+                for s, d in self.pred[t]:
+                    key = (s, before)
+                    if c + d < best.get(key, math.inf):
+                        best[key] = c + d
+                        heapq.heappush(heap, (c + d, s, before))
+                if sub == 0:
+                    break
+                sub = (sub - 1) & own
+        return best
+
+    def prefix(self, state: int, missing: int) -> float:
+        return self._prefix.get((state, missing & ~self.carries[state]), math.inf)
+
+    def cycle(self, state: int, missing: int, start: int) -> float:
+        table = self._cycles.get(start)
+        if table is None:
+            if len(self.pred) <= MAX_JOINT_STATES:
+                table = self._table([(start, 0)])
+            else:  # a table per start is too large: the way back, and the labels on the way, bounded apart
+                table = {(x, 0): d for x, d in enumerate(self._back(start))}
+            self._cycles[start] = table
+        missing &= ~self.carries[state]
+        joint = table.get((state, missing))
+        if joint is not None:
+            return joint
+        return max(table.get((state, 0), math.inf), self.prefix(state, missing))
+
+    def _back(self, target: int) -> list:
+        """Per state, the least duration of a WTS path from it to ``target``."""
+        dist = [math.inf] * len(self.pred)
+        dist[target] = 0
+        heap = [(0, target)]
+        while heap:
+            d, t = heapq.heappop(heap)
+            if d > dist[t]:
+                continue
+            for s, w in self.pred[t]:
+                if d + w < dist[s]:
+                    dist[s] = d + w
+                    heapq.heappush(heap, (d + w, s))
+        return dist
+
+
+def _accepted(product: Product, path: tuple, first: int, period: int) -> bool:
+    """Whether the product has an accepting run on the lasso ``path`` closed back to position ``first``.
+
+    The run's nodes at each position of the cycle form a finite graph (node, cycle index); the
+    lasso is accepted when some strongly connected part of it reachable from the cycle's entry has
+    a cycle and meets every acceptance set.
+    """
+    def step(nodes, target: int, ticks: int):
+        return {m for n in nodes for m, d in product.successors(n) if d == ticks and product.state_index(m) == target}
+
+    nodes = set(product.initial_nodes(path[0][0]))
+    for (_, t0), (s, t1) in zip(path[:first], path[1:first + 1]):
+        nodes = step(nodes, s, t1 - t0)
+    cycle = path[first:]
+    length = len(cycle)
+    delays = [cycle[k + 1][1] - cycle[k][1] for k in range(length - 1)] + [period - (cycle[-1][1] - cycle[0][1])]
+    graph = nx.DiGraph()
+    todo = [(n, 0) for n in nodes]
+    graph.add_nodes_from(todo)
+    while todo:
+        n, k = todo.pop()
+        nxt = (k + 1) % length
+        for m in step((n,), cycle[nxt][0], delays[k]):
+            if (m, nxt) not in graph:
+                todo.append((m, nxt))
+            graph.add_edge((n, k), (m, nxt))
+    for comp in nx.strongly_connected_components(graph):
+        if len(comp) == 1:
+            (only,) = comp
+            if not graph.has_edge(only, only):
+                continue
+        mask = 0
+        for n, _ in comp:
+            mask |= product.acceptance_mask(n)
+        if mask == product.full:
+            return True
+    return False
+
+
 def least_lasso(product: Product, formula, bound, budget: int = DEFAULT_BUDGET,
                 accepts: Optional[Callable[[Run], bool]] = None) -> LassoSearch:
     """A WTS lasso cheaper than ``bound`` ticks that satisfies ``formula``, the cheapest of all, or None.
@@ -122,34 +257,31 @@ def least_lasso(product: Product, formula, bound, budget: int = DEFAULT_BUDGET,
     ``accepts`` decides a candidate in place of the reference evaluator (it must imply that
     ``formula`` holds: the product of ``formula`` prunes the search); ``bound`` may be ``math.inf``.
     """
-    if accepts is None:
-        accepts = lambda run: evaluate(formula, run).satisfied  # noqa: E731
     wts = product.wts
     index = {sid: i for i, sid in enumerate(product.states)}
     labels = {s.id: s.labels for s in wts.states}
     onward = _lasso_bounds(product)
-    back: dict = {}  # cycle start -> distances back to it
+    visits = _Visits(product, required_labels(formula))
+    full = visits.full
 
     def step(nodes: frozenset, target: int, ticks: int) -> frozenset:
         return frozenset(tid for nid in nodes for tid, d in product.successors(nid)
                          if d == ticks and product.state_index(tid) == target)
 
-    def to_start(s: int, first: int) -> float:
-        table = back.get(first)
-        if table is None:
-            table = back[first] = _reverse_distances(product, first)
-        return table[s]
-
     counter = itertools.count()
     heap: list = []
-    # entries: (lower bound, kind, tiebreak, cost, path, nodes, cycle start); kind 0 = candidate, 1 = path.
-    # A path's lower bound is its duration plus a bound on what closing it still costs, so entries
-    # come out in order of the least cost of any lasso they lead to, and candidates (exact) in order of cost.
+    # entries: (lower bound, kind, tiebreak, cost, path, nodes, cycle start, labels visited); kind 0 =
+    # candidate, 1 = path. A path's lower bound is its duration plus a bound on what closing it still
+    # costs (the way back to the cycle's start, or on to a cycle, through every required label not
+    # yet visited), so entries come out in order of the least cost of any lasso they lead to, and
+    # candidates (exact) in order of cost.
     for sid in wts.initial:
         s = index[sid]
         nodes = product.initial_nodes(s)
+        mask = visits.mask(s)
         if nodes:
-            heapq.heappush(heap, (onward[s], 1, next(counter), 0, ((s, 0),), nodes, None))
+            low = max(onward[s], visits.prefix(s, full & ~mask))
+            heapq.heappush(heap, (low, 1, next(counter), 0, ((s, 0),), nodes, None, mask))
     # A prefix that reaches the same WTS state with the same product nodes as a cheaper one is
     # dominated: any lasso continuing it is accepted iff the same continuation of the cheaper one is
     # (the accepting run goes through one of those nodes). Paths whose cycle has begun are not
@@ -162,7 +294,7 @@ def least_lasso(product: Product, formula, bound, budget: int = DEFAULT_BUDGET,
             break
         if paths + candidates >= budget:
             return LassoSearch(None, False, paths, candidates, evaluated, low)
-        _, kind, _, cost, path, nodes, start = heapq.heappop(heap)
+        _, kind, _, cost, path, nodes, start, mask = heapq.heappop(heap)
         if kind == 0:  # a candidate: the path closed back to position ``start``
             candidates += 1
             lasso = Lasso([(product.states[s], t) for s, t in path[:start]],
@@ -170,12 +302,14 @@ def least_lasso(product: Product, formula, bound, budget: int = DEFAULT_BUDGET,
             if shortest_form(lasso).cost < cost:
                 continue
             evaluated += 1
-            if accepts(_run(lasso, product.unit, labels)):
+            if not _accepted(product, path, start, cost - path[start][1]):
+                continue
+            if accepts is None or accepts(_run(lasso, product.unit, labels)):
                 return LassoSearch(lasso, True, paths, candidates, evaluated, cost)
             continue
         s, t = path[-1]
         if start is None:  # still in the prefix: dominance applies
-            key = (s, nodes)
+            key = (s, nodes, mask)  # the same labels visited: the same lower bound, so the cheaper comes first
             if key in settled:
                 continue
             settled.add(key)
@@ -186,15 +320,19 @@ def least_lasso(product: Product, formula, bound, budget: int = DEFAULT_BUDGET,
             nxt = step(nodes, target, d)
             if not nxt:
                 continue  # no accepting run starts with this path
-            # close a cycle back to its start (or, from the prefix, to this very position)
+            # close a cycle back to its start (or, from the prefix, to this very position); the closing
+            # step arrives at the cycle's first position again, which adds no label
             first = start if start is not None else len(path) - 1
             head = path[first][0]
-            if head == target:
-                heapq.heappush(heap, (t + d, 0, next(counter), t + d, path, nodes, first))
+            if head == target and mask == full:
+                heapq.heappush(heap, (t + d, 0, next(counter), t + d, path, nodes, first, mask))
             longer = path + ((target, t + d),)
+            more = mask | visits.mask(target)
             if start is None:
-                heapq.heappush(heap, (t + d + onward[target], 1, next(counter), t + d, longer, nxt, None))
-            low_cycle = t + d + to_start(target, head)
+                low = t + d + max(onward[target], visits.prefix(target, full & ~more))
+                if low < bound:
+                    heapq.heappush(heap, (low, 1, next(counter), t + d, longer, nxt, None, more))
+            low_cycle = t + d + visits.cycle(target, full & ~more, head)
             if low_cycle < bound:
-                heapq.heappush(heap, (low_cycle, 1, next(counter), t + d, longer, nxt, first))
+                heapq.heappush(heap, (low_cycle, 1, next(counter), t + d, longer, nxt, first, more))
     return LassoSearch(None, True, paths, candidates, evaluated, bound)

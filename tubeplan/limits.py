@@ -20,10 +20,10 @@ limit                      default    what it bounds (option)
                                       (``--max-product-nodes`` of synth)
 ``MAX_EXPORT_EDGES``       200,000    edges of an automaton or product that synth exports
                                       (``--max-export-edges`` of synth)
-``MAX_LASSO_SEARCH``       20,000     paths and candidates synth examines in its search for a
+``MAX_LASSO_SEARCH``       50,000     paths and candidates synth examines in its search for a
                                       WTS lasso shorter than the product's (``--max-lasso-search``
                                       of synth); past it, the product's least lasso is kept and
-                                      the run file says so under ``least``
+                                      the run file says so under ``least``, with a lower bound
 ``MAX_HORIZON_STEPS``      200        sampling steps of the FHOCP horizon, ``T / h``
 ``MAX_REPLAY_SECONDS``     10^5       mission time execute replays
 ``MAX_REPLAY_STEPS``       15,000     sampling steps execute replays, trials included
@@ -61,7 +61,7 @@ MAX_FORMULA_SIZE = 500
 MAX_CLOCK_TICKS = 1_000_000
 MAX_PRODUCT_NODES = 100_000
 MAX_EXPORT_EDGES = 200_000
-MAX_LASSO_SEARCH = 20_000
+MAX_LASSO_SEARCH = 50_000
 MAX_HORIZON_STEPS = 200
 MAX_REPLAY_SECONDS = 100_000
 MAX_REPLAY_STEPS = 15_000

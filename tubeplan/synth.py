@@ -407,6 +407,11 @@ def synthesize(wts: WTS, formula: mitl.Formula, *, explain: bool = True, text: O
         extra=extra,
     )
     _refuse_unwritable(wts, run, lasso.cost * unit)
+    from tubeplan.evaluator import evaluate
+
+    if not evaluate(formula, run).satisfied:  # the automaton and the reference evaluator must agree
+        raise RuntimeError(f"internal error: the plan found for {text} does not satisfy it by the reference "
+                           "evaluator; please report this with the WTS and the formula")
     extra["duration"] = decimal_number(lasso.cost * unit)
     extra["statistics"]["total_seconds"] = round(time.perf_counter() - started, 6)
     return SynthResult(run, tba, product, unit, lasso)
