@@ -107,7 +107,7 @@ def test_a_margin_no_plan_keeps_exits_1_with_the_largest_margin_and_the_window_t
                                    "-o", str(out)])
     assert res.exit_code == 1, res.output
     assert "no plan keeps a time margin of 2.5 s" in res.output
-    assert "the largest margin a plan keeps is 2 s (a plan of 8 s)" in res.output
+    assert "the largest margin a plan keeps is 2 s (`--time-margin 2` plans for it)" in res.output
     assert "G (a -> F[0,5] b) limits it" in res.output
     assert json.loads(out.read_text())["satisfiable"] is False
     res = CliRunner().invoke(cli, ["synth", str(path), "--formula", RESPONSE_FORMULA, "--time-margin", "2",

@@ -200,15 +200,13 @@ def _robust_enough(formula: mitl.Formula, margin: Fraction, strong: mitl.Formula
 
 
 def _largest_margin(wts: WTS, formula: mitl.Formula, below: Fraction, unit: Fraction, limits: _Limits) -> tuple:
-    """The largest multiple ``m`` of ``unit`` below ``below`` whose tightened formula has a plan, that
-    plan's search, and the smallest top-level conjunct that ``m + unit`` leaves without a plan."""
+    """The largest multiple ``m`` of ``unit`` below ``below`` whose tightened formula has a plan, and
+    the smallest top-level conjunct that ``m + unit`` leaves without a plan (None: only all together)."""
     lo, hi = 0, int(below / unit) + (0 if (below / unit).denominator == 1 else 1)  # lo: has a plan; hi: none
-    best = _search(wts, formula, limits)
     while hi - lo > 1:
         mid = (lo + hi) // 2
-        found = _search(wts, tightened(formula, mid * unit), limits)
-        if found.lasso is not None:
-            lo, best = mid, found
+        if _search(wts, tightened(formula, mid * unit), limits).lasso is not None:
+            lo = mid
         else:
             hi = mid
     limiting = None
@@ -216,7 +214,7 @@ def _largest_margin(wts: WTS, formula: mitl.Formula, below: Fraction, unit: Frac
         if _search(wts, tightened(part, hi * unit), limits).lasso is None:
             limiting = part
             break
-    return lo * unit, best, limiting
+    return lo * unit, limiting
 
 
 def _plan_with_margin(wts: WTS, formula: mitl.Formula, found: _Search, margin: Fraction, limits: _Limits,
@@ -243,9 +241,8 @@ def _plan_with_margin(wts: WTS, formula: mitl.Formula, found: _Search, margin: F
     if lasso is None and bounded.lasso is not None:
         lasso = _in_unit(bounded.lasso, bounded.unit, unit)
     if lasso is None:
-        reached, best, limiting = _largest_margin(wts, formula, margin, unit, limits)
-        plan = "" if best.lasso is None or not reached else \
-            f" (a plan of {decimal_number(best.lasso.cost * best.unit)} s)"
+        reached, limiting = _largest_margin(wts, formula, margin, unit, limits)
+        plan = f" (`--time-margin {decimal_number(reached)}` plans for it)" if reached else ""
         which = (f"; {mitl.format_formula(limiting)} limits it" if limiting is not None else
                  "; the conjuncts together limit it")
         searched = "" if least.complete else (f", and a search of {least.paths + least.candidates} paths and "
