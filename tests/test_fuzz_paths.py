@@ -368,13 +368,18 @@ def test_fuzz_paths_slice(files, tmp_path):
     _report(counts, failures, "paths fuzz (slice)")
 
 
+#: The large run's cases in this many shards, each a test, so that ``pytest -n`` spreads them.
+LARGE_SHARDS = 4
+
+
 @pytest.mark.fuzz
-def test_fuzz_paths_large(files, tmp_path):
+@pytest.mark.parametrize("shard", range(LARGE_SHARDS))
+def test_fuzz_paths_large(files, tmp_path, shard):
     rng = random.Random("paths-2")
     slots = list(SLOTS.values())
     cases = entry_cases(slots, rng) + name_cases(slots, rng, LARGE_NAMES)
-    counts, failures = run_cases(cases, files, tmp_path)
-    _report(counts, failures, "paths fuzz (large)")
+    counts, failures = run_cases(cases[shard::LARGE_SHARDS], files, tmp_path)
+    _report(counts, failures, f"paths fuzz (large, shard {shard + 1} of {LARGE_SHARDS})")
 
 
 def test_the_generators_reach_every_slot_and_kind():
