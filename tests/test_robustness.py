@@ -11,13 +11,34 @@ from fractions import Fraction
 
 import pytest
 from helpers import BOUNDS, DURATIONS, formula_strategy, interval_strategy
-from hypothesis import given, settings
+from hypothesis import given, reject, settings
 from hypothesis import strategies as st
 
 from tubeplan.errors import InputError
 from tubeplan.evaluator import truth_at
-from tubeplan.mitl import Always, And, Eventually, Interval, Next, Not, Prop, Until, format_formula, parse
-from tubeplan.robustness import TimeRobustness, uniform_robustness
+from tubeplan.mitl import (
+    Always,
+    And,
+    Const,
+    Eventually,
+    Iff,
+    Implies,
+    Interval,
+    Next,
+    Not,
+    Or,
+    Prop,
+    Until,
+    format_formula,
+    parse,
+)
+from tubeplan.robustness import (
+    RobustnessLimitError,
+    TimeRobustness,
+    per_leg_right_at_least,
+    per_leg_robustness,
+    uniform_robustness,
+)
 from tubeplan.run import Run, RunStep
 
 F = Fraction
@@ -135,7 +156,9 @@ _timed = st.one_of(
     st.builds(Until, _windows, _args, _args),
     st.builds(Next, _windows, _args),
 )
-formulas = st.one_of(_timed, _timed.map(Not), st.builds(And, _timed, _timed), formula_strategy(2))
+# bounded response, whose robustness per leg is often below the uniform one
+_response = st.builds(lambda a, window, b: Always(Interval(), Implies(a, Eventually(window, b))), _props, _bounded, _props)
+formulas = st.one_of(_timed, _timed.map(Not), st.builds(And, _timed, _timed), _response, formula_strategy(2))
 
 
 def shifted_run(run: Run, i: int, shift: dict) -> Run:
@@ -180,3 +203,190 @@ def test_uniform_shift_agrees_with_a_grid_of_shifts(run, formula, position):
     # past the largest bound (6 s) of the strategy no comparison changes any more
     assert found.right == grid_value(grid_first_change(formula, run, i, +1, F(7))), format_formula(formula)
     assert found.left == grid_value(grid_first_change(formula, run, i, -1, leg)), format_formula(formula)
+
+
+# ---------------------------------------------------------------------------------------------
+# per-leg delays: known answers
+
+
+@pytest.mark.parametrize("formula, expected", [
+    # the 1-s stay in R11 that ends at 20.7 s, stretched past 30 s, leaves [20, 30] without an
+    # arrival (pointwise: the robot is in R11 all along, but no position falls in the window)
+    ("F[20,30] goal2", ("inf", "9.3")),
+    ("F[6,12] goal1", ("0.3", "5.7")),
+    (PAPER_SPEC, ("0.3", "5.7")),
+    ("G !obs", ("inf", "inf")),
+    ("F goal2", ("inf", "inf")),
+    ("F[6,6.2] goal1", ("0.1", "inf")),
+])
+def test_per_leg_delays_on_the_papers_plan(formula, expected):
+    assert per_leg_robustness(parse(formula), paper_run()) == seconds(expected)
+
+
+def request_run() -> Run:
+    """Requests at 2 s (served at 5 s) and from 9 s every 6 s (served 2.5 s later)."""
+    return make_run([("home", "0", []), ("req", "2", ["req"]), ("srv", "5", ["srv"])],
+                    [("park", "7", []), ("req", "9", ["req"]), ("srv", "11.5", ["srv"])], "6")
+
+
+def test_bounded_response_breaks_at_its_tightest_request_per_leg_only():
+    spec, run = parse("G (req -> F[0,4] srv)"), request_run()
+    # moving every later arrival together keeps each request's delay to its service
+    assert uniform_robustness(spec, run) == seconds(("inf", "inf"))
+    # the first service (3 s after its request, of 4) is late once its leg takes 1 s more;
+    # nothing earlier breaks it
+    assert per_leg_robustness(spec, run) == seconds(("inf", "1"))
+    inner = parse("req -> F[0,4] srv")
+    assert per_leg_robustness(inner, run, 1) == uniform_robustness(inner, run, 1) == seconds(("inf", "1"))
+    assert per_leg_robustness(inner, run, 4) == seconds(("inf", "1.5"))
+
+
+def test_per_leg_can_be_finite_where_no_uniform_shift_changes_anything():
+    # p first arrives 10 s after the start, and the first leg is 1 s: no admissible uniform
+    # advance brings it into [0, 2], but shortening the legs after the first one does
+    run = make_run([("a", "0", []), ("b", "1", []), ("c", "6", [])], [("d", "10", ["p"])], "1")
+    spec = parse("F[0,2] p")
+    assert uniform_robustness(spec, run) == seconds(("inf", "inf"))
+    assert per_leg_robustness(spec, run) == seconds(("8", "inf"))
+
+
+def test_the_right_side_as_a_bounded_question():
+    run = paper_run()
+    spec = parse("F[20,30] goal2")
+    assert per_leg_right_at_least(spec, run, F("9.3"))
+    assert not per_leg_right_at_least(spec, run, F("9.31"))
+    assert per_leg_right_at_least(spec, run, 0)
+    assert per_leg_right_at_least(parse("G !obs"), run, 1000)
+    assert per_leg_right_at_least(parse("F[6,6.2] goal1"), run, 50)
+
+
+def test_positions_packed_into_an_instant_end_the_search_for_advances():
+    # every position at least 1 s after position 1 needs another within (0.5, 1] s: the legs of
+    # 1.5 s that recur every period would all have to be cut, which no bounded total does. Cut
+    # to instants, the positions spawn copies of F(0.5,1] true without end; a node with more
+    # copies than one already reached at no higher cost is left out, and the search ends
+    run = make_run([], [("s0", "0", ["p"]), ("s1", "1.5", ["q"]), ("s2", "2", ["r"])], "3.5")
+    spec = parse("G(1,inf) F(0.5,1] true")
+    assert not truth_at(spec, run, 1)
+    assert per_leg_robustness(spec, run, 1, max_nodes=3000) == seconds(("inf", "inf"))
+
+
+def test_a_search_for_advances_may_need_more_nodes_than_allowed():
+    # each request (p) keeps an obligation of F[3,3.5] q for 3.5 s; advances can pack them in
+    # ever new orders of their fractions, and the search runs into its limit
+    run = make_run([("s0", "0", ["q"]), ("s1", "0.5", ["p"])], [("s2", "2", ["r", "p"]), ("s3", "4.5", ["q"])], "3")
+    spec = parse("G (p -> F[3,3.5] q)")
+    with pytest.raises(RobustnessLimitError, match="more than 2000 search nodes"):
+        per_leg_robustness(spec, run, 1, max_nodes=2000)
+    # delays keep every leg at least a tick long, and their search ends: no delay helps here
+    assert per_leg_right_at_least(spec, run, 1000, 1, max_nodes=2000)
+
+
+def test_the_search_limit_is_not_an_input_error():
+    with pytest.raises(RobustnessLimitError, match="more than 10 search nodes") as err:
+        per_leg_robustness(parse("F[20,30] goal2"), paper_run(), max_nodes=10)
+    assert isinstance(err.value, RuntimeError) and not isinstance(err.value, InputError)
+    with pytest.raises(RobustnessLimitError):
+        per_leg_right_at_least(parse("F[20,30] goal2"), paper_run(), 5, max_nodes=10)
+
+
+# ---------------------------------------------------------------------------------------------
+# per-leg delays against a grid of delays on the first legs
+
+
+def grid_totals(formula, run, i, legs: int, direction: int, bound: Fraction):
+    """The totals of the grid perturbations of the first ``legs`` legs after ``i`` (each leg a
+    multiple of GRID longer, or shorter and still positive) up to ``bound`` that change the verdict at ``i``."""
+    kept = truth_at(formula, run, i)
+    durations = [run.time(i + j + 1) - run.time(i + j) for j in range(legs)]
+    out = []
+
+    def visit(j, shift, spent):
+        if j == legs:
+            if spent and truth_at(formula, shifted_run(run, i, shift), i) != kept:
+                out.append(spent)
+            return
+        d = F(0)
+        while spent + d <= bound and (direction > 0 or d < durations[j]):
+            visit(j + 1, {**shift, i + j + 1: direction * (spent + d)}, spent + d)
+            d += GRID
+    visit(0, {}, F(0))
+    return out
+
+
+GRID_BOUND = F(3)  # the totals the grid tries (4 s on the slow run)
+
+
+def horizon(f):
+    """How far after a position a bounded formula looks (None when it has an unbounded interval)."""
+    if isinstance(f, (Prop, Const)):
+        return F(0)
+    if isinstance(f, Not):
+        return horizon(f.arg)
+    if isinstance(f, (And, Or, Implies, Iff)):
+        a, b = horizon(f.left), horizon(f.right)
+        return None if a is None or b is None else max(a, b)
+    args = [horizon(g) for g in ((f.left, f.right) if isinstance(f, Until) else (f.arg,))]
+    if f.interval.hi is None or None in args:
+        return None
+    return f.interval.hi + max(args)
+
+
+def legs_within(run, i, reach) -> int:
+    """The legs after ``i`` that end at most ``reach`` seconds after it."""
+    k = i
+    while run.time(k + 1) - run.time(i) <= reach:
+        k += 1
+    return k - i
+
+
+def check_against_the_grid(run, formula, position, legs, limit):
+    """The engine against the grid of ``legs`` legs (``limit`` s at most in all).
+
+    For a bounded formula whose horizon H the delays can only push arrivals out of, the legs
+    that end within H are all that matter to a delay; for advances, those that end within H
+    plus the total. When there are at most ``legs`` of them, the grid checks the whole per-leg
+    robustness; otherwise that of the first ``legs`` legs (``legs=...``), which bounds it.
+    """
+    i = position % (len(run.prefix) + len(run.cycle))
+    text = format_formula(formula)
+    try:
+        full = per_leg_robustness(formula, run, i, max_nodes=20_000)
+    except RobustnessLimitError:
+        # advances may pack positions into one instant without end: the search may not finish
+        reject()
+    uniform = uniform_robustness(formula, run, i)
+    assert per_leg_robustness(formula, run, i, legs=1) == uniform, text
+    reach = horizon(formula)
+    for side, direction in (("right", 1), ("left", -1)):
+        least_full = getattr(full, side)
+        assert least_full <= getattr(uniform, side), text
+        # the ranks of the legs' ends are met by multiples of GRID below a tick: a total of at
+        # most legs * GRID above the infimum
+        slack = legs * GRID
+        relevant = None if reach is None else legs_within(run, i, reach + (0 if direction > 0 else limit))
+        if relevant is not None and relevant <= legs:
+            count, least = relevant, least_full
+        else:
+            count, least = legs, getattr(per_leg_robustness(formula, run, i, legs=legs), side)
+            assert least_full <= least, text
+        totals = grid_totals(formula, run, i, count, direction, min(limit, least + slack))
+        assert all(t >= least for t in totals), (text, side, min(totals), least)
+        if least + count * GRID <= limit:
+            assert totals and min(totals) <= least + count * GRID, (text, side, least)
+    right = full.right
+    for margin in ([right - GRID, right, right + GRID] if right != INF else [F(100)]):
+        assert per_leg_right_at_least(formula, run, margin, i) == (right >= margin), (text, margin)
+
+
+@settings(max_examples=60, deadline=None)
+@given(runs(), formulas, st.integers(0, 5))
+def test_per_leg_delays_agree_with_a_grid_on_two_legs(run, formula, position):
+    check_against_the_grid(run, formula, position, 2, GRID_BOUND)
+
+
+@pytest.mark.slow
+@settings(max_examples=150, deadline=None)
+@given(runs(), formulas, st.integers(0, 5))
+def test_per_leg_delays_agree_with_a_grid_on_three_legs(run, formula, position):
+    check_against_the_grid(run, formula, position, 3, F(4))
