@@ -250,6 +250,19 @@ def test_per_leg_can_be_finite_where_no_uniform_shift_changes_anything():
     assert per_leg_robustness(spec, run) == seconds(("8", "inf"))
 
 
+def test_a_release_whose_right_side_never_holds_again_is_still_decided_by_its_left_side():
+    # q holds everywhere, so p U[1,inf) q holds iff p holds at every position before the first
+    # one at least 1 s after the start: s2 (1.5 s). Cutting the leg s1 -> s2 by more than 0.5 s
+    # makes s3 that position, and s2 lacks p; the negation, !p R[1,inf) !q, whose right side
+    # holds at no later position, is met through its left side
+    run = make_run([("s0", "0", ["p", "q"]), ("s1", "0.5", ["p", "q"]), ("s2", "1.5", ["q"])],
+                   [("s3", "2.5", ["q"])], "1")
+    spec = parse("!(p U[1,inf) q)")
+    assert not truth_at(spec, run, 0)
+    assert uniform_robustness(spec, run) == seconds(("inf", "inf"))
+    assert per_leg_robustness(spec, run) == seconds(("0.5", "inf"))
+
+
 def test_the_right_side_as_a_bounded_question():
     run = paper_run()
     spec = parse("F[20,30] goal2")

@@ -545,8 +545,9 @@ class _Search:
         """Whether an obligation of ``node`` asks for what no later position can give.
 
         A sufficient test, on the letters of the positions after ``node``'s: an until needs its
-        right side once, an unbounded release its right side throughout, a next its argument,
-        and a proposition some letter with (or without) it. Such a node accepts nothing.
+        right side once, an unbounded release one of its sides (its window never ends, and only
+        its left side releases it), a next its argument, and a proposition some letter with (or
+        without) it. Such a node accepts nothing.
         """
         k, lid = node[0], node[1]
         later = self.next[k] if self.next[k] < len(self.run_prefix) else len(self.run_prefix)
@@ -575,8 +576,10 @@ class _Search:
                 out = self._possible(n.first, letters) and self._possible(n.second, letters)
             elif n.kind == "or":
                 out = self._possible(n.first, letters) or self._possible(n.second, letters)
-            elif n.kind == "U" or (n.kind == "R" and n.hi is None):
+            elif n.kind == "U":
                 out = self._possible(n.second, letters)
+            elif n.kind == "R" and n.hi is None:  # its right side at the positions of its window, until its left side
+                out = self._possible(n.first, letters) or self._possible(n.second, letters)
             elif n.kind == "X":
                 out = self._possible(n.first, letters)
             else:  # a bounded release or a weak next may hold with no position in its window
