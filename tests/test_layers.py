@@ -25,7 +25,7 @@ STAGES = [
      {"wts", "run", "mitl", "expr", "mission", "settings"}),
     ("file formats, schemas and provenance", {"formats", "schema", "provenance"}),
     ("logic: evaluation, automaton, product, lassos, time robustness and margins, and their exports",
-     {"evaluator", "automaton", "exports", "product", "lassos", "robustness", "timemargin"}),
+     {"evaluator", "automaton", "exports", "product", "lassos", "robustness", "timemargin", "timing"}),
     ("control: enclosures, dynamics, tube, FHOCP, closed loop, adversary",
      {"interval", "dynamics", "motionbounds", "lmi", "tube", "criterion", "fhocp", "docking", "closedloop",
       "adversary"}),

@@ -530,17 +530,26 @@ def run_command(settings, mission, out, workers, scheduler, plot_format, trials,
 @click.option("--formula", default=None, metavar="TEXT", help="Formula to check (default: the run's own).")
 @click.option("--max-formula-size", type=click.IntRange(min=1), default=limits.MAX_FORMULA_SIZE, show_default=True,
               help="Most operators and propositions of the formula.")
-def evaluate_command(settings, run, formula, max_formula_size):
+@click.option("--robustness", is_flag=True,
+              help="Also print the time robustness: how far the arrivals may move before the verdict changes.")
+def evaluate_command(settings, run, formula, max_formula_size, robustness):
     """Check the timed run in RUN (- for stdin) against a formula with the reference evaluator.
 
-    Prints "satisfied" or "violated: CONJUNCT: why" on stdout. Exit status 0: satisfied;
-    1: violated; 2: malformed input (including a run file that holds no run).
+    Prints "satisfied" or "violated: CONJUNCT: why" on stdout, with --robustness a second line
+    "time robustness: ...". Exit status 0: satisfied; 1: violated; 2: malformed input (including
+    a run file that holds no run).
     """
     from tubeplan.evaluator import evaluate_run
     from tubeplan.formats import load_run
 
-    verdict = evaluate_run(load_run(run), formula, max_formula_size=max_formula_size)
-    write_stdout(printable(verdict) + "\n")
+    if robustness:
+        from tubeplan.timing import evaluate_robustness
+
+        verdict, line = evaluate_robustness(load_run(run), formula, max_formula_size=max_formula_size)
+        write_stdout(printable(verdict) + "\n" + printable(line) + "\n")
+    else:
+        verdict = evaluate_run(load_run(run), formula, max_formula_size=max_formula_size)
+        write_stdout(printable(verdict) + "\n")
     sys.exit(0 if verdict.satisfied else 1)
 
 

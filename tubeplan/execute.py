@@ -74,6 +74,7 @@ from tubeplan.mitl import (
     parse,
 )
 from tubeplan.provenance import check_provenance
+from tubeplan.timing import robustness_dict, robustness_text, time_robustness
 from tubeplan.tolerances import GEOMETRY_TOL
 
 __all__ = [
@@ -605,7 +606,7 @@ def _at_path(f: Formula, path: tuple) -> Formula:
     return f
 
 
-def window_slacks(formula: Formula, run: Run) -> list:
+def window_slacks(formula: Formula, run: Run, *, robustness: bool = True) -> list:
     """Every timed operator of ``formula`` (``X F G U``, at any depth) with its tightest activation on
     ``run`` (docs/formats.md, ``margins.windows``).
 
@@ -621,6 +622,9 @@ def window_slacks(formula: Formula, run: Run) -> list:
     is met, if it does), and ``slack`` (when it holds) how far either end
     of the window could move outwards before a failing position falls in it (None: never). Each
     operator is reported with its tightest activation: the first that fails, else the least slack.
+    ``time_robustness`` and ``time_robustness_per_leg`` are the operator's least over all its
+    activations (:func:`tubeplan.timing.time_robustness`), as ``{"left", "right"}`` (``"inf"``: no shift changes
+    the verdict; None: not computed, or not asked for: ``robustness`` false).
     """
     out = []
     for occ in window_activations(formula, run):
@@ -644,6 +648,9 @@ def window_slacks(formula: Formula, run: Run) -> list:
                 "slack_after_start": _round(a.slack_after_start, 6), "slack_before_end": _round(a.slack_before_end, 6),
                 "slack": _round(a.slack, 6),
             })
+        uniform, per_leg = time_robustness(occ.node, run, [x.position for x in occ.activations] if robustness else [])
+        entry["time_robustness"] = robustness_dict(uniform)
+        entry["time_robustness_per_leg"] = robustness_dict(per_leg)
         out.append(entry)
     return out
 
@@ -741,7 +748,9 @@ class ReplayMargins:
     """How far a replay stayed from every limit (docs/formats.md, ``margins``).
 
     ``measured`` is false for a replay with no sample (it stopped at once); the tube's largest
-    measure and the windows' slacks (None: the replay did not complete) are there regardless.
+    measure and the windows' slacks (None: the replay did not complete) are there regardless, and
+    the formula's time robustness at position 0 (None: the replay did not complete, or for
+    ``time_robustness_per_leg`` its search went past its limit).
     """
 
     measured: bool
@@ -752,6 +761,8 @@ class ReplayMargins:
     input: dict = field(default_factory=dict)
     velocity: dict = field(default_factory=dict)
     windows: Optional[list] = None
+    time_robustness: Optional[dict] = None
+    time_robustness_per_leg: Optional[dict] = None
 
     def to_dict(self) -> dict:
         out: dict = {}
@@ -762,6 +773,8 @@ class ReplayMargins:
         out["tube"] = self.tube
         if self.windows is not None:
             out["windows"] = self.windows
+        out["time_robustness"] = self.time_robustness
+        out["time_robustness_per_leg"] = self.time_robustness_per_leg
         return out
 
 
@@ -934,11 +947,12 @@ def _touched_between_arrivals(replay: Replay, mission: Mission) -> Optional[str]
 
 
 def judge_replay(replay: Replay, mission: Mission, tube, formula: Formula,
-                 criterion: Optional[NominalCriterion] = None) -> Judgement:
+                 criterion: Optional[NominalCriterion] = None, *, robustness: bool = True) -> Judgement:
     """Judge a replay: the formula on the realised timed run and on the sampled trajectory, the tube.
 
     Works on the trajectories alone, so it applies as well to a trajectory built by hand; ``criterion``
-    is the context's acceptance criterion, built here when not given.
+    is the context's acceptance criterion, built here when not given. ``robustness``: compute the
+    time robustness of the formula and its windows (else they are None).
     """
     timed = realised_run(replay, mission)
     dense = trajectory_run(replay, mission, formula)
@@ -951,10 +965,12 @@ def judge_replay(replay: Replay, mission: Mission, tube, formula: Formula,
     verdicts = Verdicts(timed_verdict, _verdict(formula, dense, replay.failure), _tube_verdict(deviations, tube))
     measured = _margins(replay, mission, tube, formula, deviations)
     largest = max((s.result.margins.max_tube_ratio for s in replay.segments), default=0.0)
+    uniform, per_leg = time_robustness(formula, realised) if realised is not None and robustness else (None, None)
     margins = ReplayMargins(
         measured=bool(measured), **{k: v for k, v in measured.items() if k != "tube"},
         tube={**measured.get("tube", {}), "max_ratio": _round(largest, 6)},
-        windows=window_slacks(formula, realised) if realised is not None else None)
+        windows=window_slacks(formula, realised, robustness=robustness) if realised is not None else None,
+        time_robustness=robustness_dict(uniform), time_robustness_per_leg=robustness_dict(per_leg))
     robust = robust_verdict(replay, mission, tube, formula, realised, criterion)
     return Judgement(realised, verdicts, margins, robust)
 
@@ -1013,9 +1029,13 @@ class Execution:
                 bound = _shown(g['disturbance_bound'], 'g')
                 lines.append(f"  guarantee: {g['scope']} (|d| <= {bound}; tube certified by "
                              f"{g['certificate']}, nominal run robust to the tube)")
-        for w in r["margins"].get("windows", []):
-            lines.append("  " + _window_line(w))
         mg = r["margins"]
+        if self.realised is not None:  # the formula's own verdict on the timed run, which its robustness keeps
+            held = evaluate(self.formula, self.realised).satisfied
+            lines.append("  time robustness: " + robustness_text(held, mg.get("time_robustness"),
+                                                                  mg.get("time_robustness_per_leg")))
+        for w in mg.get("windows", []):
+            lines.append("  " + _window_line(w))
         if mg.get("least_avoided_clearance") is not None:
             lines.append(f"  least clearance to avoided regions: {_shown(mg['least_avoided_clearance'], '.3f')}")
         if mg.get("tube"):
@@ -1044,23 +1064,27 @@ def _shown(value, spec: str) -> str:
 
 
 def _window_line(w: dict) -> str:
-    """One line of the summary for an entry of ``margins.windows``."""
+    """One line of the summary for an entry of ``margins.windows``: what happened in its window, and
+    how far the arrivals may move before that changes."""
     name = w.get("text", w["conjunct"])
     opened = w.get("opened_at")
     where_ = ""
     if w.get("nested") and opened is not None:
-        where_ = f" (tightest of {w['activations']} openings: opened at {opened:.1f} s)"
+        where_ = (f" (opened at {opened:.1f} s)" if w.get("activations") == 1 else
+                  f" (tightest of {w['activations']} openings: opened at {opened:.1f} s)")
     if w.get("nested") and not w.get("activations"):
         return f"{name}: never opened"
     if w["operator"] == "G":
-        if w.get("satisfied"):
-            return f"{name}: held throughout its window{where_}"
-        return f"{name}: fails at {_shown(w['violated_at'], '.1f')} s{where_}"
-    if w["met_at"] is None:
-        return f"{name}: never met{where_}"
-    end = "" if w["slack_before_end"] is None else f", {w['slack_before_end']:.1f} s before it closed"
-    met, after = _shown(w['met_at'], '.1f'), _shown(w['slack_after_start'], '.1f')
-    return f"{name}: met at {met} s, {after} s after the window opened{end}{where_}"
+        event = "held throughout its window" if w.get("satisfied") else f"fails at {_shown(w['violated_at'], '.1f')} s"
+    elif w["met_at"] is None:
+        event = "never met"
+    else:
+        event = f"met at {_shown(w['met_at'], '.1f')} s"
+    if w.get("time_robustness") is None:
+        return f"{name}: {event}{where_}"
+    ok = bool(w.get("satisfied", w["met_at"] is not None))
+    timing = robustness_text(ok, w["time_robustness"], w.get("time_robustness_per_leg"))
+    return f"{name}: {event}{where_}; {timing}"
 
 
 def _verdict(formula: Formula, run: Optional[Run], failure: Optional[str]) -> VerdictRecord:
@@ -1207,7 +1231,9 @@ def _trials(ctx: MissionContext, run: Run, formula: Formula, rp: Replay, trials:
         count = len(range(i % len(KINDS), trials, len(KINDS)))
         d, label = _trial_disturbance(ctx, kind, i // len(KINDS), count, rng, rp, span)
         replay = replay_run(ctx, run, formula, cycles=cycles, disturbance=d)
-        tj = judge_replay(replay, mission, ctx.tube, formula, ctx.criterion)
+        # the timing is the plan's in every trial (each leg is held to its planned time): its
+        # robustness is the main replay's
+        tj = judge_replay(replay, mission, ctx.tube, formula, ctx.criterion, robustness=False)
         mg = tj.margins.to_dict()
         rows.append({"trial": i, "kind": kind, "disturbance": label, "satisfied": tj.satisfied,
                      **{k: v.satisfied for k, v in tj.verdicts.items()},
