@@ -1,5 +1,5 @@
-"""Time robustness wherever margins are read: the report, execute's summary and `tubeplan evaluate`, on
-the paper-feasible plan replayed by hand (no solver)."""
+"""Time robustness wherever margins are read: the report, execute's summary, `tubeplan evaluate`, the
+timeline figure and the HTML page, on the paper-feasible plan replayed by hand (no solver)."""
 from __future__ import annotations
 
 import dataclasses
@@ -12,9 +12,11 @@ import pytest
 from click.testing import CliRunner
 from helpers import hand_built_mission, line, transition_result
 
+from tubeplan import plots
 from tubeplan.cli import cli
 from tubeplan.execute import Execution, Replay, Segment, judge_replay, window_slacks
 from tubeplan.formats import Run, RunStep, dumps
+from tubeplan.htmlreport import render_html
 from tubeplan.mission import load_mission_text
 from tubeplan.mitl import parse
 from tubeplan.tube import compute_tube
@@ -236,6 +238,42 @@ def test_evaluate_keeps_its_first_line_and_prints_it_alone_without_the_option(tm
                       "(the same per leg)")
 
 
+# -- the timeline and the HTML page ------------------------------------------------------------
+
+
+def test_the_timeline_draws_the_robustness_from_the_arrival_that_met_each_window(ex):
+    fig = plots.timeline_figure(ex)
+    ax = fig.axes[0]
+    end = ax.get_xlim()[1]
+    bars = [ln for ln in ax.get_lines() if ln.get_gid() == "time robustness"]
+    spans = sorted((round(min(ln.get_xdata()), 6), round(max(ln.get_xdata()), 6), ln.get_linestyle()) for ln in bars)
+    # goal1: 0.3 s earlier, 5.7 s later, the window's edges; goal2: 19.3 s later runs past the axes, and no
+    # advance changes it (a short dashed arrow)
+    solid = [(lo, hi) for lo, hi, style in spans if style == "-"]
+    assert solid == [(6.0, 6.3), (6.3, 12.0), (20.7, round(end, 6))]
+    assert any(style != "-" and hi == 20.7 for lo, hi, style in spans)
+    # the per-leg 9.3 s later of goal2, marked where it ends: the window's end
+    legs = [ln for ln in ax.get_lines() if ln.get_gid() == "time robustness per leg"]
+    assert [float(ln.get_xdata()[0]) for ln in legs] == [pytest.approx(30.0)]
+    notes = [t.get_text() for t in ax.texts]
+    assert any(n.startswith("met at 20.7 s; the arrivals may be 19.3 s later") and "per leg: 9.3 s later" in n
+               for n in notes)
+    assert not any("slack" in n for n in notes)
+    legend = " ".join(t.get_text() for t in fig.legends[0].get_texts())
+    assert "time robustness" in legend and "each leg late" in legend
+
+
+def test_the_html_window_table_shows_later_and_earlier(ex):
+    text = render_html(ex, [])
+    assert "<th>later [s]</th>" in text and "<th>earlier [s]</th>" in text
+    row = text[text.index("<code>F[20,30] goal2</code>"):]
+    row = row[:row.index("</tr>")]
+    assert '<span>19.3<br><span class="note">per leg: 9.3</span></span>' in row
+    assert "<span>any</span>" in row
+    assert ("<dt>Time robustness</dt><dd>the arrivals may be 5.7 s later or 0.3 s earlier (the same per leg)</dd>"
+            in text)
+
+
 # -- a real replay -----------------------------------------------------------------------------
 
 
@@ -251,3 +289,17 @@ def test_execute_reports_the_robustness_of_the_paper_feasible_plan(tmp_path):
     assert data["margins"]["time_robustness"] == {"left": 0.3, "right": 5.7}
     assert ("  F[20,30] goal2: met at 20.7 s; the arrivals may be 19.3 s later; no advance changes the verdict "
             "(per leg: 9.3 s later)") in result.stderr.splitlines()
+
+
+def test_a_per_leg_robustness_not_computed_reads_n_a(ex):
+    # the per-leg search has a limit: past it the report holds null, and every reader says n/a
+    report = json.loads(dumps(ex.report))
+    report["margins"]["time_robustness_per_leg"] = None
+    for w in report["margins"]["windows"]:
+        w["time_robustness_per_leg"] = None
+    limited = dataclasses.replace(ex, report=report)
+    lines = limited.summary().splitlines()
+    assert "  time robustness: the arrivals may be 5.7 s later or 0.3 s earlier (per leg: n/a)" in lines
+    assert "  F[20,30] goal2: met at 20.7 s; the arrivals may be 19.3 s later; no advance changes the verdict " \
+           "(per leg: n/a)" in lines
+    assert '19.3<br><span class="note">per leg: n/a</span>' in render_html(limited, [])

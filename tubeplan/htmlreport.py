@@ -3,13 +3,13 @@
 It is ``report.html`` of ``tubeplan run`` and of ``tubeplan execute --html FILE``.
 
 The page opens with a summary (the verdict, the guarantee, the plan's duration, the tightest
-window) and links to its sections: the verdicts and the guarantee, the plan as a table, the
-formula with the slack of each of its timed operators, the tube certificate, the replayed
-transitions, the abstraction's transitions and rejected pairs (when the WTS is given), the Monte
-Carlo trials and every figure, embedded as a ``data:`` URI. It needs no network and no JavaScript:
-the CSS is inline, every user text is escaped. Tables grow with their rows (on a narrow screen each
-row is a card) and print whole; each figure is a link to its file, relative to the page's folder,
-or, for a figure with no file, to itself enlarged over the page.
+window, the time robustness) and links to its sections: the verdicts and the guarantee, the plan
+as a table, the formula with the slack and time robustness of each of its timed operators, the tube
+certificate, the replayed transitions, the abstraction's transitions and rejected pairs (when the
+WTS is given), the Monte Carlo trials and every figure, embedded as a ``data:`` URI. It needs no
+network and no JavaScript: the CSS is inline, every user text is escaped. Tables grow with their
+rows (on a narrow screen each row is a card) and print whole; each figure is a link to its file,
+relative to the page's folder, or, for a figure with no file, to itself enlarged over the page.
 """
 from __future__ import annotations
 
@@ -23,8 +23,10 @@ import urllib.parse
 from pathlib import Path
 from typing import Callable, Optional
 
+from tubeplan.evaluator import evaluate
 from tubeplan.formats import write_text_atomic
 from tubeplan.mitl import avoided_propositions
+from tubeplan.timing import robustness_text
 
 __all__ = ["render_html", "write_html", "figure_images"]
 
@@ -233,14 +235,32 @@ def _windows_table(report: dict) -> str:
         rows.append([f"<code>{_e(w.get('text', w['conjunct']))}</code>", _e(w["operator"]),
                      "nested" if w.get("nested") else "top level", window, _num(w.get("opened_at")), at_text, event,
                      _num(w.get("slack_after_start")), _num(w.get("slack_before_end")), _num(w.get("slack")),
-                     _num(w.get("activations")),
+                     _shift(w, "right"), _shift(w, "left"), _num(w.get("activations")),
                      _badge(ok, "held" if w["operator"] == "G" else "met", "failed") if w.get("activations", 1) else
                      '<span class="badge na">never opened</span>'])
     if not rows:
         return '<p class="note">No timed operator was judged (the replay did not complete).</p>'
     return _table(["operator", "kind", "where", "window", "opened at [s]", "window in time [s]", "event [s]",
-                   "after start [s]", "before end [s]", "slack [s]", "openings", "tightest"], rows,
-                  numeric=(4, 7, 8, 9, 10), compact=True)
+                   "after start [s]", "before end [s]", "slack [s]", "later [s]", "earlier [s]", "openings",
+                   "tightest"], rows, numeric=(4, 7, 8, 9, 10, 11, 12), compact=True)
+
+
+def _shift_value(x) -> str:
+    return "any" if x == "inf" else _num(x)
+
+
+def _shift(w: dict, side: str) -> str:
+    """A window's time robustness on one ``side`` (``right``: later, ``left``: earlier), uniform, and
+    per leg below it where that is smaller or was not computed."""
+    uniform, per_leg = w.get("time_robustness"), w.get("time_robustness_per_leg")
+    if uniform is None:
+        return "—"
+    cell = _shift_value(uniform[side])
+    if per_leg is None:
+        return cell + '<br><span class="note">per leg: n/a</span>'
+    if per_leg[side] != uniform[side]:
+        cell += f'<br><span class="note">per leg: {_shift_value(per_leg[side])}</span>'
+    return cell
 
 
 def _value(v) -> str:
@@ -366,6 +386,11 @@ def render_html(ex, images: list, wts: Optional[dict] = None, warnings: Optional
     facts = [("Verdict", verdict), ("Guarantee", _guarantee_line(g)), ("Plan duration", _duration(ex)),
              ("Tightest window", _tightest(r))]
     mg = r.get("margins") or {}
+    if mg.get("time_robustness") is not None:
+        # the formula's own verdict on the timed run, the one its robustness keeps
+        held = evaluate(ex.formula, ex.realised).satisfied if ex.realised is not None else r["satisfied"]
+        facts.append(("Time robustness", _e(robustness_text(held, mg["time_robustness"],
+                                                           mg.get("time_robustness_per_leg")))))
     if mg.get("least_avoided_clearance") is not None:
         facts.append(("Least gap to avoided regions", f"{_num(mg['least_avoided_clearance'])} m"))
     parts.append('<section class="summary" id="summary" aria-label="Summary"><dl>'
@@ -416,7 +441,11 @@ def render_html(ex, images: list, wts: Optional[dict] = None, warnings: Optional
     parts.append('<p class="note">Every timed operator, at any depth, with its tightest opening on the realised '
                  "timed run. A nested operator is opened at each position whose truth of it matters, and its "
                  "window counts from there; the slack is the distance of the meeting time to the nearer end of "
-                 "the window (for G: how far the window could widen before a failing position falls in it).</p>")
+                 "the window (for G: how far the window could widen before a failing position falls in it). "
+                 "Later and earlier are the time robustness, the least over its openings: how far every arrival "
+                 "after an opening may move, all by the same amount, before the operator's verdict there "
+                 "changes (any: no amount changes it); per leg, when smaller: with each leg late (or early) on "
+                 "its own, how large the delays may grow in all.</p>")
     parts.append(_windows_table(r))
 
     # margins

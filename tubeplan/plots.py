@@ -28,6 +28,7 @@ from tubeplan.evaluator import truth_at
 from tubeplan.execute import Execution, window_activations
 from tubeplan.formats import open_output
 from tubeplan.mitl import avoided_propositions, conjuncts, format_formula
+from tubeplan.timing import robustness_text
 
 __all__ = [
     "workspace_figure",
@@ -649,8 +650,12 @@ def timeline_figure(ex: Execution) -> Figure:
     named. One row per timed operator, nested ones indented under the operator that opens them:
     each activation's window is drawn where it lies in time, from the position that opened it (a
     tick joined to the window by a dotted line), with the time it was met (▼) or failed (✕); the
-    tightest activation is drawn darkest and its slack written next to it. Windows that overlap are
-    stacked in lanes of the row, or, beyond ``MAX_LANES``, drawn as their union.
+    tightest activation is drawn darkest, and where it was met a bar shows the operator's time
+    robustness (the report's ``time_robustness``, the least over its openings): how far earlier and
+    later the arrival that met it, and every arrival after the opening with it, may move with the
+    verdict kept, the per-leg amounts marked on it where smaller; both are written next to it.
+    Windows that overlap are stacked in lanes of the row, or, beyond ``MAX_LANES``, drawn as their
+    union.
     """
     m = ex.context.mission
     occs = timeline_occurrences(ex)
@@ -673,7 +678,9 @@ def timeline_figure(ex: Execution) -> Figure:
                     hatch="//")
             ax.text(stop, y + 0.42, _text(f"{s.source}→{s.target} failed: replay stopped"), ha="right",
                     va="top", fontsize=7, color=AVOID)
-    used, broken = set(), False
+    used, broken, notes = set(), False, []
+    shown_shift: set = set()
+    entries = _window_entries(ex, occs)
     for y, occ in enumerate(occs, start=1):
         op = occ.operator
         used.add(op)
@@ -732,23 +739,29 @@ def timeline_figure(ex: Execution) -> Figure:
                     ax.plot(tau, y + 0.36, "." if op != "G" else "x", color=MET if op != "G" else AVOID,
                             ms=4, alpha=0.8)
         if tight is not None and ex.realised is not None:
+            entry = entries.get(occ.path, {})
+            uniform, per_leg = entry.get("time_robustness"), entry.get("time_robustness_per_leg")
             if tight.satisfied and tight.met_at is not None:
-                note = f"met at {tight.met_at:.1f} s, slack {tight.slack:.2f} s"
+                note = f"met at {tight.met_at:.1f} s"
                 x = tight.met_at
+                lane = 0 if merged else lanes[acts.index(tight)]
+                shown_shift |= _shift_bar(ax, tight.met_at, y - 0.25 + (lane + 0.8) * height, uniform, per_leg, end)
             elif tight.satisfied:
-                note = "held throughout" + ("" if tight.slack is None else f", slack {tight.slack:.2f} s")
+                note = "held throughout"
                 x = tight.opened_at
             else:
                 when = tight.violated_at if tight.violated_at is not None else tight.window[1]
                 note = "failed" + ("" if when is None else f" at {when:.1f} s")
                 x = when if when is not None else tight.opened_at
+            if uniform is not None:
+                note += "; " + robustness_text(entry.get("satisfied") is not False, uniform, per_leg,
+                                               same_per_leg=False)
             if merged:
                 note += f" ({len(acts)} overlapping windows drawn as one; the tightest, opened at " \
                         f"{tight.opened_at:.1f} s, darker)"
             elif len(acts) > 1:
                 note += f" (tightest of {len(acts)}, opened at {tight.opened_at:.1f} s)"
-            ax.annotate(note, (x, y - 0.25), xytext=(4, 1), textcoords="offset points", fontsize=7, color="0.1",
-                        va="bottom", path_effects=HALO, zorder=6)
+            notes.append((note, x, y - 0.25))
     ax.set_yticks(range(len(rows)), rows, fontsize=8)
     ax.set_xlim(-0.01 * end, end)
     ax.set_ylim(len(rows) - 0.4, -0.6)  # the replayed steps on top
@@ -770,9 +783,87 @@ def timeline_figure(ex: Execution) -> Figure:
     if broken:
         handles.append(Line2D([], [], ls="none", marker="x", color=AVOID, ms=4,
                               label="a position where a G's argument fails"))
+    if shown_shift:
+        handles.append(Line2D([], [], color=SHIFT, lw=1.4, marker="|", ms=6, mew=1.4,
+                              label="time robustness: how far the met arrival, and every\n"
+                                    "later one with it, may move with the verdict kept"))
+    if "unbounded" in shown_shift:
+        handles.append(Line2D([], [], color=SHIFT, lw=1.2, ls=(0, (2, 1.5)), marker=">", ms=4,
+                              label="no amount changes the verdict"))
+    if "per leg" in shown_shift:
+        handles.append(Line2D([], [], ls="none", marker="D", color=SHIFT, mfc="white", ms=4.5, mew=1.2,
+                              label="the same with each leg late (or early)\non its own, the delays added up"))
     fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5), fontsize=8, frameon=False)
+    width = _axes_width_pt(ax)
+    for text, at, top in notes:
+        _note(ax, text, at, top, end, width)
     _step_names(ax, ex, end)
     return fig
+
+
+#: The colour of the time robustness bars on the timeline.
+SHIFT = "0.15"
+
+
+def _window_entries(ex: Execution, occs: list) -> dict:
+    """The report's ``margins.windows`` entry of each timed operator drawn, by its path in the formula
+    (the entries are in the same order as :func:`timeline_occurrences`)."""
+    windows = (ex.report.get("margins") or {}).get("windows") or []
+    if len(windows) != len(occs):
+        return {}
+    return {occ.path: w for occ, w in zip(occs, windows)}
+
+
+def _seconds(value) -> float:
+    return math.inf if value == "inf" else float(value)
+
+
+def _shift_bar(ax, x: float, y: float, uniform: Optional[dict], per_leg: Optional[dict], end: float) -> set:
+    """A time robustness drawn at the arrival ``x`` that met a window: a bar from how far earlier to how
+    far later it (and every arrival after the opening with it) may move, capped (an arrowhead at the
+    axes' edge where it runs past them); a side that no amount changes (``inf``) as a short dashed
+    arrow; the per-leg amounts, where smaller, as diamonds on it. Returns what it drew: ``"bar"``,
+    ``"unbounded"``, ``"per leg"``."""
+    if uniform is None:
+        return set()
+    drawn = {"bar"}
+    lo_edge, hi_edge = -0.01 * end, end
+    stub = 0.035 * end  # the length of an unbounded side's arrow
+    for key, sign in (("left", -1), ("right", 1)):
+        amount = _seconds(uniform[key])
+        if math.isinf(amount):
+            drawn.add("unbounded")
+            tip = min(max(x + sign * stub, lo_edge), hi_edge)
+            ax.plot([x, tip], [y, y], color=SHIFT, lw=1.2, ls=(0, (2, 1.5)), zorder=5, gid="time robustness")
+            ax.plot(tip, y, "<" if sign < 0 else ">", color=SHIFT, ms=4, zorder=5)
+        else:
+            tip = x + sign * amount
+            ax.plot([x, min(max(tip, lo_edge), hi_edge)], [y, y], color=SHIFT, lw=1.4, solid_capstyle="butt",
+                    zorder=5, gid="time robustness")
+            if lo_edge <= tip <= hi_edge:
+                ax.plot(tip, y, "|", color=SHIFT, ms=6, mew=1.4, zorder=5)
+            else:  # beyond the axes: an arrowhead at their edge, the amount is in the note
+                ax.plot(hi_edge if sign > 0 else lo_edge, y, ">" if sign > 0 else "<", color=SHIFT, ms=4.5,
+                        zorder=5)
+        if per_leg is not None:
+            leg = _seconds(per_leg[key])
+            if leg < amount and lo_edge <= x + sign * leg <= hi_edge:
+                drawn.add("per leg")
+                ax.plot(x + sign * leg, y, "D", color=SHIFT, mfc="white", ms=4.5, mew=1.2, zorder=6,
+                        gid="time robustness per leg")
+    return drawn
+
+
+def _note(ax, text: str, x: float, y: float, end: float, width_pt: float) -> None:
+    """``text`` above a row at ``x``, ending at the axes' right end where it would run past it (the axes
+    ``width_pt`` points wide)."""
+    room = (end - x) / (end * 1.01) * width_pt - 6
+    if _text_width(text, 7) > room:
+        ax.annotate(text, (end, y), xytext=(-2, 1), textcoords="offset points", fontsize=7, color="0.1",
+                    ha="right", va="bottom", path_effects=HALO, zorder=6)
+    else:
+        ax.annotate(text, (x, y), xytext=(4, 1), textcoords="offset points", fontsize=7, color="0.1",
+                    va="bottom", path_effects=HALO, zorder=6)
 
 
 def _positions(run) -> list:
@@ -864,7 +955,8 @@ FIGURE_KINDS = {
     "inputs": ("time-series", "inputs applied and nominal inputs, with their bounds and tightened bounds"),
     "tube": ("plane+time-series", "a zoom on the tube where the real robot strays furthest, and the deviation "
                                   "over time"),
-    "timeline": ("timeline", "the replayed steps against every timed operator of the formula"),
+    "timeline": ("timeline", "the replayed steps against every timed operator of the formula, with the time "
+                             "robustness of each window met"),
     "position": ("time-series", "the position over time against the regions"),
     "trials": ("monte-carlo", "the Monte Carlo trials: tube measure and clearance per trial"),
 }
