@@ -35,6 +35,9 @@ from tubeplan.mitl import (
 from tubeplan.robustness import (
     RobustnessLimitError,
     TimeRobustness,
+    _least_ticks,
+    _ticks_of,
+    _unit,
     per_leg_right_at_least,
     per_leg_robustness,
     uniform_robustness,
@@ -159,6 +162,27 @@ _timed = st.one_of(
 # bounded response, whose robustness per leg is often below the uniform one
 _response = st.builds(lambda a, window, b: Always(Interval(), Implies(a, Eventually(window, b))), _props, _bounded, _props)
 formulas = st.one_of(_timed, _timed.map(Not), st.builds(And, _timed, _timed), _response, formula_strategy(2))
+# shapes of two timed operators over literals, every interval kind
+_literals = st.one_of(_props, _props.map(Not))
+_nested = st.one_of(
+    st.builds(Until, _windows, _literals, _literals),
+    st.builds(lambda w, a, b: Not(Until(w, a, b)), _windows, _literals, _literals),
+    st.builds(lambda w, v, a, b: Eventually(w, And(a, Next(v, b))), _windows, _windows, _literals, _literals),
+    st.builds(lambda w, v, a, b: Until(w, a, Always(v, b)), _windows, _windows, _literals, _literals),
+    st.builds(lambda w, v, a, b: Always(w, Or(a, Eventually(v, b))), _windows, _windows, _literals, _literals),
+)
+
+
+@st.composite
+def biased_runs(draw):
+    """The lassos of ``runs`` with each proposition held everywhere, nowhere or as drawn: a literal
+    that no later position meets leaves obligations that nothing discharges."""
+    run = draw(runs())
+    always = draw(st.frozensets(st.sampled_from("pqr")))
+    never = draw(st.frozensets(st.sampled_from("pqr"))) - always
+    biased = lambda labels: frozenset((labels | always) - never)
+    steps = lambda items: tuple(RunStep(x.state, x.time, biased(x.labels)) for x in items)
+    return Run(True, steps(run.prefix), steps(run.cycle), run.period)
 
 
 def shifted_run(run: Run, i: int, shift: dict) -> Run:
@@ -396,6 +420,26 @@ def check_against_the_grid(run, formula, position, legs, limit):
 @given(runs(), formulas, st.integers(0, 5))
 def test_per_leg_delays_agree_with_a_grid_on_two_legs(run, formula, position):
     check_against_the_grid(run, formula, position, 2, GRID_BOUND)
+
+
+@settings(max_examples=40, deadline=None)
+@given(biased_runs(), _nested, st.integers(0, 5))
+def test_per_leg_delays_of_nested_operators_agree_with_a_grid(run, formula, position):
+    check_against_the_grid(run, formula, position, 2, GRID_BOUND)
+
+
+@settings(max_examples=60, deadline=None)
+@given(biased_runs(), st.one_of(_nested, formulas), st.integers(0, 5), st.booleans())
+def test_the_search_finds_the_same_without_leaving_nodes_out(run, formula, position, later):
+    # the hopeless and subsumed nodes the search leaves out never hold a cheaper change
+    i = position % (len(run.prefix) + len(run.cycle))
+    unit = _unit(formula, run, i)
+    bound = INF if later else _ticks_of(uniform_robustness(formula, run, i).left, unit)
+    try:
+        plain = _least_ticks(formula, run, i, unit, later, None, bound, 5_000, prune=False)
+    except RobustnessLimitError:
+        reject()
+    assert _least_ticks(formula, run, i, unit, later, None, bound, 20_000) == plain, format_formula(formula)
 
 
 @pytest.mark.slow

@@ -349,8 +349,8 @@ class _Search:
     """
 
     def __init__(self, tba: TimedBuchiAutomaton, run: Run, unit: Fraction, start: int, later: bool,
-                 legs: Optional[int], max_nodes: int):
-        self.tba, self.later, self.legs, self.max_nodes = tba, later, legs, max_nodes
+                 legs: Optional[int], max_nodes: int, prune: bool = True):
+        self.tba, self.later, self.legs, self.max_nodes, self.prune = tba, later, legs, max_nodes, prune
         n = len(run.prefix) + len(run.cycle)
         steps = tuple(run.prefix) + tuple(run.cycle)
         self.next = [k + 1 if k + 1 < n else len(run.prefix) for k in range(n)]
@@ -524,7 +524,8 @@ class _Search:
                     if cost >= bound:
                         cut_off = True
                         continue
-                    if old is None and (self.hopeless(v) or (not self.later and self.dominated(v, cost, dist))):
+                    if old is None and self.prune and (
+                            self.hopeless(v) or (not self.later and self.dominated(v, cost, dist))):
                         continue
                     if old is None and len(dist) >= self.max_nodes:
                         raise RobustnessLimitError(
@@ -545,9 +546,8 @@ class _Search:
         """Whether an obligation of ``node`` asks for what no later position can give.
 
         A sufficient test, on the letters of the positions after ``node``'s: an until needs its
-        right side once, an unbounded release one of its sides (its window never ends, and only
-        its left side releases it), a next its argument, and a proposition some letter with (or
-        without) it. Such a node accepts nothing.
+        right side once, a next its argument, and a proposition some letter with (or without)
+        it. Such a node accepts nothing.
         """
         k, lid = node[0], node[1]
         later = self.next[k] if self.next[k] < len(self.run_prefix) else len(self.run_prefix)
@@ -578,11 +578,9 @@ class _Search:
                 out = self._possible(n.first, letters) or self._possible(n.second, letters)
             elif n.kind == "U":
                 out = self._possible(n.second, letters)
-            elif n.kind == "R" and n.hi is None:  # its right side at the positions of its window, until its left side
-                out = self._possible(n.first, letters) or self._possible(n.second, letters)
             elif n.kind == "X":
                 out = self._possible(n.first, letters)
-            else:  # a bounded release or a weak next may hold with no position in its window
+            else:  # a release or a weak next may hold with its right side nowhere
                 out = True
             self._possibility[key] = out
         return out
@@ -674,13 +672,14 @@ def _unit(formula: Formula, run: Run, i: int) -> Fraction:
 
 
 def _least_ticks(formula: Formula, run: Run, i: int, unit: Fraction, later: bool, legs: Optional[int],
-                 bound: Union[int, float], max_nodes: int) -> Union[int, float]:
+                 bound: Union[int, float], max_nodes: int, prune: bool = True) -> Union[int, float]:
     """The least ticks of delay (``later``) or advance that change the verdict at ``i`` (``inf``: none;
-    ``bound``: none below it)."""
+    ``bound``: none below it). ``prune=False`` searches without leaving out hopeless or subsumed
+    nodes (to check that they change nothing)."""
     if legs is not None and legs < 1:
         raise ValueError(f"legs must be at least 1, got {legs}")
     target = Not(formula) if truth_at(formula, run, i) else formula
-    return _Search(_automaton(target, unit), run, unit, i, later, legs, max_nodes).least_cost(bound)
+    return _Search(_automaton(target, unit), run, unit, i, later, legs, max_nodes, prune).least_cost(bound)
 
 
 def _ticks_of(x: Seconds, unit: Fraction) -> Union[int, float]:
