@@ -364,7 +364,7 @@ class _Search:
         self._subsumers: dict = {}
         self._hopeless: dict = {}
         self._possibility: dict = {}
-        self.run_prefix = run.prefix
+        self.prefix_length = len(run.prefix)
         self.start = []
         for edge in tba.step(tba.initial, self.letters[start], ()):
             slots = len(tba.locations[edge.target].slots)
@@ -550,7 +550,7 @@ class _Search:
         it. Such a node accepts nothing.
         """
         k, lid = node[0], node[1]
-        later = self.next[k] if self.next[k] < len(self.run_prefix) else len(self.run_prefix)
+        later = min(self.next[k], self.prefix_length)  # the first index whose letters all lie ahead
         key = (lid, later)
         out = self._hopeless.get(key)
         if out is None:
