@@ -447,3 +447,25 @@ def test_the_search_finds_the_same_without_leaving_nodes_out(run, formula, posit
 @given(runs(), formulas, st.integers(0, 5))
 def test_per_leg_delays_agree_with_a_grid_on_three_legs(run, formula, position):
     check_against_the_grid(run, formula, position, 3, F(4))
+
+
+def test_the_later_side_alone_is_the_per_leg_right_value():
+    from tubeplan.robustness import per_leg_later
+
+    run = paper_run()
+    for text in (PAPER_SPEC, "F[20,30] goal2", "F[6,12] goal1", "G !obs"):
+        formula = parse(text)
+        assert per_leg_later(formula, run) == per_leg_robustness(formula, run).right
+
+
+def test_times_on_no_coarse_grid_are_refused_not_searched():
+    """Binary floats written as fractions (2.9 is 3265469150109261/1125899906842624) have a common
+    unit far too fine to search in: the limit error says so at once, before any memory is used."""
+    from tubeplan.robustness import RobustnessLimitError, per_leg_later
+
+    run = Run(True, (RunStep("a", Fraction(0), frozenset()),), (RunStep("b", Fraction(2.9), frozenset({"g"})),),
+              Fraction(1.3))
+    with pytest.raises(RobustnessLimitError, match="coarser grid"):
+        per_leg_later(parse("F[0,5] g"), run)
+    with pytest.raises(RobustnessLimitError, match="coarser grid"):
+        per_leg_robustness(parse("F[0,5] g"), run)

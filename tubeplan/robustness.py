@@ -90,7 +90,9 @@ __all__ = [
     "TimeRobustness",
     "uniform_robustness",
     "per_leg_robustness",
+    "per_leg_later",
     "per_leg_right_at_least",
+    "MAX_ROBUSTNESS_TICKS",
 ]
 
 #: nodes the per-leg search may build before it gives up with :class:`RobustnessLimitError`
@@ -664,11 +666,24 @@ class _Search:
         return False
 
 
+#: Most ticks of the search's time unit in a leg or a bound: times whose common unit is finer (binary
+#: floats written as fractions, say) would make a search of clock values that no memory holds.
+MAX_ROBUSTNESS_TICKS = 10 ** 6
+
+
 def _unit(formula: Formula, run: Run, i: int) -> Fraction:
     """The time unit of the search at ``i``: the gcd of the legs from ``i`` on and of the formula's bounds."""
     P, n = len(run.prefix), len(run.prefix) + len(run.cycle)
     legs = [run.time(k + 1) - run.time(k) for k in range(min(i, P), n)]
-    return time_unit(legs + sorted(formula_constants(formula)))
+    values = legs + sorted(formula_constants(formula))
+    unit = time_unit(values)
+    longest = max(values, default=Fraction(0))
+    if longest / unit > MAX_ROBUSTNESS_TICKS:
+        raise RobustnessLimitError(f"the run's times and the formula's bounds have a common unit of "
+                                   f"{float(unit):.3g} s, so {float(longest):g} s is more than "
+                                   f"{MAX_ROBUSTNESS_TICKS} of its ticks: the per-leg search would not fit in "
+                                   "memory; give times on a coarser grid")
+    return unit
 
 
 def _least_ticks(formula: Formula, run: Run, i: int, unit: Fraction, later: bool, legs: Optional[int],
@@ -733,6 +748,17 @@ def per_leg_robustness(formula: Formula, run: Run, position: int = 0, *, max_nod
     sides = [_least_ticks(formula, run, i, unit, False, legs, bound, max_nodes),
              _least_ticks(formula, run, i, unit, True, legs, math.inf, max_nodes)]
     return TimeRobustness(*(ticks if ticks == math.inf else ticks * unit for ticks in sides))
+
+
+def per_leg_later(formula: Formula, run: Run, position: int = 0, *,
+                  max_nodes: int = MAX_ROBUSTNESS_NODES) -> Seconds:
+    """The right side of :func:`per_leg_robustness` alone (seconds, ``math.inf`` when no delay changes
+    the verdict): the least total of delays, added leg by leg, that changes the verdict at ``position``.
+    It skips the search of advances, which can reach the node limit where delays do not."""
+    i = _checked(run, position)
+    unit = _unit(formula, run, i)
+    ticks = _least_ticks(formula, run, i, unit, True, None, math.inf, max_nodes)
+    return ticks if ticks == math.inf else ticks * unit
 
 
 def per_leg_right_at_least(formula: Formula, run: Run, margin, position: int = 0, *,

@@ -226,7 +226,7 @@ def _plan_with_margin(wts: WTS, formula: mitl.Formula, found: _Search, margin: F
     product of ``formula`` itself and decided by the exact robustness, so that a shorter plan that
     keeps the margin without satisfying the tightened formula is found too.
     """
-    from tubeplan.robustness import RobustnessLimitError, per_leg_robustness
+    from tubeplan.robustness import RobustnessLimitError, per_leg_later
 
     strong = tightened(formula, margin)
     bounded = _search(wts, strong, limits)
@@ -258,7 +258,8 @@ def _plan_with_margin(wts: WTS, formula: mitl.Formula, found: _Search, margin: F
     run = Run(True, tuple(RunStep(s, t * unit, wts.labels(s)) for s, t in lasso.prefix),
               tuple(RunStep(s, t * unit, wts.labels(s)) for s, t in lasso.cycle), lasso.period * unit)
     try:
-        kept: Any = per_leg_robustness(formula, run).to_dict()["right"]
+        later = per_leg_later(formula, run)
+        kept: Any = "inf" if later == math.inf else decimal_number(later)
     except RobustnessLimitError:
         kept = None
     extra["time_margin"] = {"required": decimal_number(margin), "per_leg_right": kept}
