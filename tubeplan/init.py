@@ -76,6 +76,10 @@ regions:
 
 # The task, in MITL: never in the pond, and in the goal within 20 s.
 specification: "G !obs & F[0,20] goal"
+
+# Optional. time_margin: seconds the robot may run late in all, leg by leg, with the task still met;
+# synth returns the least plan that keeps it (check warns when a task with deadlines has none).
+# planning: {time_margin: 1.0}
 """
 
 
