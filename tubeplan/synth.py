@@ -226,8 +226,6 @@ def _plan_with_margin(wts: WTS, formula: mitl.Formula, found: _Search, margin: F
     product of ``formula`` itself and decided by the exact robustness, so that a shorter plan that
     keeps the margin without satisfying the tightened formula is found too.
     """
-    from tubeplan.robustness import RobustnessLimitError, per_leg_later
-
     strong = tightened(formula, margin)
     bounded = _search(wts, strong, limits)
     product, unit = found.product, found.unit
@@ -255,15 +253,19 @@ def _plan_with_margin(wts: WTS, formula: mitl.Formula, found: _Search, margin: F
         extra["least"] = {"proven": False, "lower_bound": decimal_number(least.lower_bound * unit),
                           "why": f"the search for a shorter plan that keeps the margin stopped after "
                                  f"{least.paths + least.candidates} paths and candidates (`max_lasso_search`)"}
-    run = Run(True, tuple(RunStep(s, t * unit, wts.labels(s)) for s, t in lasso.prefix),
-              tuple(RunStep(s, t * unit, wts.labels(s)) for s, t in lasso.cycle), lasso.period * unit)
+    return lasso, None
+
+
+def _margin_kept(formula: mitl.Formula, run: Run, margin: Fraction) -> dict:
+    """The run file's ``time_margin``: the margin asked for and the plan's own per-leg right robustness."""
+    from tubeplan.robustness import RobustnessLimitError, per_leg_later
+
     try:
         later = per_leg_later(formula, run)
         kept: Any = "inf" if later == math.inf else decimal_number(later)
     except RobustnessLimitError:
         kept = None
-    extra["time_margin"] = {"required": decimal_number(margin), "per_leg_right": kept}
-    return lasso, None
+    return {"required": decimal_number(margin), "per_leg_right": kept}
 
 
 def _in_unit(lasso: Lasso, unit: Fraction, target: Fraction) -> Lasso:
@@ -410,6 +412,8 @@ def synthesize(wts: WTS, formula: mitl.Formula, *, explain: bool = True, text: O
     if not evaluate(formula, run).satisfied:  # the automaton and the reference evaluator must agree
         raise RuntimeError(f"internal error: the plan found for {text} does not satisfy it by the reference "
                            "evaluator; please report this with the WTS and the formula")
+    if margin > 0:
+        extra["time_margin"] = _margin_kept(formula, run, margin)
     extra["duration"] = decimal_number(lasso.cost * unit)
     extra["statistics"]["total_seconds"] = round(time.perf_counter() - started, 6)
     return SynthResult(run, tba, product, unit, lasso)
