@@ -2,7 +2,7 @@
 - id: tubeplan-check
   name: tubeplan check
   description: Validate tubeplan mission files and check that the method can work on them.
-  entry: python -m tubeplan._precommit
+  entry: python -m tubeplan.cli.precommit
   language: python
   types: [yaml]
   pass_filenames: true

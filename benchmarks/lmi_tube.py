@@ -37,9 +37,9 @@ def child(path: str) -> dict:
     import_s = time.perf_counter() - t0
     import numpy as np
 
-    from tubeplan.lmi import synthesize
-    from tubeplan.mission import load_mission
-    from tubeplan.tube import mission_enclosure, tube_room
+    from tubeplan.control.lmi import synthesize
+    from tubeplan.control.tube import mission_enclosure, tube_room
+    from tubeplan.model.mission import load_mission
 
     mission = load_mission(path)
     t0 = time.perf_counter()

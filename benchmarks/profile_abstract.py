@@ -3,14 +3,14 @@
 
 For one mission (default ``missions/paper-feasible.yaml``) it measures, in this process:
 
-- **check**: the tube certification (:func:`tubeplan.tube.compute_tube`, from an empty cache: the LMI scan);
+- **check**: the tube certification (:func:`tubeplan.control.tube.compute_tube`, from an empty cache: the LMI scan);
 - **compile**: building the solver with an empty solver cache (the C compile of the FHOCP) against
   loading it from the cache;
 - every pair simulated one after the other with the compiled solver, the time split into
   **solver** (successful fatrop solves), **fallbacks** (the failed fatrop solve and the IPOPT solve
   behind it), **step function** (the CasADi function that integrates the real and nominal systems
   over one sampling interval), **certification** (the tube, clearance and box checks of every
-  substep, :meth:`~tubeplan.closedloop.Loop.measure` and :meth:`~tubeplan.closedloop.Loop.certify`)
+  substep, :meth:`~tubeplan.control.closedloop.Loop.measure` and :meth:`~tubeplan.control.closedloop.Loop.certify`)
   and **Python overhead** (the rest of the loop: parameters, warm starts, the state, the result);
 - **pool start-up**: a local pool of ``--workers`` processes until every worker has built its
   mission context;
@@ -59,8 +59,8 @@ class Clock:
 
 def _instrument(ctx, clock: Clock, statuses: collections.Counter, rescues: collections.Counter) -> None:
     """Time the solver, the step function and the checks of ``ctx``'s loops (wrappers, no edits)."""
-    from tubeplan import closedloop
-    from tubeplan.fhocp import Fallback
+    from tubeplan.control import closedloop
+    from tubeplan.control.fhocp import Fallback
 
     solver = ctx.solver
     if isinstance(solver, Fallback):
@@ -110,7 +110,7 @@ def _noop() -> int:
 
 def _pool_start(workers: int, mission, tube, settings) -> float:
     """Seconds until a pool of ``workers`` processes has built its contexts and answered once each."""
-    from tubeplan import abstract
+    from tubeplan.stages import abstract
 
     t0 = time.perf_counter()
     method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
@@ -128,11 +128,12 @@ def _pool_start(workers: int, mission, tube, settings) -> float:
 def profile(mission_path: Path, workers: int, pairs, tmp: Path) -> dict:
     os.environ["TUBEPLAN_CACHE"] = str(tmp / "solver-cache")
     t_import = time.perf_counter()
-    from tubeplan import abstract, closedloop
-    from tubeplan.closedloop import build_context
-    from tubeplan.dynamics import HOLD_TOLERANCE
-    from tubeplan.mission import load_mission
-    from tubeplan.tube import compute_tube
+    from tubeplan.control import closedloop
+    from tubeplan.control.closedloop import build_context
+    from tubeplan.control.dynamics import HOLD_TOLERANCE
+    from tubeplan.control.tube import compute_tube
+    from tubeplan.model.mission import load_mission
+    from tubeplan.stages import abstract
     imports = time.perf_counter() - t_import
 
     mission = load_mission(mission_path)
@@ -195,7 +196,7 @@ def main() -> int:
     ap.add_argument("--pairs", default=None, help="Only these pairs, as A:B,C:D.")
     ap.add_argument("--json", type=Path, default=None, help="Also write the figures as JSON here.")
     a = ap.parse_args()
-    from tubeplan.abstract import parse_pairs
+    from tubeplan.stages.abstract import parse_pairs
 
     pairs = parse_pairs(a.pairs) if a.pairs else None
     tmp = Path(tempfile.mkdtemp(prefix="tubeplan-profile-"))

@@ -72,7 +72,7 @@ def sqp_step(nlp, hessian: str):
 
 def real_time_backend(converged, hessian: str, accept: float, log: dict):
     """A backend with ``solve_nlp``: one SQP step, taken when its violation is at most ``accept``."""
-    from tubeplan.fhocp import Fallback, FhocpResult
+    from tubeplan.control.fhocp import Fallback, FhocpResult
 
     nlp = converged.nlp
     solver, order = sqp_step(nlp, hessian)
@@ -118,8 +118,8 @@ def real_time_backend(converged, hessian: str, accept: float, log: dict):
 
 def run_pairs(ctx) -> tuple:
     """``{(source, target): duration}`` of the accepted pairs, the rejected ones, and the CPU seconds."""
-    from tubeplan import abstract
-    from tubeplan.dynamics import HOLD_TOLERANCE
+    from tubeplan.control.dynamics import HOLD_TOLERANCE
+    from tubeplan.stages import abstract
 
     holdable = {rid: res < HOLD_TOLERANCE for rid, (_, res) in ctx.hold.items()}
     tasks, _ = abstract.plan_pairs(ctx.mission, ctx.tube, holdable, abstract.AbstractOptions(loop=ctx.settings))
@@ -131,9 +131,9 @@ def run_pairs(ctx) -> tuple:
 
 
 def measure(path: Path, hessian: str, accept: float) -> dict:
-    from tubeplan.closedloop import build_context
-    from tubeplan.mission import load_mission
-    from tubeplan.tube import compute_tube
+    from tubeplan.control.closedloop import build_context
+    from tubeplan.control.tube import compute_tube
+    from tubeplan.model.mission import load_mission
 
     mission = load_mission(path)
     tube = compute_tube(mission)

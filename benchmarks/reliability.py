@@ -2,7 +2,7 @@
 """Is a change of the loop's settings as reliable as the defaults? Every mission, pair by pair, in one run.
 
 For each mission (default: every mission of ``missions/`` and ``benchmarks/missions/``) it runs
-``abstract`` with the default :class:`~tubeplan.settings.LoopSettings` and with each candidate,
+``abstract`` with the default :class:`~tubeplan.model.settings.LoopSettings` and with each candidate,
 one after the other in this process tree, and compares the candidate's WTS with the default's:
 
 - **lost**: pairs the defaults accept and the candidate rejects (a certified transition lost);
@@ -41,7 +41,7 @@ MISSIONS = sorted((HERE.parent / "missions").glob("*.yaml")) + sorted((HERE / "m
 
 def settings_of(candidate: str):
     """The :class:`LoopSettings` that ``candidate`` (``a=1+fatrop.b=2``) describes."""
-    from tubeplan.settings import LoopSettings
+    from tubeplan.model.settings import LoopSettings
 
     settings = LoopSettings()
     for change in candidate.split("+"):
@@ -69,8 +69,8 @@ def _cpu() -> float:
 
 def abstract_with(mission, tube, settings, workers: int) -> tuple:
     """The WTS's transitions ``{(source, target): duration}``, the rejected pairs, and the CPU seconds."""
-    from tubeplan.abstract import AbstractOptions, abstract_mission
-    from tubeplan.closedloop import build_context
+    from tubeplan.control.closedloop import build_context
+    from tubeplan.stages.abstract import AbstractOptions, abstract_mission
 
     build_context(mission, tube, settings=settings).finish_compile()  # compiled before the timed run
     cpu = _cpu()
@@ -98,9 +98,9 @@ def main() -> int:
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         os.environ.setdefault("TUBEPLAN_CACHE", str(Path(tmp) / "solver-cache"))
-        from tubeplan.mission import load_mission
-        from tubeplan.settings import LoopSettings
-        from tubeplan.tube import compute_tube
+        from tubeplan.control.tube import compute_tube
+        from tubeplan.model.mission import load_mission
+        from tubeplan.model.settings import LoopSettings
 
         candidates = {c: settings_of(c) for c in a.candidates}
         verdict = {c: True for c in candidates}

@@ -47,11 +47,11 @@ DEFAULT_CANDIDATES = ("hpipm:exact,hpipm:regularize,hpipm:eigen-clip,daqp:eigen-
 
 def record(mission_path: Path, limit: int):
     """The context and the first ``limit`` FHOCPs (parameters, warm start, fatrop's result) fatrop solved."""
-    from tubeplan import abstract
-    from tubeplan.closedloop import build_context
-    from tubeplan.dynamics import HOLD_TOLERANCE
-    from tubeplan.mission import load_mission
-    from tubeplan.tube import compute_tube
+    from tubeplan.control.closedloop import build_context
+    from tubeplan.control.dynamics import HOLD_TOLERANCE
+    from tubeplan.control.tube import compute_tube
+    from tubeplan.model.mission import load_mission
+    from tubeplan.stages import abstract
 
     mission = load_mission(mission_path)
     tube = compute_tube(mission)

@@ -15,9 +15,9 @@ import time
 import tracemalloc
 from fractions import Fraction as Fr
 
-from tubeplan import mitl
-from tubeplan.synth import synthesize
-from tubeplan.wts import WTS, State, Transition
+from tubeplan.model import mitl
+from tubeplan.model.wts import WTS, State, Transition
+from tubeplan.stages.synth import synthesize
 
 
 def grid_wts(n, labels, seed, lo=Fr(2), hi=Fr(7), degree=4, self_loops=False):
@@ -95,8 +95,8 @@ def cases():
 
 def measure_full(wts, f):
     """Build the whole reachable product (no early stop), to show its size."""
-    from tubeplan.automaton import TimedBuchiAutomaton, formula_constants
-    from tubeplan.product import Product, time_unit
+    from tubeplan.logic.automaton import TimedBuchiAutomaton, formula_constants
+    from tubeplan.logic.product import Product, time_unit
 
     t0 = time.perf_counter()
     unit = time_unit(list(formula_constants(f)) + [t.duration for t in wts.transitions])

@@ -16,13 +16,13 @@ import numpy as np
 from click.testing import CliRunner
 from hypothesis import strategies as st
 
-from tubeplan import mitl
-from tubeplan.cli import cli
-from tubeplan.closedloop import Margins, SolveLog, TransitionResult
-from tubeplan.evaluator import holds as reference_holds
-from tubeplan.formats import dumps, wts_to_dict
-from tubeplan.run import Run, RunStep
-from tubeplan.wts import WTS, State, Transition
+from tubeplan.cli.commands import cli
+from tubeplan.control.closedloop import Margins, SolveLog, TransitionResult
+from tubeplan.logic.evaluator import holds as reference_holds
+from tubeplan.model import mitl
+from tubeplan.model.formats import dumps, wts_to_dict
+from tubeplan.model.run import Run, RunStep
+from tubeplan.model.wts import WTS, State, Transition
 
 Fr = Fraction
 
@@ -288,7 +288,7 @@ def transition_result(source, target, t0, duration, path, *, offset=None, wobble
 
     ``offset(t)`` moves the nominal state along the first coordinate; ``wobble`` sways the real position
     around the nominal one by ``wobble * sin(t)``; ``driven``: the inputs are the path's accelerations (the
-    nominal ones 0.9 of them), not zero; ``margins``: the :class:`~tubeplan.closedloop.Margins`.
+    nominal ones 0.9 of them), not zero; ``margins``: the :class:`~tubeplan.control.closedloop.Margins`.
     """
     t = t0 + np.arange(0, round(duration / DT) + 1) * DT
     s = (t - t0) / duration

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from tubeplan.abstract import AbstractOptions, abstract_mission, pair_key, plan_pairs
-from tubeplan.cli import cli
-from tubeplan.closedloop import pair_obstacles
-from tubeplan.formats import dumps, load_wts
-from tubeplan.mission import load_mission, load_mission_text
-from tubeplan.settings import LoopSettings
-from tubeplan.tube import compute_tube
+from tubeplan.cli.commands import cli
+from tubeplan.control.closedloop import pair_obstacles
+from tubeplan.control.tube import compute_tube
+from tubeplan.model.formats import dumps, load_wts
+from tubeplan.model.mission import load_mission, load_mission_text
+from tubeplan.model.settings import LoopSettings
+from tubeplan.stages.abstract import AbstractOptions, abstract_mission, pair_key, plan_pairs
 
 FIXTURES = Path(__file__).parent / "fixtures"
 MISSIONS = Path(__file__).parent.parent / "missions"
@@ -162,7 +162,7 @@ def test_every_loop_setting_changes_the_pair_key():
 def test_worker_contexts_are_per_thread_and_follow_the_mission():
     import threading
 
-    from tubeplan.abstract import WorkerContexts
+    from tubeplan.stages.abstract import WorkerContexts
 
     m = load_mission(FIXTURES / "corridor.yaml")
     tube = compute_tube(m)
@@ -270,7 +270,7 @@ def test_each_solver_gives_the_same_durations(solver):
 def test_a_cached_pair_is_rejected_when_a_region_outside_its_corridor_now_meets_its_grown_nominal(corridor):
     """Regions outside a pair's corridor are not in its key: the cached nominal path is checked against them,
     with the tube's growth and between samples, as the acceptance criterion checks a fresh one."""
-    from tubeplan.abstract import PairOutcome, _recheck
+    from tubeplan.stages.abstract import PairOutcome, _recheck
 
     m = corridor.mission
     task = next(t for t in plan_pairs(m, corridor.tube, {r.id: True for r in m.regions})[0]

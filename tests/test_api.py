@@ -79,11 +79,11 @@ def test_the_docstring_test_fails_on_an_undocumented_parameter():
 
 def test_the_docstring_examples_run():
     attempted = 0
-    for info in pkgutil.iter_modules(tubeplan.__path__):
-        if info.name.startswith("_"):
+    for info in pkgutil.walk_packages(tubeplan.__path__, "tubeplan."):
+        if info.name.rsplit(".", 1)[-1].startswith("_"):
             continue
-        module = importlib.import_module(f"tubeplan.{info.name}")
+        module = importlib.import_module(info.name)
         result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
-        assert result.failed == 0, f"tubeplan.{info.name}: {result.failed} failing example(s)"
+        assert result.failed == 0, f"{info.name}: {result.failed} failing example(s)"
         attempted += result.attempted
     assert attempted >= 5

@@ -16,11 +16,11 @@ from helpers import all_lassos, check_holds, formula_strategy, paper_formula, wt
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from tubeplan import mitl
-from tubeplan.automaton import TimedBuchiAutomaton, explore, formula_constants
-from tubeplan.errors import InputError
-from tubeplan.exports import tba_text as export_text
-from tubeplan.product import time_unit
+from tubeplan.core.errors import InputError
+from tubeplan.logic.automaton import TimedBuchiAutomaton, explore, formula_constants
+from tubeplan.logic.exports import tba_text as export_text
+from tubeplan.logic.product import time_unit
+from tubeplan.model import mitl
 
 Fr = Fraction
 GUARD = re.compile(r"^(x\d+|z)(<=|>=|==|<|>)(\d+)$")

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from helpers import FIXTURES, GOOD, PAPER, run_check
 
-from tubeplan.check import check_mission, holding_input
-from tubeplan.mission import load_mission
+from tubeplan.model.mission import load_mission
+from tubeplan.stages.check import check_mission, holding_input
 
 
 @pytest.fixture(scope="module")

@@ -21,12 +21,12 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from tubeplan.abstract import abstract_mission
-from tubeplan.cli import cli
-from tubeplan.closedloop import build_context, simulate_transition
-from tubeplan.errors import TubeplanError
-from tubeplan.mission import load_mission
-from tubeplan.tube import compute_tube
+from tubeplan.cli.commands import cli
+from tubeplan.control.closedloop import build_context, simulate_transition
+from tubeplan.control.tube import compute_tube
+from tubeplan.core.errors import TubeplanError
+from tubeplan.model.mission import load_mission
+from tubeplan.stages.abstract import abstract_mission
 
 ROOT = Path(__file__).resolve().parent.parent
 FIVE = ROOT / "tests" / "fixtures" / "five.yaml"

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from tubeplan import load_mission
-from tubeplan.docking import DockingProblem
-from tubeplan.dynamics import rk4_step
-from tubeplan.mission import load_mission_text
+from tubeplan.control.docking import DockingProblem
+from tubeplan.control.dynamics import rk4_step
+from tubeplan.model.mission import load_mission_text
 
 DOUBLE_INTEGRATOR = """\
 tubeplan: 1
@@ -87,7 +87,7 @@ def test_docking_never_leaves_the_radius(double):
 def test_docking_on_the_papers_dynamics_needs_the_holding_input():
     m = load_mission(Path(__file__).resolve().parent.parent / "missions" / "paper-feasible.yaml")
     centre = np.array(m.region("R5").center)
-    from tubeplan.dynamics import holding_input
+    from tubeplan.control.dynamics import holding_input
 
     _, u_hold, _ = holding_input(m, centre, m.input)
     dock = problem(m, inputs=2.0, velocity=5.0)

@@ -10,7 +10,7 @@ from pathlib import Path
 import yaml
 from helpers import FIXTURES, GOOD
 
-from tubeplan import mitl
+from tubeplan.model import mitl
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
@@ -134,5 +134,5 @@ def test_the_hook_fails_a_bad_mission_with_the_worst_status():
 
 def test_the_hook_skips_yaml_that_is_not_a_mission():
     assert run_hook(HOOKS).returncode == 0
-    from tubeplan._precommit import main
+    from tubeplan.cli.precommit import main
     assert main(["--strict", str(HOOKS)]) == 2

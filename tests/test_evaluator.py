@@ -9,11 +9,11 @@ from click.testing import CliRunner
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tubeplan.cli import cli
-from tubeplan.errors import InputError
-from tubeplan.evaluator import Verdict, evaluate, evaluate_run, holds, truth_at
-from tubeplan.formats import dumps, run_from_dict, run_to_dict
-from tubeplan.mitl import (
+from tubeplan.cli.commands import cli
+from tubeplan.core.errors import InputError
+from tubeplan.logic.evaluator import Verdict, evaluate, evaluate_run, holds, truth_at
+from tubeplan.model.formats import dumps, run_from_dict, run_to_dict
+from tubeplan.model.mitl import (
     Always,
     And,
     Const,
@@ -30,7 +30,7 @@ from tubeplan.mitl import (
     format_formula,
     parse,
 )
-from tubeplan.run import Run, RunStep
+from tubeplan.model.run import Run, RunStep
 
 F = Fraction
 SPEC = "G[0,inf) !obs & F[6,12] goal1 & F[20,30] goal2"

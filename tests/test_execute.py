@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 from helpers import hand_built_mission, transition_result
 
-from tubeplan.execute import Replay, Segment, guarantee, judge_replay
-from tubeplan.mission import load_mission_text
-from tubeplan.mitl import avoided_propositions, formula_horizon, parse, split_polarities
-from tubeplan.tube import compute_tube
+from tubeplan.control.tube import compute_tube
+from tubeplan.model.mission import load_mission_text
+from tubeplan.model.mitl import avoided_propositions, formula_horizon, parse, split_polarities
+from tubeplan.stages.execute import Replay, Segment, guarantee, judge_replay
 
 MISSION = hand_built_mission("hand-built", """\
   - {id: G, center: [3, 0], radius: 0.5, labels: [goal]}
@@ -182,7 +182,7 @@ def test_until_deadlines_have_their_slack_in_the_margins(mission):
 def _hand_run():
     from fractions import Fraction
 
-    from tubeplan.formats import Run, RunStep
+    from tubeplan.model.formats import Run, RunStep
 
     def at(state, time, *labels):
         return RunStep(state, Fraction(time), frozenset(labels))
@@ -193,7 +193,7 @@ def _hand_run():
 
 
 def _windows(formula):
-    from tubeplan.execute import window_slacks
+    from tubeplan.stages.execute import window_slacks
 
     return {w["text"]: w for w in window_slacks(parse(formula), _hand_run())}
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from tubeplan.cli import cli
+from tubeplan.cli.commands import cli
 
 MISSIONS = Path(__file__).resolve().parent.parent / "missions"
 

@@ -27,10 +27,9 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from test_tck import DECLARATIONS, attributes, check_tck
 
-from tubeplan import mitl
-from tubeplan.cli import cli
-from tubeplan.errors import InputError
-from tubeplan.exports import (
+from tubeplan.cli.commands import cli
+from tubeplan.core.errors import InputError
+from tubeplan.logic.exports import (
     event_name,
     explore_wts,
     letter_of_event,
@@ -39,8 +38,9 @@ from tubeplan.exports import (
     tba_text,
     uppaal_query,
 )
-from tubeplan.formats import dumps, wts_to_dict
-from tubeplan.synth import synthesize
+from tubeplan.model import mitl
+from tubeplan.model.formats import dumps, wts_to_dict
+from tubeplan.stages.synth import synthesize
 
 Fr = Fraction
 SLOW_FORMULA = "F(!a|a) & G(F[4,inf)(b U(3.5,4.5] b)) & G F(F[3.5,5.5](b<->a))"
@@ -545,7 +545,7 @@ def test_paper_feasible_mission_product(tmp_path):
 
 
 def test_progress_reports_the_product_nodes_explored(tmp_path):
-    from tubeplan.synth import synth_file
+    from tubeplan.stages.synth import synth_file
 
     calls = []
     wts = write_wts(tmp_path, UNDERSCORE_WTS)

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from tubeplan.fhocp import (
+from tubeplan.control.fhocp import (
     INACTIVE,
     Fallback,
     FatropBackend,
@@ -22,7 +22,7 @@ from tubeplan.fhocp import (
     discrete_lqr,
     terminal_weight,
 )
-from tubeplan.settings import SolverOptions
+from tubeplan.model.settings import SolverOptions
 
 H = 0.1
 
@@ -275,7 +275,7 @@ class _StalledCompile:
 
 def test_a_compile_under_way_elsewhere_is_not_waited_for(tmp_path, monkeypatch):
     """While one backend holds the problem's lock, another solves uncompiled; both give up when it fails."""
-    from tubeplan import fhocp
+    from tubeplan.control import fhocp
 
     monkeypatch.setattr(fhocp, "_CompileChild", _StalledCompile)
     monkeypatch.setattr(fhocp, "COMPILE_POLL", 0.0)

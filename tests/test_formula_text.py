@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from test_mitl import formulas as mitl_formulas
 
-from tubeplan import mitl
-from tubeplan.mitl import (
+from tubeplan.model import mitl
+from tubeplan.model.mitl import (
     And,
     Eventually,
     Interval,
@@ -88,7 +88,7 @@ def test_a_formula_no_text_expresses_is_shown_field_by_field():
 
 
 def test_containers_and_messages_show_formula_text():
-    from tubeplan.evaluator import Verdict
+    from tubeplan.logic.evaluator import Verdict
 
     f = parse("F[0,4] goal")
     assert str([f, f.arg]) == "[mitl.parse('F[0,4] goal'), mitl.parse('goal')]"

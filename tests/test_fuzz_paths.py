@@ -36,7 +36,7 @@ from click.testing import CliRunner
 from pathkinds import KINDS, OLD, FifoReader, make_entry, snapshot
 from test_fuzz import TIME_LIMIT, produced  # noqa: F401  (a fixture, used by the tests below)
 
-from tubeplan.cli import cli
+from tubeplan.cli.commands import cli
 
 FIXTURES = Path(__file__).parent / "fixtures"
 NAME_MAX = 255

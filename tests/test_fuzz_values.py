@@ -33,7 +33,7 @@ import pytest
 from click.testing import CliRunner
 from test_fuzz import LOCATED, TIME_LIMIT, _cases
 
-from tubeplan.cli import cli
+from tubeplan.cli.commands import cli
 
 FIXTURES = Path(__file__).parent / "fixtures"
 SMALL_CASES = 3

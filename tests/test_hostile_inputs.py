@@ -10,7 +10,7 @@ import re
 import pytest
 from click.testing import CliRunner
 
-from tubeplan.cli import cli
+from tubeplan.cli.commands import cli
 
 #: A small mission: a point robot with linear damping, two regions.
 BASE = """\
@@ -105,7 +105,7 @@ def test_abstract_refuses_a_disturbance_that_is_not_finite_also_with_a_cache(tmp
 
 
 def test_the_pair_cache_keeps_a_diverged_pair_without_crashing(tmp_path):
-    from tubeplan.abstract import PairOutcome, PairTask, _Cache
+    from tubeplan.stages.abstract import PairOutcome, PairTask, _Cache
 
     nan, inf = float("nan"), float("inf")
     task = PairTask("home", "a", (("rest", (-2.0, -2.0, 0.0, 0.0)),), (), key="k" * 64)
@@ -168,9 +168,7 @@ def test_a_jacobian_beyond_the_solvers_range_is_not_certified_with_the_reason(tm
 
 
 def test_a_panic_of_the_sdp_solver_is_a_failed_solve(monkeypatch):
-    from tubeplan import lmi
-
-    # without the range guard, Clarabel's Rust core panics on this box (SVD error)
+    from tubeplan.control import lmi
     monkeypatch.setattr(lmi, "MAX_JACOBIAN", math.inf)
     lo = [[0.0, 0.0, -0.5, 0.0, 1e300, 0.0], [0.0, 0.0, 0.0, -0.5, 0.0, 1.0]]
     result = lmi.synthesize(lo, lo, [1.5, 1.5], 0.075)
@@ -237,7 +235,7 @@ def test_a_disturbance_that_is_a_sum_of_many_terms_is_accepted(tmp_path):
 def test_a_long_sum_means_what_it_says():
     import casadi
 
-    from tubeplan.expr import compile_expr, parse_expr
+    from tubeplan.model.expr import compile_expr, parse_expr
 
     x = casadi.SX.sym("x")
     text = " - ".join(["x"] * 2) + "".join(f" + {k}*x - {k + 1}" for k in range(500))
@@ -246,8 +244,8 @@ def test_a_long_sum_means_what_it_says():
 
 
 def test_real_nesting_is_still_limited():
-    from tubeplan.errors import SpecSyntaxError
-    from tubeplan.expr import parse_expr
+    from tubeplan.core.errors import SpecSyntaxError
+    from tubeplan.model.expr import parse_expr
 
     with pytest.raises(SpecSyntaxError, match="nested more than 100 levels deep"):
         parse_expr("sin(" * 101 + "t" + ")" * 101)
@@ -263,7 +261,7 @@ def test_a_formula_of_many_conjuncts_is_within_the_depth_limit(planned):
 
 
 def test_chains_of_and_and_or_print_back_to_themselves():
-    from tubeplan import mitl
+    from tubeplan.model import mitl
 
     for text in ["a & b & c & d & e", "a | b | c | d", "a & (b & c)", "(a | b) & (c | d) & e", "a & b | c & d & e"]:
         f = mitl.parse(text)

@@ -19,10 +19,10 @@ import pytest
 from click.testing import CliRunner
 from test_plots import hand_built_execution
 
-from tubeplan import plots
-from tubeplan.cli import cli
-from tubeplan.execute import _segment_dict
-from tubeplan.htmlreport import figure_images, render_html, write_html
+from tubeplan.cli.commands import cli
+from tubeplan.report import plots
+from tubeplan.report.htmlreport import figure_images, render_html, write_html
+from tubeplan.stages.execute import _segment_dict
 
 MISSIONS = Path(__file__).resolve().parent.parent / "missions"
 ARTIFACTS = Path(os.environ.get("TUBEPLAN_TEST_ARTIFACTS", Path(__file__).parent / "artifacts"))

@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from tubeplan.cli import cli
-from tubeplan.init import TEMPLATE, example_names, example_text
+from tubeplan.cli.commands import cli
+from tubeplan.cli.init import TEMPLATE, example_names, example_text
 
 REPO = Path(__file__).resolve().parent.parent
 EXAMPLES = ["crossing", "deadline", "paper", "paper-feasible", "patrol", "unreachable", "warehouse"]
@@ -138,17 +138,17 @@ def test_force_writes_through_a_link_as_an_output_does_and_refuses_a_loop(tmp_pa
 
 def test_a_file_made_while_init_writes_is_kept(tmp_path, monkeypatch):
     """Without --force nothing is replaced, not even a file that appears between the look and the write."""
-    import tubeplan.formats
+    import tubeplan.model.formats
 
     target = tmp_path / "mission.yaml"
-    real = tubeplan.formats._temporary
+    real = tubeplan.model.formats._temporary
 
     def meanwhile(folder, name):
         opened = real(folder, name)
         target.write_text("mine\n", encoding="utf-8")  # after the look, before the file is put in place
         return opened
 
-    monkeypatch.setattr(tubeplan.formats, "_temporary", meanwhile)
+    monkeypatch.setattr(tubeplan.model.formats, "_temporary", meanwhile)
     result = invoke("init", target)
     assert (result.exit_code, result.stderr) == (2, f"error: {target}: exists\n")
     assert target.read_text(encoding="utf-8") == "mine\n"

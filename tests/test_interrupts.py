@@ -14,7 +14,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from tubeplan.casadi_calls import deferred_sigint
+from tubeplan.core.casadi_calls import deferred_sigint
 
 N = 20
 
@@ -83,12 +83,12 @@ def run_schema_command_with(body: str, prelude: str = "") -> subprocess.Complete
     first."""
     script = "\n".join([
         "import sys, time, weakref",
-        "import tubeplan.schema",
-        "from tubeplan.cli import main",
+        "import tubeplan.model.schema",
+        "from tubeplan.cli.commands import main",
         textwrap.dedent(prelude),
         "def schema_text(name):",
         textwrap.indent(textwrap.dedent(body), "    "),
-        "tubeplan.schema.schema_text = schema_text",
+        "tubeplan.model.schema.schema_text = schema_text",
         "sys.argv = ['tubeplan', 'schema', 'mission']",
         "main()",
     ])
@@ -211,8 +211,9 @@ def test_every_casadi_call_of_a_whole_run_holds_ctrl_c_back(tmp_path, monkeypatc
 
     from click.testing import CliRunner
 
-    from tubeplan import dynamics, mission, tube
-    from tubeplan.cli import cli
+    from tubeplan.cli.commands import cli
+    from tubeplan.control import dynamics, tube
+    from tubeplan.model import mission
 
     unheld = []
 

@@ -1,4 +1,4 @@
-"""Tests of :mod:`tubeplan.interval`: rigorous interval enclosures of the Jacobians of f.
+"""Tests of :mod:`tubeplan.control.interval`: rigorous interval enclosures of the Jacobians of f.
 
 Oracles, none of them the code under test:
 
@@ -20,10 +20,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tubeplan import interval as iv
-from tubeplan.expr import Call, Name, Neg, Num, parse_expr
-from tubeplan.interval import Interval, enclose, entry_name, jacobian_enclosure
-from tubeplan.mission import Dynamics
+from tubeplan.control import interval as iv
+from tubeplan.control.interval import Interval, enclose, entry_name, jacobian_enclosure
+from tubeplan.model.expr import Call, Name, Neg, Num, parse_expr
+from tubeplan.model.mission import Dynamics
 
 INF = math.inf
 

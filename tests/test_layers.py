@@ -1,13 +1,16 @@
-"""The package reads as the pipeline: every module says what it owns, and imports run only downward.
+"""The package reads as the pipeline: its folders are the layers, and imports run only downward.
 
-The stages, in the order a mission goes through them, each a set of modules. A module may import
-modules of its own stage or of an earlier one, never of a later one (within a stage, the
-imports form no cycle); the test parses every module's imports, lazy ones inside functions
-included.
+``tubeplan/`` holds ``__init__.py``, ``__main__.py`` and one sub-package per layer. Each
+sub-package's ``__init__`` docstring says what it owns and ends with a ``May import:`` line
+naming the sub-packages it may use; the test reads that line, so the docstring is the rule.
+The layers form an order (no two may import each other), a module never imports a sub-package
+its layer does not name (lazy imports inside functions included), and within a sub-package the
+modules' imports form no cycle.
 """
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import networkx as nx
@@ -17,63 +20,94 @@ import tubeplan
 
 PACKAGE = Path(tubeplan.__file__).parent
 
-STAGES = [
-    ("foundations: errors, limits, tolerances, exact numbers, shape checks, streams and files",
-     {"errors", "limits", "tolerances", "decimals", "streams", "tempfiles", "resources", "casadi_calls", "shapes",
-      "cachedir"}),
-    ("domain: the WTS, runs, formulas, expressions, missions and loop settings",
-     {"wts", "run", "mitl", "expr", "mission", "settings"}),
-    ("file formats, schemas and provenance", {"formats", "schema", "provenance"}),
-    ("logic: evaluation, automaton, product, lassos, time robustness and margins, and their exports",
-     {"evaluator", "automaton", "exports", "product", "lassos", "robustness", "timemargin", "timing"}),
-    ("control: enclosures, dynamics, tube, FHOCP, closed loop, adversary",
-     {"interval", "dynamics", "motionbounds", "lmi", "tube", "criterion", "fhocp", "docking", "closedloop",
-      "adversary"}),
-    ("stages: check, abstract, synth, execute", {"check", "abstract", "synth", "execute"}),
-    ("outputs and the command line: figures, preview, HTML, pipeline, templates, CLI",
-     {"plots", "preview", "htmlreport", "pipeline", "init", "cli", "_precommit", "__main__", "__init__"}),
-]
-STAGE_OF = {module: i for i, (_, modules) in enumerate(STAGES) for module in modules}
+#: the layers, lowest first: the order a reader meets them in docs/method.md
+LAYERS = ["core", "model", "logic", "control", "stages", "report", "cli"]
+TOP_FILES = {"__init__.py", "__main__.py"}
+#: the longest a module may grow before it is split along a seam a reader would name
+MAX_MODULE_LINES = 700
+
+
+def allowed(layer: str) -> set:
+    """The sub-packages that ``layer``'s ``__init__`` docstring lets it import."""
+    doc = ast.get_docstring(ast.parse((PACKAGE / layer / "__init__.py").read_text())) or ""
+    found = re.search(r"^May import: (.*?)\.?\s*\Z", doc, re.M | re.S)
+    assert found, f"tubeplan/{layer}/__init__.py: no closing 'May import:' line"
+    if found.group(1).startswith("nothing"):
+        return set()
+    names = [n.strip() for n in found.group(1).replace("\n", " ").split(",")]
+    assert all(n.startswith("tubeplan.") for n in names), names
+    return {n.removeprefix("tubeplan.") for n in names}
+
+
+def modules() -> list:
+    """``(layer, module name, path)`` of every module in a sub-package."""
+    return sorted((p.parent.name, p.stem, p) for p in PACKAGE.glob("*/*.py"))
 
 
 def imports(path: Path) -> set:
-    """The tubeplan modules that ``path`` imports, anywhere in it."""
+    """``(layer, module)`` of every tubeplan module that ``path`` imports, anywhere in it.
+
+    ``module`` is None for an import of a sub-package itself (``from tubeplan.logic import x``
+    names module ``x``; ``import tubeplan.logic`` names none).
+    """
     out = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "tubeplan":
             parts = node.module.split(".")
-            out.update([parts[1]] if len(parts) > 1 else [a.name for a in node.names if a.name in STAGE_OF])
+            if len(parts) >= 3:
+                out.add((parts[1], parts[2]))
+            elif len(parts) == 2:
+                out.update((parts[1], a.name) for a in node.names)
         elif isinstance(node, ast.Import):
-            out.update(a.name.split(".")[1] for a in node.names if a.name.startswith("tubeplan."))
-    return out - {path.stem}
+            for a in node.names:
+                parts = a.name.split(".")
+                if parts[0] == "tubeplan" and len(parts) >= 2:
+                    out.add((parts[1], parts[2] if len(parts) > 2 else None))
+    return out
 
 
-MODULES = sorted(p.stem for p in PACKAGE.glob("*.py"))
+def test_the_top_holds_only_the_layers():
+    entries = {p.name for p in PACKAGE.iterdir() if p.name != "__pycache__"}
+    assert entries == TOP_FILES | set(LAYERS)
+    assert all((PACKAGE / layer / "__init__.py").is_file() for layer in LAYERS)
 
 
-def test_every_module_belongs_to_a_stage():
-    assert sorted(set(MODULES) - set(STAGE_OF)) == []
-    assert sorted(set(STAGE_OF) - set(MODULES)) == []
+def test_the_layers_docstrings_name_only_lower_layers():
+    for i, layer in enumerate(LAYERS):
+        assert allowed(layer) <= set(LAYERS[:i]), f"{layer} may import {sorted(allowed(layer) - set(LAYERS[:i]))}"
 
 
-@pytest.mark.parametrize("module", MODULES)
-def test_imports_run_only_downward(module):
-    later = {m for m in imports(PACKAGE / f"{module}.py") if STAGE_OF.get(m, -1) > STAGE_OF[module]}
-    assert not later, f"{module} ({STAGES[STAGE_OF[module]][0]}) imports a later stage: {sorted(later)}"
+@pytest.mark.parametrize("layer, module, path", modules(), ids=lambda v: v if isinstance(v, str) else None)
+def test_imports_run_only_downward(layer, module, path):
+    outside = {f"{lay}.{mod}" for lay, mod in imports(path) if lay != layer and lay not in allowed(layer)}
+    assert not outside, f"tubeplan.{layer}.{module} imports {sorted(outside)}, which {layer} may not import"
 
 
-def test_no_import_cycles_within_a_stage():
+def test_the_top_imports_only_the_foundations_eagerly():
+    """``import tubeplan`` stays light: the package's ``__init__`` imports only core at module level."""
+    tree = ast.parse((PACKAGE / "__init__.py").read_text())
+    eager = {n.module for n in tree.body if isinstance(n, ast.ImportFrom) and n.module}
+    assert {m for m in eager if m.startswith("tubeplan")} <= {"tubeplan.core.errors"}
+
+
+def test_no_import_cycles_within_a_layer():
     graph = nx.DiGraph()
-    for module in MODULES:
-        graph.add_node(module)
-        graph.add_edges_from((module, m) for m in imports(PACKAGE / f"{module}.py")
-                             if STAGE_OF.get(m) == STAGE_OF[module])
+    for layer, module, path in modules():
+        graph.add_node((layer, module))
+        graph.add_edges_from(((layer, module), dep) for dep in imports(path) if dep[0] == layer and dep[1])
     assert list(nx.simple_cycles(graph)) == []
 
 
-@pytest.mark.parametrize("module", [m for m in MODULES if m != "__main__"])
-def test_every_module_says_first_what_it_owns(module):
-    doc = ast.get_docstring(ast.parse((PACKAGE / f"{module}.py").read_text()))
-    assert doc, f"{module} has no docstring"
+@pytest.mark.parametrize("layer, module, path", [m for m in modules() if m[1] != "__main__"],
+                         ids=lambda v: v if isinstance(v, str) else None)
+def test_every_module_says_first_what_it_owns(layer, module, path):
+    doc = ast.get_docstring(ast.parse(path.read_text()))
+    assert doc, f"tubeplan.{layer}.{module} has no docstring"
     first = doc.split("\n", 1)[0]
-    assert first.endswith(".") and len(first) > 20, f"{module}: first line {first!r}"
+    assert first.endswith(".") and len(first) > 20, f"tubeplan.{layer}.{module}: first line {first!r}"
+
+
+def test_the_docstring_rule_is_read():
+    """The ``May import:`` line is parsed as written: a layer with none fails, a list is read whole."""
+    assert allowed("core") == set()
+    assert allowed("stages") == {"core", "model", "logic", "control"}

@@ -16,11 +16,12 @@ import pytest
 from click.testing import CliRunner
 from helpers import GOOD, paper_wts, paper_wts_file
 
-from tubeplan import limits, mitl
-from tubeplan.cli import cli
-from tubeplan.formats import dumps, wts_to_dict
-from tubeplan.mission import load_mission, load_mission_text
-from tubeplan.mitl import parse
+from tubeplan.cli.commands import cli
+from tubeplan.core import limits
+from tubeplan.model import mitl
+from tubeplan.model.formats import dumps, wts_to_dict
+from tubeplan.model.mission import load_mission, load_mission_text
+from tubeplan.model.mitl import parse
 
 ROOT = Path(__file__).resolve().parent.parent
 PATROL = ROOT / "missions" / "patrol.yaml"

@@ -11,12 +11,12 @@ from helpers import PAPER, PAPER_FEASIBLE, run_check
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tubeplan import lmi, tube
-from tubeplan.adversary import worst_direction
-from tubeplan.closedloop import build_context
-from tubeplan.lmi import closed_loop_matrices, restore, synthesize, synthesize_cached, vertex_residual
-from tubeplan.mission import TubeSettings, load_mission, load_mission_text
-from tubeplan.tube import compute_tube, mission_enclosure, tube_room
+from tubeplan.control import lmi, tube
+from tubeplan.control.adversary import worst_direction
+from tubeplan.control.closedloop import build_context
+from tubeplan.control.lmi import closed_loop_matrices, restore, synthesize, synthesize_cached, vertex_residual
+from tubeplan.control.tube import compute_tube, mission_enclosure, tube_room
+from tubeplan.model.mission import TubeSettings, load_mission, load_mission_text
 
 
 def double_integrator(n=1):

@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 from helpers import rest
 
-from tubeplan.closedloop import Arrival, Loop, LoopState, build_context, simulate_dwell, simulate_transition
-from tubeplan.dynamics import ball_inside, region_clearance, rk4, rk4_step
-from tubeplan.fhocp import FhocpBackend, FhocpResult, WarmStart
-from tubeplan.mission import Region, load_mission
-from tubeplan.tolerances import GEOMETRY_TOL, steps_covering, steps_within
+from tubeplan.control.closedloop import Arrival, Loop, LoopState, build_context, simulate_dwell, simulate_transition
+from tubeplan.control.dynamics import ball_inside, region_clearance, rk4, rk4_step
+from tubeplan.control.fhocp import FhocpBackend, FhocpResult, WarmStart
+from tubeplan.core.tolerances import GEOMETRY_TOL, steps_covering, steps_within
+from tubeplan.model.mission import Region, load_mission
 
 FIXTURES = Path(__file__).parent / "fixtures"
 
@@ -250,7 +250,7 @@ def test_grid_roundings_absorb_the_binary_representation_of_decimals():
 
 
 def test_the_loop_follows_the_settings_it_is_given():
-    from tubeplan.settings import LoopSettings
+    from tubeplan.model.settings import LoopSettings
 
     m = load_mission(FIXTURES / "corridor.yaml")
     ctx = build_context(m, settings=LoopSettings(substeps=4, obstacle_slots=1), compile=False)
@@ -262,8 +262,8 @@ def test_the_loop_follows_the_settings_it_is_given():
 
 @pytest.mark.parametrize("mission", ["corridor.yaml", "five.yaml"])  # a given tube and an LMI tube
 def test_the_checks_of_an_interval_are_the_norms_and_clearances_they_stand_for(mission):
-    from tubeplan.closedloop import Interval, Margins
-    from tubeplan.dynamics import workspace_clearance
+    from tubeplan.control.closedloop import Interval, Margins
+    from tubeplan.control.dynamics import workspace_clearance
 
     ctx = build_context(load_mission(FIXTURES / mission), compile=False)
     ids = [r.id for r in ctx.mission.regions]

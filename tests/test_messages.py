@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from tubeplan.cli import cli
+from tubeplan.cli.commands import cli
 
 ROOT = Path(__file__).resolve().parent.parent
 PATROL = ROOT / "missions" / "patrol.yaml"
@@ -53,7 +53,7 @@ def test_a_deadline_no_motion_can_meet_is_found_by_check_before_abstract():
 
 
 def test_the_least_travel_time_is_that_of_full_acceleration_then_cruise():
-    from tubeplan.check import _least_travel_time
+    from tubeplan.stages.check import _least_travel_time
 
     # from rest, a = 2, v_max = 4: 2 s and 4 m to reach v_max, then cruise
     assert _least_travel_time(4.0, 0.0, 4.0, 2.0) == pytest.approx(2.0)
@@ -148,8 +148,8 @@ def test_the_earliest_arrival_is_the_shortest_path_to_a_labelled_state():
 
     import networkx as nx
 
-    from tubeplan.synth import earliest_arrival
-    from tubeplan.wts import WTS, State, Transition
+    from tubeplan.model.wts import WTS, State, Transition
+    from tubeplan.stages.synth import earliest_arrival
 
     rng = random.Random(7)
     for _ in range(200):

@@ -13,10 +13,10 @@ from helpers import FIXTURES, GOOD, PAPER, run_check
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from tubeplan.cli import cli
-from tubeplan.errors import MissionError, SpecSyntaxError
-from tubeplan.expr import compile_expr, parse_expr
-from tubeplan.mission import load_mission, load_mission_text
+from tubeplan.cli.commands import cli
+from tubeplan.core.errors import MissionError, SpecSyntaxError
+from tubeplan.model.expr import compile_expr, parse_expr
+from tubeplan.model.mission import load_mission, load_mission_text
 
 # name, key path, line, column, words the message must contain (all exit status 2)
 MALFORMED = [
@@ -321,7 +321,7 @@ def test_numbers_written_without_a_dot_still_count_as_numbers():
 def test_expression_grammar_ships_with_the_package():
     from importlib import resources
 
-    from tubeplan.resources import grammar_text
+    from tubeplan.core.resources import grammar_text
 
     text = grammar_text("expr.lark")
     assert 'POW: "**" | "^"' in text

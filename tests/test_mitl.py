@@ -7,8 +7,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tubeplan.errors import SpecSyntaxError
-from tubeplan.mitl import (
+from tubeplan.core.errors import SpecSyntaxError
+from tubeplan.model.mitl import (
     UNBOUNDED,
     Always,
     And,
@@ -241,7 +241,7 @@ def test_a_bound_too_long_for_python_is_a_syntax_error():
 
 
 def test_syntax_error_is_an_input_error():
-    from tubeplan.errors import InputError
+    from tubeplan.core.errors import InputError
 
     with pytest.raises(InputError):
         parse("F[")
@@ -360,7 +360,7 @@ _WORDS = ["TRUE", "FALSE", "INF", "IMPLIES", "OR", "AND", "NOT", "NEXT", "EVENTU
 def test_text_generated_from_the_grammar_parses_and_round_trips(data):
     from hypothesis.extra.lark import from_lark
 
-    from tubeplan.mitl import _parser
+    from tubeplan.model.mitl import _parser
 
     # from_lark may glue words together ("notp" is one proposition), so words get spaces
     words = {name: st.just(f" {name.lower()} ") for name in _WORDS}
@@ -376,6 +376,6 @@ def test_text_generated_from_the_grammar_parses_and_round_trips(data):
 
 
 def test_grammar_ships_with_the_package():
-    from tubeplan.resources import grammar_text
+    from tubeplan.core.resources import grammar_text
 
     assert "PROP" in grammar_text("mitl.lark")

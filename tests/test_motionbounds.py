@@ -1,4 +1,4 @@
-"""The bounds of tubeplan.motionbounds against independent oracles: a brute-force distance to a
+"""The bounds of tubeplan.control.motionbounds against independent oracles: a brute-force distance to a
 segment, finely integrated trajectories of real missions, paths whose deviation from the chord is
 known in closed form, and the analytic bounds of linear dynamics."""
 from __future__ import annotations
@@ -15,8 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tubeplan import load_mission
-from tubeplan.mission import load_mission_text
-from tubeplan.motionbounds import (
+from tubeplan.control.motionbounds import (
     MotionBounds,
     chord_deviation,
     motion_bounds,
@@ -24,6 +23,7 @@ from tubeplan.motionbounds import (
     path_region_clearance,
     velocity_box_excess,
 )
+from tubeplan.model.mission import load_mission_text
 
 ROOT = Path(__file__).parent.parent
 MISSIONS = ROOT / "missions"

@@ -19,7 +19,7 @@ import pytest
 from click.testing import CliRunner
 from helpers import GOOD
 
-from tubeplan.cli import cli
+from tubeplan.cli.commands import cli
 
 NULL_DEVICE = os.makedev(1, 3)
 FULL_DEVICE = os.makedev(1, 7)
@@ -372,12 +372,12 @@ def test_a_figure_that_cannot_be_written_is_a_warning_and_the_others_are_written
 
 @pytest.mark.slow
 def test_the_report_is_written_before_the_figures(tmp_path, monkeypatch):
-    import tubeplan.plots
+    import tubeplan.report.plots
 
     def interrupted(ex):
         raise KeyboardInterrupt
 
-    monkeypatch.setitem(tubeplan.plots.FIGURES, "workspace", interrupted)
+    monkeypatch.setitem(tubeplan.report.plots.FIGURES, "workspace", interrupted)
     out = tmp_path / "out"
     result = invoke("run", "-q", GOOD, "--out", out, "--workers", 1)
     assert result.exit_code == 130
@@ -398,7 +398,7 @@ def _no_forged_line(text: str) -> None:
 
 
 def test_printable_escapes_control_characters():
-    from tubeplan.errors import printable
+    from tubeplan.core.errors import printable
 
     assert printable("a\nb\r\x1b[31mc\x00\x7f\x9b\u202e\u2028 tab\tok é") == \
         "a\\nb\\r\\x1b[31mc\\x00\\x7f\\x9b\\u202e\\u2028 tab\tok é"
@@ -553,15 +553,15 @@ def test_an_output_socket_is_refused_before_the_work(small, tmp_path):
 
 def test_the_temporary_of_a_long_name_in_a_folder_of_stale_ones_is_cleaned_up(tmp_path):
     """Temporaries with a shortened name are still named after their writer: a dead one's are removed."""
-    from tubeplan.formats import write_text_atomic
-    from tubeplan.tempfiles import remove_stale, temporary_path
+    from tubeplan.core.tempfiles import remove_stale, temporary_path
+    from tubeplan.model.formats import write_text_atomic
 
     name = _long(255, "é")
     tmp = temporary_path(tmp_path / name)
     assert len(tmp.name.encode()) <= 255 and tmp.name.endswith(".tmp") and "~" in tmp.name
     tmp.write_text("{")  # this process's: alive
     # a writer that ended without removing its temporary
-    subprocess.run([sys.executable, "-c", "import sys; from tubeplan.tempfiles import temporary_path; "
+    subprocess.run([sys.executable, "-c", "import sys; from tubeplan.core.tempfiles import temporary_path; "
                     "open(temporary_path(sys.argv[1]), 'x').write('{')", str(tmp_path / name)], check=True)
     assert len(os.listdir(tmp_path)) == 2
     write_text_atomic(tmp_path / name, "text\n")

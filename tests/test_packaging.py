@@ -25,9 +25,9 @@ def test_installed_package_ships_the_grammars(name):
 @pytest.mark.skipif(FROM_SOURCE, reason="tubeplan is imported from the source tree (editable install)")
 @pytest.mark.parametrize("name", ["mission", "wts", "run", "report"])
 def test_installed_package_ships_the_schemas(name):
-    packaged = resources.files("tubeplan").joinpath("schemas", f"{name}.schema.json")
+    packaged = resources.files("tubeplan.model").joinpath("schemas", f"{name}.schema.json")
     assert packaged.is_file()
-    assert packaged.read_text(encoding="utf-8") == (REPO / "tubeplan" / "schemas" / f"{name}.schema.json").read_text(
+    assert packaged.read_text(encoding="utf-8") == (REPO / "tubeplan" / "model" / "schemas" / f"{name}.schema.json").read_text(
         encoding="utf-8")
 
 

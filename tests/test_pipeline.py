@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from tubeplan.cli import cli
+from tubeplan.cli.commands import cli
 
 MISSIONS = Path(__file__).resolve().parent.parent / "missions"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -196,10 +196,10 @@ def test_a_given_tube_holds_for_the_simulated_disturbance_only(tmp_path):
 
 def test_time_series_figures_span_the_whole_replay(patrol_out):
     """The errors, velocities and inputs figures cover every replayed step, not the first transition."""
-    from tubeplan.execute import execute_run
-    from tubeplan.formats import load_run
-    from tubeplan.mission import load_mission
-    from tubeplan.plots import errors_figure, inputs_figure, tube_zoom_figure, velocities_figure
+    from tubeplan.model.formats import load_run
+    from tubeplan.model.mission import load_mission
+    from tubeplan.report.plots import errors_figure, inputs_figure, tube_zoom_figure, velocities_figure
+    from tubeplan.stages.execute import execute_run
 
     mission = load_mission(MISSIONS / "patrol.yaml")
     ex = execute_run(mission, load_run(patrol_out / "run.json"))
@@ -223,10 +223,10 @@ def test_time_series_figures_span_the_whole_replay(patrol_out):
 
 def test_an_execution_carries_typed_verdicts_and_margins_that_are_its_report(patrol_out):
     """``execute_run`` gives the verdicts and margins as objects; the report holds exactly their dicts."""
-    from tubeplan.execute import execute_run
-    from tubeplan.formats import load_run
-    from tubeplan.mission import load_mission
-    from tubeplan.mitl import parse
+    from tubeplan.model.formats import load_run
+    from tubeplan.model.mission import load_mission
+    from tubeplan.model.mitl import parse
+    from tubeplan.stages.execute import execute_run
 
     mission = load_mission(MISSIONS / "patrol.yaml")
     ex = execute_run(mission, load_run(patrol_out / "run.json"))

@@ -23,14 +23,14 @@ import numpy as np
 import pytest
 
 from tubeplan import load_mission
-from tubeplan.abstract import abstract_mission
-from tubeplan.adversary import sign_feedback, worst_direction
-from tubeplan.closedloop import build_context, simulate_transition
-from tubeplan.evaluator import evaluate
-from tubeplan.execute import execute_run, random_disturbance, robust_verdict, schedule
-from tubeplan.mitl import parse
-from tubeplan.run import Run, RunStep
-from tubeplan.synth import synthesize
+from tubeplan.control.adversary import sign_feedback, worst_direction
+from tubeplan.control.closedloop import build_context, simulate_transition
+from tubeplan.logic.evaluator import evaluate
+from tubeplan.model.mitl import parse
+from tubeplan.model.run import Run, RunStep
+from tubeplan.stages.abstract import abstract_mission
+from tubeplan.stages.execute import execute_run, random_disturbance, robust_verdict, schedule
+from tubeplan.stages.synth import synthesize
 
 REPO = Path(__file__).resolve().parent.parent
 MISSIONS = [REPO / "missions" / f"{name}.yaml" for name in ("paper-feasible", "patrol", "deadline", "warehouse",

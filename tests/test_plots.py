@@ -9,11 +9,11 @@ import pytest
 from helpers import hand_built_mission, line, transition_result
 from matplotlib.patches import Rectangle
 
-from tubeplan import plots
-from tubeplan.execute import Execution, Replay, Segment, judge_replay
-from tubeplan.mission import load_mission_text
-from tubeplan.mitl import parse
-from tubeplan.tube import compute_tube
+from tubeplan.control.tube import compute_tube
+from tubeplan.model.mission import load_mission_text
+from tubeplan.model.mitl import parse
+from tubeplan.report import plots
+from tubeplan.stages.execute import Execution, Replay, Segment, judge_replay
 
 MISSION = hand_built_mission("hand-built $x$", """\
   - {id: D, center: [0, -3], radius: 0.5, labels: [drop]}

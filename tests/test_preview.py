@@ -9,10 +9,10 @@ from click.testing import CliRunner
 from helpers import PAPER
 from matplotlib.patches import Circle
 
-from tubeplan.check import check_mission
-from tubeplan.cli import cli
-from tubeplan.mission import load_mission
-from tubeplan.preview import least_residuals, preview_figure
+from tubeplan.cli.commands import cli
+from tubeplan.model.mission import load_mission
+from tubeplan.report.preview import least_residuals, preview_figure
+from tubeplan.stages.check import check_mission
 
 
 @pytest.fixture(scope="module")

@@ -12,14 +12,14 @@ import pytest
 from click.testing import CliRunner
 from helpers import hand_built_mission, line, transition_result
 
-from tubeplan import plots
-from tubeplan.cli import cli
-from tubeplan.execute import Execution, Replay, Segment, judge_replay, window_slacks
-from tubeplan.formats import Run, RunStep, dumps
-from tubeplan.htmlreport import render_html
-from tubeplan.mission import load_mission_text
-from tubeplan.mitl import parse
-from tubeplan.tube import compute_tube
+from tubeplan.cli.commands import cli
+from tubeplan.control.tube import compute_tube
+from tubeplan.model.formats import Run, RunStep, dumps
+from tubeplan.model.mission import load_mission_text
+from tubeplan.model.mitl import parse
+from tubeplan.report import plots
+from tubeplan.report.htmlreport import render_html
+from tubeplan.stages.execute import Execution, Replay, Segment, judge_replay, window_slacks
 
 MISSIONS = Path(__file__).resolve().parent.parent / "missions"
 SPEC = "G !obs & F[6,12] goal1 & F[20,30] goal2"
@@ -114,7 +114,7 @@ def test_the_report_holds_every_window_and_the_whole_formula(ex):
 
 def test_the_report_file_writes_infinity_as_the_string_inf_and_satisfies_its_schema(ex):
     jsonschema = pytest.importorskip("jsonschema")
-    from tubeplan.schema import schema_text
+    from tubeplan.model.schema import schema_text
 
     text = dumps(ex.report["margins"])
     assert '"left": "inf"' in text and "Infinity" not in text

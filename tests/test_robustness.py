@@ -14,9 +14,19 @@ from helpers import BOUNDS, DURATIONS, formula_strategy, interval_strategy
 from hypothesis import given, reject, settings
 from hypothesis import strategies as st
 
-from tubeplan.errors import InputError
-from tubeplan.evaluator import truth_at
-from tubeplan.mitl import (
+from tubeplan.core.errors import InputError
+from tubeplan.logic.evaluator import truth_at
+from tubeplan.logic.robustness import (
+    RobustnessLimitError,
+    TimeRobustness,
+    _least_ticks,
+    _ticks_of,
+    _unit,
+    per_leg_right_at_least,
+    per_leg_robustness,
+    uniform_robustness,
+)
+from tubeplan.model.mitl import (
     Always,
     And,
     Const,
@@ -32,17 +42,7 @@ from tubeplan.mitl import (
     format_formula,
     parse,
 )
-from tubeplan.robustness import (
-    RobustnessLimitError,
-    TimeRobustness,
-    _least_ticks,
-    _ticks_of,
-    _unit,
-    per_leg_right_at_least,
-    per_leg_robustness,
-    uniform_robustness,
-)
-from tubeplan.run import Run, RunStep
+from tubeplan.model.run import Run, RunStep
 
 F = Fraction
 INF = math.inf
@@ -450,7 +450,7 @@ def test_per_leg_delays_agree_with_a_grid_on_three_legs(run, formula, position):
 
 
 def test_the_later_side_alone_is_the_per_leg_right_value():
-    from tubeplan.robustness import per_leg_later
+    from tubeplan.logic.robustness import per_leg_later
 
     run = paper_run()
     for text in (PAPER_SPEC, "F[20,30] goal2", "F[6,12] goal1", "G !obs"):
@@ -461,7 +461,7 @@ def test_the_later_side_alone_is_the_per_leg_right_value():
 def test_times_on_no_coarse_grid_are_refused_not_searched():
     """Binary floats written as fractions (2.9 is 3265469150109261/1125899906842624) have a common
     unit far too fine to search in: the limit error says so at once, before any memory is used."""
-    from tubeplan.robustness import RobustnessLimitError, per_leg_later
+    from tubeplan.logic.robustness import RobustnessLimitError, per_leg_later
 
     run = Run(True, (RunStep("a", Fraction(0), frozenset()),), (RunStep("b", Fraction(2.9), frozenset({"g"})),),
               Fraction(1.3))

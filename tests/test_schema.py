@@ -10,11 +10,11 @@ import pytest
 import yaml
 from click.testing import CliRunner
 
-from tubeplan import mission as mission_module
-from tubeplan.cli import cli
-from tubeplan.errors import MissionError
-from tubeplan.mission import load_mission
-from tubeplan.schema import SCHEMAS, schema_text
+from tubeplan.cli.commands import cli
+from tubeplan.core.errors import MissionError
+from tubeplan.model import mission as mission_module
+from tubeplan.model.mission import load_mission
+from tubeplan.model.schema import SCHEMAS, schema_text
 
 jsonschema = pytest.importorskip("jsonschema")
 
@@ -62,7 +62,7 @@ def test_structurally_bad_missions_are_refused_by_schema_and_loader(name):
 
 
 def test_the_template_satisfies_the_mission_schema():
-    from tubeplan.init import TEMPLATE
+    from tubeplan.cli.init import TEMPLATE
 
     assert validator("mission").is_valid(yaml.safe_load(TEMPLATE))
 

@@ -26,14 +26,14 @@ from helpers import (
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from tubeplan import mitl
-from tubeplan.automaton import TimedBuchiAutomaton, formula_constants
-from tubeplan.cli import cli
-from tubeplan.formats import dumps, load_run, wts_to_dict
-from tubeplan.product import Lasso, Product, shortest_form, time_unit
-from tubeplan.run import Run
-from tubeplan.synth import synthesize
-from tubeplan.wts import WTS, State, Transition
+from tubeplan.cli.commands import cli
+from tubeplan.logic.automaton import TimedBuchiAutomaton, formula_constants
+from tubeplan.logic.product import Lasso, Product, shortest_form, time_unit
+from tubeplan.model import mitl
+from tubeplan.model.formats import dumps, load_run, wts_to_dict
+from tubeplan.model.run import Run
+from tubeplan.model.wts import WTS, State, Transition
+from tubeplan.stages.synth import synthesize
 
 Fr = Fraction
 

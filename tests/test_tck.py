@@ -17,11 +17,11 @@ from click.testing import CliRunner
 from helpers import paper_formula, paper_wts, pinwheel
 from lark import Lark
 
-from tubeplan import mitl
-from tubeplan.automaton import TimedBuchiAutomaton, explore
-from tubeplan.cli import cli
-from tubeplan.exports import tba_text as export_text
-from tubeplan.formats import dumps, wts_to_dict
+from tubeplan.cli.commands import cli
+from tubeplan.logic.automaton import TimedBuchiAutomaton, explore
+from tubeplan.logic.exports import tba_text as export_text
+from tubeplan.model import mitl
+from tubeplan.model.formats import dumps, wts_to_dict
 
 DECLARATIONS = Lark(r"""
     start: (decl? _NL)* decl?

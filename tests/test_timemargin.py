@@ -15,13 +15,13 @@ from helpers import all_lassos, check_holds, formula_strategy, wts_of, wts_strat
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tubeplan import mitl
-from tubeplan.cli import cli
-from tubeplan.formats import dumps, wts_to_dict
-from tubeplan.robustness import per_leg_right_at_least
-from tubeplan.run import Run, RunStep
-from tubeplan.synth import synthesize
-from tubeplan.timemargin import has_upper_bounded_window, tightened
+from tubeplan.cli.commands import cli
+from tubeplan.logic.robustness import per_leg_right_at_least
+from tubeplan.logic.timemargin import has_upper_bounded_window, tightened
+from tubeplan.model import mitl
+from tubeplan.model.formats import dumps, wts_to_dict
+from tubeplan.model.run import Run, RunStep
+from tubeplan.stages.synth import synthesize
 
 
 def cost(run: Run) -> Fraction:

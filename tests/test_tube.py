@@ -11,8 +11,7 @@ from helpers import GOOD, PAPER
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tubeplan.mission import AUTO, Bounds, TubeSettings, load_mission
-from tubeplan.tube import (
+from tubeplan.control.tube import (
     best_rho_for_k,
     compute_tube,
     enclosure_bounds,
@@ -22,6 +21,7 @@ from tubeplan.tube import (
     optimal_gains,
     tightened_sets,
 )
+from tubeplan.model.mission import AUTO, Bounds, TubeSettings, load_mission
 
 
 @pytest.fixture(scope="module")
@@ -228,7 +228,7 @@ def test_tightened_sets_of_a_feasible_mission():
 
 def test_the_tube_written_into_a_wts_is_the_same_from_one_process_to_the_next(paper):
     """Nothing that varies between runs (such as how long the LMIs took) enters the tube's record."""
-    from tubeplan import tube as tube_module
+    from tubeplan.control import tube as tube_module
 
     first = compute_tube(paper).to_dict()
     tube_module._synthesize.cache_clear()  # as a fresh process would: solve the LMIs again

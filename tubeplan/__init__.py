@@ -17,7 +17,7 @@ import importlib
 
 __version__ = "0.1.0"
 
-from tubeplan.errors import (  # noqa: E402
+from tubeplan.core.errors import (  # noqa: E402
     ClusterError,
     FormatError,
     InfeasibleError,
@@ -31,12 +31,12 @@ from tubeplan.errors import (  # noqa: E402
 
 #: the public functions, by the module that defines them
 API = {
-    "load_mission": "tubeplan.mission",
-    "check_mission": "tubeplan.check",
-    "abstract_mission": "tubeplan.abstract",
-    "synthesize": "tubeplan.synth",
-    "execute_run": "tubeplan.execute",
-    "evaluate": "tubeplan.evaluator",
+    "load_mission": "tubeplan.model.mission",
+    "check_mission": "tubeplan.stages.check",
+    "abstract_mission": "tubeplan.stages.abstract",
+    "synthesize": "tubeplan.stages.synth",
+    "execute_run": "tubeplan.stages.execute",
+    "evaluate": "tubeplan.logic.evaluator",
 }
 
 __all__ = [

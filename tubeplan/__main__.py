@@ -21,7 +21,7 @@ def run():
             signal.signal(signal.SIGINT, signal.SIG_DFL)
     except KeyboardInterrupt:  # it came before the switch
         _end_by_the_signal()
-    from tubeplan.cli import main
+    from tubeplan.cli.commands import main
 
     if held:
         signal.signal(signal.SIGINT, signal.default_int_handler)

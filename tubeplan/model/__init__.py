@@ -1,0 +1,9 @@
+"""The domain and its files: missions, weighted transition systems, runs, formulas and their formats.
+
+Owns the mission (read and validated from YAML), the loop and solver settings, the expressions of
+the dynamics, MITL formulas (syntax and parsing), the WTS and run data types, the JSON formats of
+the WTS, run and report files (reading, checking, locating errors), their JSON schemas
+(``schemas/``) and the provenance hash that ties a WTS or a run to its mission.
+
+May import: tubeplan.core.
+"""

@@ -1,0 +1,719 @@
+"""The WTS and run files (docs/formats.md): exact reading, validation and atomic writing.
+
+Durations and times are read as the exact decimals they are written as (``5.2`` is 52/10) and
+held as :class:`fractions.Fraction`; they are written back as the same shortest decimals.
+"""
+from __future__ import annotations
+
+import errno
+import hashlib
+import json
+import os
+import re
+import stat
+import sys
+from contextlib import contextmanager
+from fractions import Fraction
+from pathlib import Path
+from typing import Any, Callable, NoReturn, Optional
+
+from tubeplan.core.decimals import decimal_number
+from tubeplan.core.errors import FormatError, OutputError
+from tubeplan.core.limits import MAX_NESTING
+from tubeplan.core.shapes import Shapes
+from tubeplan.core.streams import STDOUT, write_stdout
+from tubeplan.core.tempfiles import temporary_path
+from tubeplan.model.mitl import is_proposition
+from tubeplan.model.run import Run, RunStep
+from tubeplan.model.wts import WTS, WTS_FORMAT, State, Transition
+
+__all__ = [
+    "WTS_FORMAT",
+    "RUN_FORMAT",
+    "read_json",
+    "where",
+    "load_wts",
+    "load_run",
+    "wts_from_dict",
+    "run_from_dict",
+    "wts_to_dict",
+    "run_to_dict",
+    "dumps",
+    "write_text_atomic",
+    "open_output",
+    "ensure_writable",
+    "sha256_text",
+]
+
+RUN_FORMAT = "tubeplan-run/1"
+
+
+# ---------------------------------------------------------------------------------------------
+# reading
+
+
+_MAX_DIGITS = 1000  # of an integer part or an exponent: far beyond any duration, and cheap to read
+
+
+class _RefusedNumber(ValueError):
+    """A number literal that is read as an error: ``literal`` and why (``is not a JSON number``)."""
+
+    def __init__(self, literal: str, why: str):
+        super().__init__(f"{literal} {why}")
+        self.literal = literal
+
+
+def _refuse_constant(text: str):
+    # NaN, Infinity, -Infinity: Python's reader takes them, JSON has no such number
+    raise _RefusedNumber(text, "is not a JSON number")
+
+
+def _exact_number(text: str) -> Fraction:
+    """The exact value of a JSON number literal; one too large to hold quickly is refused."""
+    mantissa, _, exponent = text.lower().partition("e")
+    if len(mantissa) > _MAX_DIGITS or (exponent and abs(int(exponent)) > _MAX_DIGITS):
+        raise _RefusedNumber(text[:20] + ("..." if len(text) > 20 else ""),
+                             f"is out of range (more than {_MAX_DIGITS} digits or exponent beyond {_MAX_DIGITS})")
+    return Fraction(text)
+
+
+def _display_name(path) -> str:
+    """The file name shown in messages (``<stdin>`` for ``-``)."""
+    return "<stdin>" if str(path) == "-" else str(path)
+
+
+# a JSON string (to its end, or to the end of the text when it is not closed) or a bracket
+_NESTING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"?|[][{}]', re.DOTALL)
+
+
+def _too_deep(text: str, limit: int) -> Optional[int]:
+    """The offset of the first bracket nested more than ``limit`` deep, or None (a linear scan)."""
+    depth = 0
+    for m in _NESTING.finditer(text):
+        c = text[m.start()]
+        if c in "[{":
+            depth += 1
+            if depth > limit:
+                return m.start()
+        elif c in "]}":
+            depth -= 1
+    return None
+
+
+def _read_text(path, name: str, what: str) -> str:
+    """The UTF-8 text of ``path`` (``-``: stdin); a byte that is not UTF-8 is located."""
+    try:
+        if str(path) != "-":
+            data = Path(path).read_bytes()
+        elif hasattr(sys.stdin, "buffer"):
+            data = sys.stdin.buffer.read()
+        else:
+            return sys.stdin.read()
+    except OSError as exc:
+        raise FormatError(f"{name}: cannot read {what}: {exc.strerror or exc}") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        column = len(data[data.rfind(b"\n", 0, exc.start) + 1:exc.start].decode("utf-8", "replace")) + 1
+        raise FormatError(f"{name}:{line}:{column}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+
+
+class _DuplicateKey(ValueError):
+    def __init__(self, key: str):
+        super().__init__(key)
+        self.key = key
+
+
+def _unique_keys(pairs: list) -> dict:
+    """An object of the JSON reader, refusing a key that appears twice (the last one would win)."""
+    out: dict = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(key)
+        out[key] = value
+    return out
+
+
+def read_json(path, what: str) -> tuple:
+    """Read JSON from ``path`` (``-`` is stdin) with exact numbers; return ``(data, text)``.
+
+    A document nested more than :data:`~tubeplan.core.limits.MAX_NESTING` levels deep is refused
+    before it is parsed (Python's JSON reader recurses once per level).
+    """
+    name = _display_name(path)
+    text = _read_text(path, name, what)
+    if not text.strip():
+        if str(path) == "-":
+            raise FormatError(f"{name}:1:1: standard input is empty, where a {what} file was expected: the command "
+                              f"before this one in the pipe probably failed (its message is above)")
+        raise FormatError(f"{name}:1:1: the file is empty, where a {what} file was expected")
+    deep = _too_deep(text, MAX_NESTING)
+    if deep is not None:
+        line, column = _line_column(text, deep)
+        raise FormatError(f"{name}:{line}:{column}: nested more than {MAX_NESTING} levels deep")
+    try:
+        data = json.loads(text, parse_float=_exact_number, parse_int=_exact_number, parse_constant=_refuse_constant,
+                          object_pairs_hook=_unique_keys)
+    except _DuplicateKey as exc:
+        try:
+            _value_offsets(text, duplicates=True)
+        except _Stop as found:
+            line, column = _line_column(text, found.offset)
+            raise FormatError(f"{name}:{line}:{column}: {found.path}: the key {exc.key!r} appears twice in one "
+                              "object (JSON readers disagree on which one counts)") from None
+        raise FormatError(f"{name}: the key {exc.key!r} appears twice in one object") from None
+    except json.JSONDecodeError as exc:
+        hint = ""
+        if re.search(r"^(tubeplan|workspace|robot|dynamics|regions|specification)\s*:", text, re.M):
+            made = {"WTS": "made by `tubeplan abstract MISSION -o wts.json`",
+                    "run": "made by `tubeplan synth WTS -o run.json`"}.get(what, "")
+            hint = f"; this looks like a mission file (YAML), but a {what} file (JSON{', ' + made if made else ''}) " \
+                   "is read here"
+        raise FormatError(f"{name}:{exc.lineno}:{exc.colno}: not valid JSON: {exc.msg}{hint}") from None
+    except _RefusedNumber as exc:
+        try:
+            _value_offsets(text, stop=_refused)
+        except _Stop as found:  # the first refused number in reading order, the one the reader met
+            line, column = _line_column(text, found.offset)
+            raise FormatError(f"{name}:{line}:{column}: {found.path or 'the document'}: {exc}") from None
+        raise FormatError(f"{name}: {exc}") from None
+    return data, text
+
+
+_WS = re.compile(r"[ \t\n\r]*")
+_SCALAR = re.compile(r"-?(?:0|[1-9][0-9]*)(?:\.[0-9]+)?(?:[eE][-+]?[0-9]+)?|true|false|null|NaN|-?Infinity")
+
+
+#: ``scanstring(text, i)``: the JSON string whose opening quote is at ``i - 1``, and the offset past its
+#: closing quote (the reader's own; typeshed's stub of ``json.decoder`` leaves it out)
+_scanstring: Callable[[str, int], tuple[str, int]] = getattr(json.decoder, "scanstring")  # noqa: B009
+
+
+def _match_end(pattern: re.Pattern[str], text: str, i: int) -> int:
+    """Where the match of ``pattern`` at ``i`` ends (the document is valid JSON there: it matches)."""
+    match = pattern.match(text, i)
+    assert match is not None, f"not valid JSON at offset {i}"
+    return match.end()
+
+
+def _refused(literal: str) -> bool:
+    """Whether the reader refuses the scalar ``literal`` (see :func:`_exact_number`)."""
+    if literal in ("NaN", "Infinity", "-Infinity"):
+        return True
+    if literal in ("true", "false", "null"):
+        return False
+    try:
+        _exact_number(literal)
+    except _RefusedNumber:
+        return True
+    return False
+
+
+class _Stop(Exception):
+    def __init__(self, path: str, offset: int):
+        super().__init__(path)
+        self.path, self.offset = path, offset
+
+
+def _line_column(text: str, offset: int) -> tuple:
+    return text.count("\n", 0, offset) + 1, offset - text.rfind("\n", 0, offset)
+
+
+def _value_offsets(text: str, stop=None, duplicates: bool = False) -> dict:
+    """The offset of every value of the valid JSON document ``text``, by key path (``states[0].id``).
+
+    With ``stop`` (a test of a scalar's text), raises :class:`_Stop` at the first scalar it accepts,
+    in reading order: the document need only be valid up to there. With ``duplicates``, raises
+    :class:`_Stop` at the first key that its object has already (its path and the key's offset).
+    """
+    out: dict[str, int] = {}
+
+    def skip(i: int) -> int:
+        return _match_end(_WS, text, i)
+
+    def value(i: int, path: str) -> int:
+        i = out[path] = skip(i)
+        if text[i] == '"':
+            return _scanstring(text, i + 1)[1]
+        if text[i] not in "[{":
+            end = _match_end(_SCALAR, text, i)
+            if stop is not None and stop(text[i:end]):
+                raise _Stop(path, i)
+            return end
+        close, i, k = "]" if text[i] == "[" else "}", skip(i + 1), 0
+        keys: set[str] = set()
+        while text[i] != close:
+            if close == "}":
+                start = i
+                key, i = _scanstring(text, i + 1)
+                child = f"{path}.{key}" if path else key
+                if duplicates and key in keys:
+                    raise _Stop(child, start)
+                keys.add(key)
+                i = value(skip(i) + 1, child)  # past the colon
+            else:
+                i = value(i, f"{path}[{k}]")
+                k += 1
+            i = skip(i)
+            if text[i] == ",":
+                i = skip(i + 1)
+        return i + 1
+
+    value(0, "")
+    return out
+
+
+def where(doc, path: str) -> str:
+    """``FILE:LINE:COL: path`` of the value at key ``path`` of the file a WTS or run was read from.
+
+    ``FILE:LINE:COL`` of the nearest enclosing value when ``path`` is missing from the file, and
+    ``path`` alone when ``doc`` was not read from a file.
+    """
+    if getattr(doc, "source", None) is None:
+        return path
+    at = _Checker(doc.source, doc.text)._where(path)
+    return f"{at}: {path}" if path else at
+
+
+class _Checker(Shapes[Fraction]):
+    """Type checks that raise ``FILE:LINE:COL: key.path: message`` (the position when ``text`` is known)."""
+
+    KINDS = {bool: "a boolean", Fraction: "a number", type(None): "null", dict: "an object", list: "a list",
+             str: "a string"}
+    MAPPING = "an object"
+    NUMBERS = (Fraction,)
+
+    def __init__(self, name: str, text: Optional[str] = None):
+        self.name = name
+        self.text = text
+
+    def _where(self, path: str) -> str:
+        if self.text is None:
+            return self.name
+        offsets = _value_offsets(self.text)
+        while path not in offsets:  # a missing key: point at the object that lacks it
+            path = path[:max(path.rfind("."), path.rfind("["), 0)]
+        line, column = _line_column(self.text, offsets[path])
+        return f"{self.name}:{line}:{column}"
+
+    def fail(self, path: str, message: str) -> NoReturn:
+        where = self._where(path)
+        raise FormatError(f"{where}: {path}: {message}" if path else f"{where}: {message}")
+
+    def real(self, value, path) -> float:
+        """A number as a float; one beyond the largest float is refused."""
+        value = self.number(value, path)
+        try:
+            return float(value)
+        except OverflowError:
+            self.fail(path, "is out of range (beyond the largest number, about 1.8e308)")
+
+    def labels(self, value, path: str) -> frozenset:
+        """A list of propositions (``[a-z_][a-z0-9_]*``, no keyword), as a mission's labels are."""
+        items = self.sequence(value, path)
+        out = []
+        for i, x in enumerate(items):
+            label = self.string(x, f"{path}[{i}]")
+            if not is_proposition(label):
+                self.fail(f"{path}[{i}]", f"{label!r} is not a proposition: a label is [a-z_][a-z0-9_]* and "
+                          "none of the words true false not and or implies next eventually always until inf")
+            out.append(label)
+        return frozenset(out)
+
+    def identifier(self, value, path: str) -> str:
+        """A state id: a string that is not empty."""
+        text = self.string(value, path)
+        if not text:
+            self.fail(path, "must not be empty")
+        return text
+
+
+def _plain(value):
+    """Exact numbers back to ints/floats (for optional, informational parts of a file)."""
+    if isinstance(value, Fraction):
+        # beyond 2^53 every float is a whole number; and an int holds what no float can (1e400)
+        return int(value) if value.denominator == 1 or abs(value) >= 2**53 else float(value)
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    return value
+
+
+def wts_from_dict(data: Any, name: str = "<wts>", sha256: Optional[str] = None,
+                  text: Optional[str] = None) -> WTS:
+    """Validate a parsed WTS document (numbers as Fractions) and build a :class:`WTS`.
+
+    ``text``, the JSON text ``data`` was read from, lets errors give a line and column.
+    """
+    c = _Checker(name, text)
+    c.mapping(data, "")
+    fmt = c.require(data, "format", "")
+    if fmt != WTS_FORMAT:
+        c.fail("format", f"expected {WTS_FORMAT!r}, got {_plain(fmt)!r}")
+    states, seen = [], set()
+    for i, s in enumerate(c.sequence(c.require(data, "states", ""), "states")):
+        p = f"states[{i}]"
+        c.mapping(s, p)
+        sid = c.identifier(c.require(s, "id", p), f"{p}.id")
+        if sid in seen:
+            c.fail(f"{p}.id", f"duplicate state id {sid!r}")
+        seen.add(sid)
+        labels = c.labels(c.require(s, "labels", p), f"{p}.labels")
+        center = s.get("center")
+        if center is not None:
+            center = tuple(c.real(x, f"{p}.center[{j}]") for j, x in enumerate(c.sequence(center, f"{p}.center")))
+        radius = s.get("radius")
+        if radius is not None:
+            radius = c.real(radius, f"{p}.radius")
+        states.append(State(sid, labels, center, radius))
+    if not states:
+        c.fail("states", "must list at least one state")
+    initial = []
+    for i, sid in enumerate(c.sequence(c.require(data, "initial", ""), "initial")):
+        c.string(sid, f"initial[{i}]")
+        if sid not in seen:
+            c.fail(f"initial[{i}]", f"unknown state {sid!r}")
+        initial.append(sid)
+    if not initial:
+        c.fail("initial", "must list at least one initial state")
+    transitions, pairs = [], set()
+    for i, t in enumerate(c.sequence(c.require(data, "transitions", ""), "transitions")):
+        p = f"transitions[{i}]"
+        c.mapping(t, p)
+        src = c.string(c.require(t, "source", p), f"{p}.source")
+        dst = c.string(c.require(t, "target", p), f"{p}.target")
+        for key, sid in (("source", src), ("target", dst)):
+            if sid not in seen:
+                c.fail(f"{p}.{key}", f"unknown state {sid!r}")
+        if (src, dst) in pairs:
+            c.fail(p, f"a second transition {src} -> {dst} (at most one per ordered pair)")
+        pairs.add((src, dst))
+        dur = c.number(c.require(t, "duration", p), f"{p}.duration")
+        if dur <= 0:
+            c.fail(f"{p}.duration", f"must be positive, got {decimal_number(dur)}")
+        stats = t.get("stats") or {}
+        transitions.append(Transition(src, dst, dur, _plain(stats) if isinstance(stats, dict) else {}))
+    rejected = tuple(_plain(r) for r in c.sequence(data.get("rejected", []), "rejected") if isinstance(r, dict))
+    return WTS(
+        states=tuple(states),
+        initial=tuple(initial),
+        transitions=tuple(transitions),
+        rejected=rejected,
+        mission=_plain(data.get("mission")) if isinstance(data.get("mission"), dict) else None,
+        tube=_plain(data.get("tube")) if isinstance(data.get("tube"), dict) else None,
+        generator=_plain(data.get("generator")) if isinstance(data.get("generator"), dict) else None,
+        nmpc=_plain(data.get("nmpc")) if isinstance(data.get("nmpc"), dict) else None,
+        abstraction=_plain(data.get("abstraction")) if isinstance(data.get("abstraction"), dict) else None,
+        stats=_plain(data.get("stats")) if isinstance(data.get("stats"), dict) else None,
+        sha256=sha256,
+        source=name if text is not None else None,
+        text=text,
+    )
+
+
+def load_wts(path) -> WTS:
+    """Read and validate a WTS file (``-`` is stdin)."""
+    data, text = read_json(path, "WTS")
+    return wts_from_dict(data, _display_name(path), sha256_text(text), text)
+
+
+def run_from_dict(data: Any, name: str = "<run>", text: Optional[str] = None) -> Run:
+    """Validate a parsed run document (numbers as Fractions) and build a :class:`Run`.
+
+    ``text``, the JSON text ``data`` was read from, lets errors give a line and column.
+    """
+    c = _Checker(name, text)
+    c.mapping(data, "")
+    fmt = c.require(data, "format", "")
+    if fmt != RUN_FORMAT:
+        c.fail("format", f"expected {RUN_FORMAT!r}, got {_plain(fmt)!r}")
+    sat = c.boolean(c.require(data, "satisfiable", ""), "satisfiable")
+    formula = data.get("formula")
+    if formula is not None:
+        c.string(formula, "formula")
+    source = name if text is not None else None
+    known = {"format", "formula", "satisfiable", "prefix", "cycle", "period", "reason"}
+    extra = {k: _plain(v) for k, v in data.items() if k not in known}
+    if not sat:
+        reason = data.get("reason")
+        return Run(False, formula=formula, reason=str(reason) if reason is not None else None, extra=extra,
+                   source=source, text=text)
+
+    def steps(key):
+        out = []
+        for i, s in enumerate(c.sequence(c.require(data, key, ""), key)):
+            p = f"{key}[{i}]"
+            c.mapping(s, p)
+            sid = c.identifier(c.require(s, "state", p), f"{p}.state")
+            time = c.number(c.require(s, "time", p), f"{p}.time")
+            labels = c.labels(s.get("labels", []), f"{p}.labels")
+            out.append(RunStep(sid, time, labels))
+        return tuple(out)
+
+    prefix, cycle = steps("prefix"), steps("cycle")
+    if not cycle:
+        c.fail("cycle", "must hold at least one step")
+    period = c.number(c.require(data, "period", ""), "period")
+    every = list(prefix) + list(cycle)
+    if every[0].time != 0:
+        c.fail("prefix[0].time" if prefix else "cycle[0].time", "the run must start at time 0")
+    for i in range(1, len(every)):
+        if every[i].time <= every[i - 1].time:
+            where = f"prefix[{i}]" if i < len(prefix) else f"cycle[{i - len(prefix)}]"
+            c.fail(f"{where}.time", "times must increase strictly")
+    closing = period - (cycle[-1].time - cycle[0].time)
+    if closing <= 0:
+        c.fail("period", f"must exceed the cycle's span {decimal_number(cycle[-1].time - cycle[0].time)}")
+    return Run(True, prefix, cycle, period, formula, None, extra, source, text)
+
+
+def load_run(path) -> Run:
+    """Read and validate a run file (``-`` is stdin)."""
+    data, text = read_json(path, "run")
+    return run_from_dict(data, _display_name(path), text)
+
+
+# ---------------------------------------------------------------------------------------------
+# writing
+
+
+def _encode(value):
+    if isinstance(value, Fraction):
+        return decimal_number(value)
+    if isinstance(value, (set, frozenset)):
+        return sorted(value)
+    if isinstance(value, tuple):
+        return list(value)
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if hasattr(value, "item"):
+        return value.item()
+    raise TypeError(f"cannot write {type(value).__name__} as JSON")
+
+
+def dumps(data) -> str:
+    """Deterministic JSON text: sorted keys, two-space indent, trailing newline."""
+    return json.dumps(data, indent=2, sort_keys=True, default=_encode, allow_nan=False) + "\n"
+
+
+def wts_to_dict(w: WTS) -> dict:
+    """The content of the WTS file of ``w`` (:meth:`tubeplan.model.wts.WTS.to_dict`)."""
+    return w.to_dict()
+
+
+def run_to_dict(r: Run) -> dict:
+    out = {"format": RUN_FORMAT, "satisfiable": r.satisfiable}
+    if r.formula is not None:
+        out["formula"] = r.formula
+    if r.satisfiable:
+        step = lambda s: {"state": s.state, "time": decimal_number(s.time), "labels": sorted(s.labels)}
+        out["prefix"] = [step(s) for s in r.prefix]
+        out["cycle"] = [step(s) for s in r.cycle]
+        out["period"] = decimal_number(r.period)
+    else:
+        out["reason"] = r.reason or "no accepting run"
+    out.update(r.extra)
+    return out
+
+
+def sha256_text(text: str) -> str:
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def _into_proc(path) -> bool:
+    """Whether ``path`` leads, link by link, into ``/proc``: ``/dev/stdout`` is ``/proc/self/fd/1``,
+    an open descriptor to write through (its link text names whatever the descriptor is open on)."""
+    p = os.path.abspath(path)
+    for _ in range(40):  # the kernel's own limit on links followed
+        head, tail = os.path.split(p)
+        p = os.path.join(os.path.realpath(head), tail)
+        if p == "/proc" or p.startswith("/proc/"):
+            return True
+        if not os.path.islink(p):
+            return False
+        p = os.path.join(os.path.dirname(p), os.readlink(p))
+    return False
+
+
+def _cannot_write(path, exc: OSError) -> OutputError:
+    return OutputError(f"{path}: cannot write: {exc.strerror or exc}")
+
+
+def _stat(path, shown) -> Optional[os.stat_result]:
+    """The status of ``path`` (links followed), or None when nothing is there (nor is its folder).
+
+    Anything else that stops a look at it (a name too long, links that loop, a folder that may not
+    be searched) is an :class:`OutputError` about ``shown``: it could not be written either.
+    """
+    try:
+        return os.stat(path)
+    except (FileNotFoundError, NotADirectoryError):  # a folder on the way that is a file: said by the caller
+        return None
+    except OSError as exc:
+        raise _cannot_write(shown, exc) from None
+
+
+def _target(path: Path) -> tuple:
+    """``(file, its stat or None, atomic)``: what writing ``path`` writes, and whether by rename.
+
+    Only a regular file, new or old, is replaced by rename, once the links to it are followed (the
+    links stay; a link that leads nowhere gets its file made). A device, a FIFO or a descriptor
+    under ``/proc`` is written in place: a rename would put a regular file where it was. Links that
+    loop and names too long are an :class:`OutputError`, as for a shell's ``>``.
+    """
+    st = _stat(path, path)
+    if (st is not None and not stat.S_ISREG(st.st_mode)) or _into_proc(path):
+        return path, st, False
+    if os.path.islink(path):
+        return Path(os.path.realpath(path)), st, True
+    return path, st, True
+
+
+def _refuse_kind(path, st: Optional[os.stat_result]) -> None:
+    if st is not None and stat.S_ISDIR(st.st_mode):
+        raise OutputError(f"{path}: is a folder, not a file to write")
+    if st is not None and stat.S_ISSOCK(st.st_mode):
+        raise OutputError(f"{path}: is a socket, not a file to write")
+
+
+def ensure_writable(path) -> None:
+    """Fail early, with one clear message, when ``path`` could not be written (``-``: when stdout is closed).
+
+    Commands call it before long work, so that a mistyped ``-o`` does not waste a whole simulation.
+    The folder is created if it is missing, as :func:`write_text_atomic` would.
+    """
+    if str(path) == "-":
+        if sys.stdout is None:
+            raise OutputError(f"{STDOUT}: cannot write: it is closed")
+        return
+    path = Path(path)
+    target, st, atomic = _target(path)
+    _refuse_kind(path, st)
+    if not atomic:
+        if st is not None and not os.access(target, os.W_OK):
+            raise OutputError(f"{path}: not writable")
+        return
+    existing = target.parent
+    while (found := _stat(existing, path)) is None and existing != existing.parent:
+        existing = existing.parent
+    if found is not None and not stat.S_ISDIR(found.st_mode):
+        raise OutputError(f"{path}: {existing} is a file, not a folder")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot create its folder: {exc.strerror or exc}") from None
+    if not os.access(target.parent, os.W_OK) or (st is not None and not os.access(target, os.W_OK)):
+        raise OutputError(f"{path}: not writable")
+
+
+def _temporary(folder: Path, name: str) -> tuple:
+    """A new temporary file for ``NAME`` in ``folder``, open for writing: ``(descriptor, path)``.
+
+    Created with mode 0666, which the umask (and a default ACL of the folder) narrows, as for any
+    new file; the name is unique, so that concurrent writers of one file never share it, and fits
+    whenever ``NAME`` does (:func:`tubeplan.core.tempfiles.temporary_path`).
+    """
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
+    for _ in range(100):  # a name taken: left by a killed process whose pid is in use again
+        tmp = temporary_path(folder / name)
+        try:
+            return os.open(tmp, flags, 0o666), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(errno.EEXIST, "no unused temporary name", str(folder))
+
+
+def _put_in_place(tmp: Path, target: Path, exclusive: bool) -> None:
+    """Rename ``tmp`` over ``target``; ``exclusive``: link it there instead, so that a file made
+    there meanwhile is never replaced (by rename only where the file system has no links)."""
+    if not exclusive:
+        os.replace(tmp, target)
+        return
+    try:
+        os.link(tmp, target, follow_symlinks=False)
+    except FileExistsError:
+        raise OutputError(f"{target}: exists") from None
+    except OSError as exc:
+        if exc.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.ENOTSUP, errno.EXDEV, errno.EMLINK):
+            raise
+        if os.path.lexists(target):
+            raise OutputError(f"{target}: exists") from None
+        os.replace(tmp, target)
+        return
+    os.unlink(tmp)
+
+
+@contextmanager
+def open_output(path, binary: bool = False, *, exclusive: bool = False):
+    """A file object to write ``path`` with, closed and put in place when the block ends.
+
+    A regular file (new, or the one a symlink leads to; the link stays) is written as a temporary
+    file in its folder, then renamed over it: a failure or an interruption leaves the old file or
+    none, never a truncated one. A new file gets mode ``0666 & ~umask``, a replaced one keeps its
+    mode (and, where allowed, its owner). A device, a FIFO or ``/dev/stdout`` is written in place
+    (a FIFO waits for a reader, as a shell's ``>`` does). A failed write is an
+    :class:`OutputError` naming ``path`` (exit status 2). With ``exclusive`` nothing may be at
+    ``path``, not even a link: the file is made there and never replaces one made meanwhile.
+    """
+    path = Path(path)
+    mode, encoding = ("wb", None) if binary else ("w", "utf-8")
+    if exclusive:
+        if os.path.lexists(path):
+            raise OutputError(f"{path}: exists")
+        target, st, atomic = path, None, True
+    else:
+        target, st, atomic = _target(path)
+    if not atomic:
+        try:
+            with open(target, mode, encoding=encoding) as fh:
+                yield fh
+        except OutputError:
+            raise
+        except OSError as exc:
+            raise _cannot_write(path, exc) from None
+        return
+    try:
+        fd, tmp = _temporary(target.parent, target.name)
+    except OSError as exc:
+        raise _cannot_write(path, exc) from None
+    try:
+        if st is not None:  # the file replaced keeps its owner and mode
+            if (st.st_uid, st.st_gid) != (os.geteuid(), os.getegid()):
+                try:
+                    os.fchown(fd, st.st_uid, st.st_gid)
+                except OSError:
+                    pass  # only root may give a file away; the mode is still kept
+            os.fchmod(fd, stat.S_IMODE(st.st_mode))
+        with os.fdopen(fd, mode, encoding=encoding) as fh:
+            fd = None
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        _put_in_place(tmp, target, exclusive)
+    except BaseException as exc:
+        if fd is not None:
+            os.close(fd)
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        if isinstance(exc, OSError) and not isinstance(exc, OutputError):
+            raise _cannot_write(path, exc) from None
+        raise
+
+
+def write_text_atomic(path, text: str, *, exclusive: bool = False) -> None:
+    """Write ``text`` to ``path`` atomically (see :func:`open_output`); ``-`` writes to stdout.
+
+    A failure or interruption never leaves a truncated file behind; a path that cannot be
+    written is an :class:`OutputError` (exit status 2), not a traceback. ``exclusive``: only a new
+    file is made, nothing at ``path`` is replaced (see :func:`open_output`).
+    """
+    if str(path) == "-":
+        write_stdout(text)
+        return
+    ensure_writable(path)
+    with open_output(path, exclusive=exclusive) as fh:
+        fh.write(text)
