@@ -360,12 +360,12 @@ _WORDS = ["TRUE", "FALSE", "INF", "IMPLIES", "OR", "AND", "NOT", "NEXT", "EVENTU
 def test_text_generated_from_the_grammar_parses_and_round_trips(data):
     from hypothesis.extra.lark import from_lark
 
-    from tubeplan.model.mitl import _parser
+    from tubeplan.model.mitlgrammar import lark_parser
 
     # from_lark may glue words together ("notp" is one proposition), so words get spaces
     words = {name: st.just(f" {name.lower()} ") for name in _WORDS}
     words["PROP"] = st.sampled_from(["p", "q", "goal1", "_", "x_9"]).map(lambda w: f" {w} ")
-    text = data.draw(from_lark(_parser(), start="start", explicit=words))
+    text = data.draw(from_lark(lark_parser(), start="start", explicit=words))
     try:
         f = parse(text)
     except SpecSyntaxError as err:
