@@ -1,4 +1,5 @@
-"""Tests of :mod:`tubeplan.control.interval`: rigorous interval enclosures of the Jacobians of f.
+"""Tests of :mod:`tubeplan.control.interval`, :mod:`~tubeplan.control.autodiff` and
+:mod:`~tubeplan.control.enclosure`: rigorous interval enclosures of the Jacobians of f.
 
 Oracles, none of them the code under test:
 
@@ -21,7 +22,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tubeplan.control import interval as iv
-from tubeplan.control.interval import Interval, enclose, entry_name, jacobian_enclosure
+from tubeplan.control.enclosure import column_names, enclose, entry_name, jacobian_enclosure
+from tubeplan.control.interval import Interval
 from tubeplan.model.expr import Call, Name, Neg, Num, parse_expr
 from tubeplan.model.mission import Dynamics
 
@@ -415,7 +417,7 @@ def test_enclosure_helpers():
     enclosure = jacobian_enclosure(PAPER, PAPER_LOWER, PAPER_UPPER, budget=64)
     assert entry_name(PAPER, 1, 1) == "d(v2')/d(y)"
     assert entry_name(PAPER, 0, 4) == "d(v1')/d(u1)"
-    assert iv.column_names(PAPER) == ("x", "y", "v1", "v2", "u1", "u2")
+    assert column_names(PAPER) == ("x", "y", "v1", "v2", "u1", "u2")
     widths = enclosure.widths
     assert len(widths) == 2 and len(widths[0]) == 6 and widths[0][4] == 0.0
     assert not enclosure.contains(np.full((2, 6), 10.0))

@@ -12,7 +12,7 @@ the difference of ``f`` gives ``delta' = (A + B K) delta + E d`` with
 where ``(F_chi, F_v, F_u)`` is an average of the Jacobians of ``f`` along the segment between the
 nominal and the real point. When both points lie in the convex domain (workspace x velocity box x
 input box), that average lies in the convex hull of the Jacobians over the domain, hence in every
-box of entry intervals that encloses them (:mod:`tubeplan.control.interval`), hence in the convex hull of
+box of entry intervals that encloses them (:mod:`tubeplan.control.enclosure`), hence in the convex hull of
 that box's vertices. The conditions below are affine in ``(A, B)`` for fixed ``M`` and ``K``, so it
 is enough that they hold at every vertex.
 

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from tubeplan.control.interval import column_names, enclose
+from tubeplan.control.enclosure import column_names, enclose
 from tubeplan.model.expr import parse_expr
 
 __all__ = [
@@ -55,7 +55,7 @@ __all__ = [
     "velocity_box_excess",
 ]
 
-#: Sub-boxes per pass of :func:`tubeplan.control.interval.enclose` (the largest ``|f_j|`` sit at corners
+#: Sub-boxes per pass of :func:`tubeplan.control.enclosure.enclose` (the largest ``|f_j|`` sit at corners
 #: of the domain on the shipped missions, so a finer subdivision gains nothing there).
 MOTION_BUDGET = 1024
 
@@ -133,7 +133,7 @@ def motion_bounds(mission, budget: int = MOTION_BUDGET) -> MotionBounds:
     """Bound ``||chi''||`` and each ``|v_j''|`` over the mission's domain by interval arithmetic.
 
     Each ``f_j`` of ``mission.dynamics`` is enclosed with its gradient by
-    :func:`tubeplan.control.interval.enclose` over workspace x velocity box x input box. Then
+    :func:`tubeplan.control.enclosure.enclose` over workspace x velocity box x input box. Then
     ``f_max_j = max |f_j|``, ``accel = sqrt(sum_j f_max_j^2)`` and ``jerk_j = sum_k
     max|df_j/dchi_k| v_max_k + max|df_j/dv_k| f_max_k`` (``u`` is constant, so its derivatives do
     not enter), all rounded upward. Pure: nothing is cached.

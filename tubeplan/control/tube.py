@@ -4,7 +4,7 @@ Three constructions share one :class:`Tube`:
 
 - ``lmi`` (:mod:`tubeplan.control.lmi`): a quadratic incremental Lyapunov function ``delta^T M delta <= c^2``
   and a gain matrix ``K``, certified by LMIs at the vertices of a rigorous interval enclosure of the
-  Jacobians of ``f`` over workspace x velocity box x input box (:mod:`tubeplan.control.interval`).
+  Jacobians of ``f`` over workspace x velocity box x input box (:mod:`tubeplan.control.enclosure`).
 - ``lemma``: Lemma 1 of the paper (below), with the scalar feedback ``-k (e - e_bar) - k (v - v_bar)``.
 - ``given``: radii stated in the mission, with the same scalar feedback; nothing certifies them.
 
@@ -47,7 +47,7 @@ from typing import Optional, Union
 import casadi
 import numpy as np
 
-from tubeplan.control.interval import Enclosure, entry_name, jacobian_enclosure
+from tubeplan.control.enclosure import Enclosure, entry_name, jacobian_enclosure
 from tubeplan.control.lmi import LmiResult, synthesize_cached
 from tubeplan.core.casadi_calls import deferred_sigint
 from tubeplan.core.decimals import finite_or_none

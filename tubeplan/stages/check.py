@@ -37,8 +37,10 @@ from typing import Optional
 
 import numpy as np
 
+from tubeplan.control.autodiff import evaluate
 from tubeplan.control.dynamics import HOLD_TOLERANCE, holding_input
-from tubeplan.control.interval import Interval, enclose, entry_name, evaluate
+from tubeplan.control.enclosure import enclose, entry_name
+from tubeplan.control.interval import Interval
 from tubeplan.control.tube import (
     JacobianBounds,
     TightenedSets,
