@@ -16,8 +16,8 @@ from hypothesis import strategies as st
 
 from tubeplan.core.errors import InputError
 from tubeplan.logic.evaluator import truth_at
+from tubeplan.logic.legsearch import RobustnessLimitError
 from tubeplan.logic.robustness import (
-    RobustnessLimitError,
     TimeRobustness,
     _least_ticks,
     _ticks_of,
@@ -461,7 +461,7 @@ def test_the_later_side_alone_is_the_per_leg_right_value():
 def test_times_on_no_coarse_grid_are_refused_not_searched():
     """Binary floats written as fractions (2.9 is 3265469150109261/1125899906842624) have a common
     unit far too fine to search in: the limit error says so at once, before any memory is used."""
-    from tubeplan.logic.robustness import RobustnessLimitError, per_leg_later
+    from tubeplan.logic.robustness import per_leg_later
 
     run = Run(True, (RunStep("a", Fraction(0), frozenset()),), (RunStep("b", Fraction(2.9), frozenset({"g"})),),
               Fraction(1.3))

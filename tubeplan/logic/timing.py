@@ -15,7 +15,8 @@ from typing import Optional, Union
 
 from tubeplan.core.limits import MAX_FORMULA_SIZE
 from tubeplan.logic.evaluator import Verdict, evaluate_run
-from tubeplan.logic.robustness import RobustnessLimitError, TimeRobustness, per_leg_robustness, uniform_robustness
+from tubeplan.logic.legsearch import RobustnessLimitError
+from tubeplan.logic.robustness import TimeRobustness, per_leg_robustness, uniform_robustness
 from tubeplan.model.mitl import Formula, parse
 from tubeplan.model.run import Run
 

@@ -203,7 +203,8 @@ def _robust_enough(formula: mitl.Formula, margin: Fraction, strong: mitl.Formula
     implies the margin, so no plan without it is ever accepted).
     """
     from tubeplan.logic.evaluator import evaluate
-    from tubeplan.logic.robustness import RobustnessLimitError, per_leg_right_at_least
+    from tubeplan.logic.legsearch import RobustnessLimitError
+    from tubeplan.logic.robustness import per_leg_right_at_least
 
     def accepts(run: Run) -> bool:
         if not evaluate(formula, run).satisfied:
@@ -274,7 +275,8 @@ def _plan_with_margin(wts: WTS, formula: mitl.Formula, found: _Search, margin: F
 
 def _margin_kept(formula: mitl.Formula, run: Run, margin: Fraction) -> dict:
     """The run file's ``time_margin``: the margin asked for and the plan's own per-leg right robustness."""
-    from tubeplan.logic.robustness import RobustnessLimitError, per_leg_later
+    from tubeplan.logic.legsearch import RobustnessLimitError
+    from tubeplan.logic.robustness import per_leg_later
 
     try:
         later = per_leg_later(formula, run)
