@@ -212,7 +212,7 @@ def test_every_casadi_call_of_a_whole_run_holds_ctrl_c_back(tmp_path, monkeypatc
     from click.testing import CliRunner
 
     from tubeplan.cli.commands import cli
-    from tubeplan.control import dynamics, tube
+    from tubeplan.control import dynamics, lemma1
     from tubeplan.model import mission
 
     unheld = []
@@ -232,7 +232,7 @@ def test_every_casadi_call_of_a_whole_run_holds_ctrl_c_back(tmp_path, monkeypatc
     for owner, name in [(ca.Function, "__call__"), (ca.Function, "__init__"), (ca.Function, "map"),
                         (ca.DM, "__init__"), (ca.DM, "__array__"), (ca.DM, "full"), (ca, "nlpsol")]:
         watched(owner, name)
-    for cached in (mission._dynamics_functions, dynamics._hold_solver, tube._jacobian_map):
+    for cached in (mission._dynamics_functions, dynamics._hold_solver, lemma1._jacobian_map):
         cached.cache_clear()  # built again here, not taken from an earlier test
     patrol = Path(__file__).parent.parent / "missions" / "patrol.yaml"
     res = CliRunner().invoke(cli, ["run", "-q", str(patrol), "--out", str(tmp_path / "out"), "--workers", "1",

@@ -11,17 +11,10 @@ from helpers import GOOD, PAPER
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tubeplan.control.tube import (
-    best_rho_for_k,
-    compute_tube,
-    enclosure_bounds,
-    estimate_bounds,
-    lemma1_alphas,
-    mission_enclosure,
-    optimal_gains,
-    tightened_sets,
-)
-from tubeplan.model.mission import AUTO, Bounds, TubeSettings, load_mission
+from tubeplan.control.lemma1 import best_rho_for_k, enclosure_bounds, estimate_bounds, lemma1_alphas, optimal_gains
+from tubeplan.control.tube import compute_tube, mission_enclosure, tightened_sets
+from tubeplan.model.mission import AUTO, Bounds, TubeSettings
+from tubeplan.model.missionfile import load_mission
 
 
 @pytest.fixture(scope="module")

@@ -41,16 +41,8 @@ from tubeplan.control.autodiff import evaluate
 from tubeplan.control.dynamics import HOLD_TOLERANCE, holding_input
 from tubeplan.control.enclosure import enclose, entry_name
 from tubeplan.control.interval import Interval
-from tubeplan.control.tube import (
-    JacobianBounds,
-    TightenedSets,
-    Tube,
-    TubeAdvice,
-    compute_tube,
-    estimate_bounds,
-    tightened_sets,
-    tube_advice,
-)
+from tubeplan.control.lemma1 import JacobianBounds, estimate_bounds
+from tubeplan.control.tube import TightenedSets, Tube, TubeAdvice, compute_tube, tightened_sets, tube_advice
 from tubeplan.core.casadi_calls import deferred_sigint
 from tubeplan.core.decimals import finite_or_none, format_vector
 from tubeplan.core.errors import InputError, MissionError, printable
@@ -359,7 +351,7 @@ def _domain_box(m: Mission) -> dict:
 
 def _disturbance_samples(m: Mission):
     """Sampled ``(t, chi, v, u)`` points (rows t, chi, v, u) and the disturbance at each (n rows)."""
-    from tubeplan.control.tube import sample_points
+    from tubeplan.control.lemma1 import sample_points
 
     states = sample_points(m, random_samples=_DISTURBANCE_STATES, grid_budget=2 ** (3 * m.n))
     times = _DISTURBANCE_TIMES
