@@ -193,7 +193,7 @@ def _hand_run():
 
 
 def _windows(formula):
-    from tubeplan.stages.execute import window_slacks
+    from tubeplan.logic.windows import window_slacks
 
     return {w["text"]: w for w in window_slacks(parse(formula), _hand_run())}
 

@@ -14,12 +14,13 @@ from helpers import hand_built_mission, line, transition_result
 
 from tubeplan.cli.commands import cli
 from tubeplan.control.tube import compute_tube
+from tubeplan.logic.windows import window_slacks
 from tubeplan.model.formats import Run, RunStep, dumps
 from tubeplan.model.mission import load_mission_text
 from tubeplan.model.mitl import parse
 from tubeplan.report import plots
 from tubeplan.report.htmlreport import render_html
-from tubeplan.stages.execute import Execution, Replay, Segment, judge_replay, window_slacks
+from tubeplan.stages.execute import Execution, Replay, Segment, judge_replay
 
 MISSIONS = Path(__file__).resolve().parent.parent / "missions"
 SPEC = "G !obs & F[6,12] goal1 & F[20,30] goal2"

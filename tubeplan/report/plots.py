@@ -26,9 +26,10 @@ from matplotlib.ticker import MaxNLocator
 from tubeplan.core.errors import OutputError
 from tubeplan.logic.evaluator import truth_at
 from tubeplan.logic.timing import robustness_text
+from tubeplan.logic.windows import unopened_windows, window_activations
 from tubeplan.model.formats import open_output
-from tubeplan.model.mitl import avoided_propositions, conjuncts, format_formula
-from tubeplan.stages.execute import Execution, window_activations
+from tubeplan.model.mitl import avoided_propositions, format_formula
+from tubeplan.stages.execute import Execution
 
 __all__ = [
     "workspace_figure",
@@ -560,22 +561,11 @@ MET = "darkgreen"
 
 def timeline_occurrences(ex: Execution) -> list:
     """The timed operators of the formula with their activations on the realised run, as drawn on the
-    timeline (:func:`tubeplan.stages.execute.window_activations`); without a realised run (a replay that
-    stopped), the top-level ones opened at 0 with no verdict."""
-    from tubeplan.stages.execute import Activation, WindowOccurrence, timed_operators
-
+    timeline (:func:`tubeplan.logic.windows.window_activations`); without a realised run (a replay that
+    stopped), the top-level ones opened at 0 with no verdict (:func:`tubeplan.logic.windows.unopened_windows`)."""
     if ex.realised is not None:
         return window_activations(ex.formula, ex.realised)
-    out = []
-    for k, c in enumerate(conjuncts(ex.formula)):
-        for path, node in timed_operators(c, ("conjunct", k)):
-            top = path == ("conjunct", k)
-            acts: tuple[Activation, ...] = ()
-            if top:  # opened at 0; nested ones: where is not known
-                iv = node.interval
-                acts = (Activation(0, 0.0, (float(iv.lo), None if iv.hi is None else float(iv.hi)), False),)
-            out.append(WindowOccurrence(path, node, c, 0 if top else 1, acts))
-    return out
+    return unopened_windows(ex.formula)
 
 
 def timeline_end(ex: Execution) -> float:

@@ -54,29 +54,16 @@ from tubeplan.core.casadi_calls import deferred_sigint
 from tubeplan.core.decimals import format_number
 from tubeplan.core.errors import InputError, SpecSyntaxError, printable
 from tubeplan.core.limits import MAX_REPLAY_SECONDS, MAX_REPLAY_STEPS
+from tubeplan.core.rounding import rounded
 from tubeplan.core.tolerances import GEOMETRY_TOL
 from tubeplan.logic.evaluator import evaluate
 from tubeplan.logic.timing import robustness_dict, robustness_text, time_robustness
+from tubeplan.logic.windows import window_slacks
 from tubeplan.model.formats import Run, RunStep, where
 from tubeplan.model.mission import Mission
 from tubeplan.model.mitl import (
-    UNBOUNDED,
-    Always,
-    And,
-    Const,
-    Eventually,
     Formula,
-    Iff,
-    Implies,
-    Interval,
-    Next,
-    Not,
-    Or,
-    Prop,
-    Until,
     avoided_propositions,
-    children,
-    conjuncts,
     format_formula,
     formula_horizon,
     parse,
@@ -96,11 +83,6 @@ __all__ = [
     "random_disturbance",
     "replay_run",
     "trajectory_run",
-    "window_slacks",
-    "window_activations",
-    "timed_operators",
-    "Activation",
-    "WindowOccurrence",
     "Judgement",
     "judge_replay",
     "execute_run",
@@ -407,267 +389,6 @@ def trajectory_run(replay: Replay, mission: Mission, formula: Formula) -> Run:
 # margins
 
 
-def timed_operators(f: Formula, path: tuple = ()) -> list:
-    """``(path, node)`` of every timed operator (``X F G U``) of ``f``, in reading order."""
-    out = [(path, f)] if isinstance(f, (Next, Eventually, Always, Until)) else []
-    for k, child in enumerate(children(f)):
-        out += timed_operators(child, path + (k,))
-    return out
-
-
-_OPERATOR_NAMES = {Next: "X", Eventually: "F", Always: "G", Until: "U"}
-
-
-@dataclass(frozen=True)
-class Activation:
-    """One opening of a timed operator: at position ``position`` (time ``opened_at``) its window
-    ``[opened_at + lo, opened_at + hi]`` starts to count.
-
-    For ``F``, ``U`` and ``X`` ``met_at`` is the time of the first position in the window that
-    meets it (None: not met); for ``G`` ``violated_at`` is the first position in the window where
-    its argument fails, for ``U`` the position where its left side fails before it is met.
-    ``slack`` is defined in :func:`window_slacks`.
-    """
-
-    position: int
-    opened_at: float
-    window: tuple  # absolute [start, end]; end None when unbounded
-    satisfied: bool
-    met_at: Optional[float] = None
-    violated_at: Optional[float] = None
-    slack_after_start: Optional[float] = None
-    slack_before_end: Optional[float] = None
-    slack: Optional[float] = None
-
-
-@dataclass(frozen=True)
-class WindowOccurrence:
-    """A timed operator of the formula (``path`` locates it in the AST) and its activations."""
-
-    path: tuple
-    node: Formula
-    conjunct: Formula
-    depth: int  # number of timed operators above it
-    activations: tuple
-
-    @property
-    def operator(self) -> str:
-        return _OPERATOR_NAMES[type(self.node)]
-
-    @property
-    def text(self) -> str:
-        return format_formula(self.node)
-
-    def tightest(self) -> Optional[Activation]:
-        """The activation nearest to failing: the first that fails, else the least slack."""
-        if not self.activations:
-            return None
-        failed = [a for a in self.activations if not a.satisfied]
-        if failed:
-            return failed[0]
-        return min(self.activations, key=lambda a: (math.inf if a.slack is None else a.slack, a.opened_at))
-
-
-def window_activations(formula: Formula, run: Run) -> list:
-    """Every timed operator of ``formula`` with its activations on ``run`` (see :func:`window_slacks`)."""
-    from tubeplan.logic.evaluator import _evaluator_for
-
-    ev = _evaluator_for(run)
-    lasso = ev.lasso
-
-    def t(k: int) -> Fraction:
-        return lasso.time(k)
-
-    def at(g: Formula, k: int) -> bool:
-        return ev.at(g, k)
-
-    def canon(k: int) -> int:
-        return lasso.canon(k)
-
-    def in_window(i: int, iv) -> list:
-        """Positions ``j >= i`` with ``tau(j) - tau(i)`` in ``iv``, each distinct one once (canonical)."""
-        out, seen = [], set()
-        j = max(i, lasso.at_or_after(t(i) + iv.lo, strict=not iv.lo_closed))
-        while iv.contains(t(j) - t(i)):
-            c = canon(j)
-            if c in seen and j >= lasso.P + lasso.L:  # a whole turn of the cycle seen: the rest repeats
-                break
-            seen.add(c)
-            out.append(c)
-            j += 1
-        return out
-
-    found: dict = {}
-
-    def record(path, node, conjunct, depth, act):
-        found.setdefault(path, (node, conjunct, depth, {}))[3].setdefault(act.position, act)
-
-    def margins_of(i: int, iv, k: Optional[int]) -> tuple:
-        lo = t(i) + iv.lo
-        hi = None if iv.hi is None else t(i) + iv.hi
-        if k is None:
-            return None, None, None
-        after = float(t(k) - lo)
-        before = None if hi is None else float(hi - t(k))
-        return after, before, min(after, math.inf if before is None else before)
-
-    def visit(g: Formula, positions: list, path: tuple, conjunct: Formula, depth: int) -> None:
-        positions = sorted(set(canon(k) for k in positions))
-        if isinstance(g, (Prop, Const)) or not positions:
-            return
-        if isinstance(g, Not):
-            visit(g.arg, positions, path + (0,), conjunct, depth)
-            return
-        if isinstance(g, (And, Iff)):
-            visit(g.left, positions, path + (0,), conjunct, depth)
-            visit(g.right, positions, path + (1,), conjunct, depth)
-            return
-        if isinstance(g, Or):  # one side matters where the other is false
-            visit(g.left, [k for k in positions if not at(g.right, k)], path + (0,), conjunct, depth)
-            visit(g.right, [k for k in positions if not at(g.left, k)], path + (1,), conjunct, depth)
-            return
-        if isinstance(g, Implies):  # the premise where the conclusion is false, the conclusion where it holds
-            visit(g.left, [k for k in positions if not at(g.right, k)], path + (0,), conjunct, depth)
-            visit(g.right, [k for k in positions if at(g.left, k)], path + (1,), conjunct, depth)
-            return
-        assert isinstance(g, (Next, Eventually, Always, Until))  # the boolean connectives returned above
-        iv = g.interval
-        below: dict = {}  # child index -> positions where it is opened
-        for i in positions:
-            start = t(i) + iv.lo
-            window = (float(start), None if iv.hi is None else float(t(i) + iv.hi))
-            if isinstance(g, Next):
-                ok = iv.contains(t(i + 1) - t(i)) and at(g.arg, i + 1)
-                k = i + 1 if iv.contains(t(i + 1) - t(i)) else None
-                after, before, slack = margins_of(i, iv, k)
-                act = Activation(i, float(t(i)), window, ok, met_at=float(t(i + 1)) if ok else None,
-                                 slack_after_start=after if ok else None, slack_before_end=before if ok else None,
-                                 slack=slack if ok else None)
-                if k is not None:
-                    below.setdefault(0, []).append(i + 1)
-            elif isinstance(g, (Eventually, Until)):
-                if isinstance(g, Eventually):
-                    goal, stop = g.arg, None
-                else:
-                    goal, stop = g.right, lasso.first(i, UNBOUNDED, ev.holding(g.left, False))
-                k = lasso.first(i, iv, ev.holding(goal), stop=stop)
-                after, before, slack = margins_of(i, iv, k)
-                # an until that fails because its left side fails first: where it failed
-                broke = k is None and stop is not None and (iv.hi is None or t(stop) - t(i) <= iv.hi)
-                act = Activation(i, float(t(i)), window, k is not None, met_at=None if k is None else float(t(k)),
-                                 violated_at=float(t(stop)) if broke and stop is not None else None,
-                                 slack_after_start=after, slack_before_end=before, slack=slack)
-                if isinstance(g, Eventually):
-                    if k is not None:
-                        below.setdefault(0, []).append(k)
-                else:
-                    last = k if k is not None else stop
-                    if last is None:
-                        last = i + lasso.L + max(0, lasso.P - i)
-                    below.setdefault(0, []).extend(range(i, last if k is not None else last + 1))
-                    if k is not None:
-                        below.setdefault(1, []).append(k)
-            else:  # Always
-                k = lasso.first(i, iv, ev.holding(g.arg, False))
-                slack = None
-                if k is None:
-                    fails = ev.holding(g.arg, False)
-                    sides = []
-                    before_window = [j for j in range(i, lasso.at_or_after(start, strict=not iv.lo_closed))
-                                     if not at(g.arg, j)]
-                    if before_window:
-                        sides.append(float(start - t(before_window[-1])))
-                    if iv.hi is not None:
-                        later = lasso.first(i, Interval(iv.hi, None, not iv.hi_closed), fails)
-                        if later is not None:
-                            sides.append(float(t(later) - (t(i) + iv.hi)))
-                    slack = min(sides) if sides else None
-                act = Activation(i, float(t(i)), window, k is None, violated_at=None if k is None else float(t(k)),
-                                 slack=slack)
-                below.setdefault(0, []).extend(in_window(i, iv))
-            record(path, g, conjunct, depth, act)
-        kids = children(g)
-        for index, child in enumerate(kids):
-            visit(child, below.get(index, []), path + (index,), conjunct, depth + 1)
-
-    tops = conjuncts(formula)
-    offset = 0
-    for c in tops:
-        visit(c, [0], ("conjunct", offset), c, 0)
-        offset += 1
-    out = []
-    for c_index, c in enumerate(tops):
-        for path, node in timed_operators(c, ("conjunct", c_index)):
-            node_, conjunct, depth, acts = found.get(path, (node, c, None, {}))
-            if depth is None:
-                depth = sum(1 for k in range(2, len(path))
-                            if isinstance(_at_path(c, path[2:k]), (Next, Eventually, Always, Until)))
-            out.append(WindowOccurrence(path, node, c, depth, tuple(acts[k] for k in sorted(acts))))
-    return out
-
-
-def _at_path(f: Formula, path: tuple) -> Formula:
-    for k in path:
-        f = children(f)[k]
-    return f
-
-
-def window_slacks(formula: Formula, run: Run, *, robustness: bool = True) -> list:
-    """Every timed operator of ``formula`` (``X F G U``, at any depth) with its tightest activation on
-    ``run`` (docs/formats.md, ``margins.windows``).
-
-    An operator is *opened* (activated) at each position whose truth of it matters: a top-level one at
-    position 0; under ``G_I`` at every position of that window, under ``F_I`` at the position that
-    met it, under ``U_I`` (right side) at the position that met it and (left side) at every position
-    before; under ``X`` at the next position; under ``a -> .`` where ``a`` holds, and under ``a | .``
-    where ``a`` fails. Opened at time ``s``, its window is ``[s + lo, s + hi]``. For ``F``, ``U``
-    and ``X``: ``met_at`` is the first position in the window that meets it, ``slack_after_start`` and
-    ``slack_before_end`` its distances to the window's ends, ``slack`` the smaller (how far the
-    arrival could move in time and still be in the window). For ``G``: ``violated_at`` is the first
-    position in the window where its argument fails (for ``U``: where its left side fails before it
-    is met, if it does), and ``slack`` (when it holds) how far either end
-    of the window could move outwards before a failing position falls in it (None: never). Each
-    operator is reported with its tightest activation: the first that fails, else the least slack.
-    ``time_robustness`` and ``time_robustness_per_leg`` are the operator's least over all its
-    activations (:func:`tubeplan.logic.timing.time_robustness`), as ``{"left", "right"}`` (``"inf"``: no shift changes
-    the verdict; None: not computed, or not asked for: ``robustness`` false).
-    """
-    out = []
-    for occ in window_activations(formula, run):
-        iv = occ.node.interval
-        a = occ.tightest()
-        entry = {
-            "conjunct": format_formula(occ.conjunct), "operator": occ.operator, "text": occ.text,
-            "nested": occ.depth > 0,
-            "window": [float(iv.lo), None if iv.hi is None else float(iv.hi)],
-            "activations": len(occ.activations),
-            "failed_activations": sum(not x.satisfied for x in occ.activations),
-            "opened_at": None, "window_at": None, "deadline": None, "satisfied": None,
-            "met_at": None, "violated_at": None,
-            "slack_after_start": None, "slack_before_end": None, "slack": None,
-        }
-        if a is not None:
-            entry.update({
-                "opened_at": _round(a.opened_at, 6), "window_at": [_round(a.window[0], 6), _round(a.window[1], 6)],
-                "deadline": _round(a.window[1], 6), "satisfied": a.satisfied,
-                "met_at": _round(a.met_at, 6), "violated_at": _round(a.violated_at, 6),
-                "slack_after_start": _round(a.slack_after_start, 6), "slack_before_end": _round(a.slack_before_end, 6),
-                "slack": _round(a.slack, 6),
-            })
-        uniform, per_leg = time_robustness(occ.node, run, [x.position for x in occ.activations] if robustness else [])
-        entry["time_robustness"] = robustness_dict(uniform)
-        entry["time_robustness_per_leg"] = robustness_dict(per_leg)
-        out.append(entry)
-    return out
-
-
-def _round(x, digits=4):
-    if x is None:
-        return None
-    x = float(x)
-    return round(x, digits) if math.isfinite(x) else None
-
-
 def _deviations(replay: Replay, n: int) -> tuple:
     """Largest real-vs-nominal deviation in position and velocity, measured on the trajectories."""
     t, real, nominal, _ = replay.trajectory()
@@ -685,10 +406,10 @@ def _margins(replay: Replay, mission: Mission, tube, formula: Formula, deviation
         return {}
     _, _, clearance = _inside_and_touch(mission, real[:, :n])
     avoid = avoided_propositions(formula)
-    avoided = {}
+    avoided: dict = {}
     for j, g in enumerate(mission.regions):
         if g.labels & avoid:
-            avoided[g.id] = _round(clearance[:, j].min())
+            avoided[g.id] = rounded(clearance[:, j].min())
     dev_e, dev_v = deviations
     u_hi = np.maximum(np.abs(mission.input.lower), np.abs(mission.input.upper))
     v_hi = np.maximum(np.abs(mission.velocity.lower), np.abs(mission.velocity.upper))
@@ -698,16 +419,16 @@ def _margins(replay: Replay, mission: Mission, tube, formula: Formula, deviation
                                          np.array(mission.workspace.upper), mission.robot.radius).min())
     return {
         "avoided_region_clearance": avoided,
-        "least_avoided_clearance": _round(min(avoided.values())) if avoided else None,
-        "workspace_clearance": _round(ws_clear),
-        "tube": {"max_e_deviation": _round(dev_e, 6), "e_radius": _round(tube.e_radius),
-                 "max_v_deviation": _round(dev_v, 6), "v_radius": _round(tube.v_radius),
-                 "e_ratio": _round(dev_e / tube.e_radius) if tube.e_radius > 0 else None,
-                 "v_ratio": _round(dev_v / tube.v_radius) if tube.v_radius > 0 else None},
-        "input": {"max_abs": [_round(x) for x in u_max], "bound": [_round(x) for x in u_hi],
-                  "ratio": _round(float(np.max(u_max / u_hi)))},
-        "velocity": {"max_abs": [_round(x) for x in v_max], "bound": [_round(x) for x in v_hi],
-                     "ratio": _round(float(np.max(v_max / v_hi)))},
+        "least_avoided_clearance": rounded(min(avoided.values())) if avoided else None,
+        "workspace_clearance": rounded(ws_clear),
+        "tube": {"max_e_deviation": rounded(dev_e, 6), "e_radius": rounded(tube.e_radius),
+                 "max_v_deviation": rounded(dev_v, 6), "v_radius": rounded(tube.v_radius),
+                 "e_ratio": rounded(dev_e / tube.e_radius) if tube.e_radius > 0 else None,
+                 "v_ratio": rounded(dev_v / tube.v_radius) if tube.v_radius > 0 else None},
+        "input": {"max_abs": [rounded(x) for x in u_max], "bound": [rounded(x) for x in u_hi],
+                  "ratio": rounded(float(np.max(u_max / u_hi)))},
+        "velocity": {"max_abs": [rounded(x) for x in v_max], "bound": [rounded(x) for x in v_hi],
+                     "ratio": rounded(float(np.max(v_max / v_hi)))},
     }
 
 
@@ -974,7 +695,7 @@ def judge_replay(replay: Replay, mission: Mission, tube, formula: Formula,
     uniform, per_leg = time_robustness(formula, realised) if realised is not None and robustness else (None, None)
     margins = ReplayMargins(
         measured=bool(measured), **{k: v for k, v in measured.items() if k != "tube"},
-        tube={**measured.get("tube", {}), "max_ratio": _round(largest, 6)},
+        tube={**measured.get("tube", {}), "max_ratio": rounded(largest, 6)},
         windows=window_slacks(formula, realised, robustness=robustness) if realised is not None else None,
         time_robustness=robustness_dict(uniform), time_robustness_per_leg=robustness_dict(per_leg))
     robust = robust_verdict(replay, mission, tube, formula, realised, criterion)
@@ -1271,7 +992,7 @@ def _trial_summary(rows: list, seed: int, tube) -> dict:
             "inside_tube": all(x <= 1.0 + 1e-6 for x in fill) if fill else None,
             "worst": {"e_ratio": max(e) if e else None, "tube_ratio": max(fill) if fill else None,
                       "least_avoided_clearance": min(c) if c else None,
-                      "least_window_slack": _round(min(slack)) if slack else None},
+                      "least_window_slack": rounded(min(slack)) if slack else None},
             "kinds": kinds, "runs": rows}
 
 
@@ -1283,11 +1004,12 @@ def _segment_dict(s: Segment) -> dict:
     r = s.result
     return {"source": s.source, "target": s.target,
             "planned": [float(s.planned_start), float(s.planned_end)],
-            "start": _round(s.start), "end": _round(s.end),
+            "start": rounded(s.start), "end": rounded(s.end),
             "planned_duration": float(s.planned_end - s.planned_start),
             "duration": None if r.duration is None else float(r.duration), "accepted": r.accepted, "reason": r.reason,
-            "max_e_deviation": _round(r.margins.max_e_deviation), "max_v_deviation": _round(r.margins.max_v_deviation),
-            "min_obstacle_clearance": _round(r.margins.min_obstacle_clearance),
+            "max_e_deviation": rounded(r.margins.max_e_deviation),
+            "max_v_deviation": rounded(r.margins.max_v_deviation),
+            "min_obstacle_clearance": rounded(r.margins.min_obstacle_clearance),
             "ended_inside_target": r.ended_inside_target, "docking": _docking_dict(s)}
 
 
@@ -1297,8 +1019,8 @@ def _docking_dict(s: Segment) -> Optional[dict]:
     if r.settled is None or s.source == s.target:
         return None
     step = float(Fraction(r.duration) / r.steps) if r.duration is not None and r.steps else None
-    return {"began": None if step is None else _round(s.start + r.settled * step, 6),
+    return {"began": None if step is None else rounded(s.start + r.settled * step, 6),
             "steps": r.dock_steps,
-            "held": None if step is None else _round((r.steps - r.settled - r.dock_steps) * step, 6),
-            "offset": _round(r.entry_offset, 12) if r.entry_offset is not None else None,
-            "budget": _round(r.entry_budget, 12) if r.entry_budget is not None else None}
+            "held": None if step is None else rounded((r.steps - r.settled - r.dock_steps) * step, 6),
+            "offset": rounded(r.entry_offset, 12) if r.entry_offset is not None else None,
+            "budget": rounded(r.entry_budget, 12) if r.entry_budget is not None else None}
