@@ -60,7 +60,7 @@ class Clock:
 def _instrument(ctx, clock: Clock, statuses: collections.Counter, rescues: collections.Counter) -> None:
     """Time the solver, the step function and the checks of ``ctx``'s loops (wrappers, no edits)."""
     from tubeplan.control import closedloop
-    from tubeplan.control.fhocp import Fallback
+    from tubeplan.control.backends import Fallback
 
     solver = ctx.solver
     if isinstance(solver, Fallback):

@@ -72,7 +72,8 @@ def sqp_step(nlp, hessian: str):
 
 def real_time_backend(converged, hessian: str, accept: float, log: dict):
     """A backend with ``solve_nlp``: one SQP step, taken when its violation is at most ``accept``."""
-    from tubeplan.control.fhocp import Fallback, FhocpResult
+    from tubeplan.control.backends import Fallback
+    from tubeplan.control.fhocp import FhocpResult
 
     nlp = converged.nlp
     solver, order = sqp_step(nlp, hessian)

@@ -9,19 +9,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from tubeplan.control.fhocp import (
-    INACTIVE,
-    Fallback,
-    FatropBackend,
-    FhocpBackend,
-    FhocpNlp,
-    FhocpResult,
-    IpoptBackend,
-    OcpData,
-    build_backend,
-    discrete_lqr,
-    terminal_weight,
-)
+from tubeplan.control.backends import Fallback, FatropBackend, FhocpBackend, IpoptBackend, build_backend
+from tubeplan.control.fhocp import INACTIVE, FhocpNlp, FhocpResult, OcpData, discrete_lqr, terminal_weight
 from tubeplan.model.settings import SolverOptions
 
 H = 0.1
@@ -275,11 +264,11 @@ class _StalledCompile:
 
 def test_a_compile_under_way_elsewhere_is_not_waited_for(tmp_path, monkeypatch):
     """While one backend holds the problem's lock, another solves uncompiled; both give up when it fails."""
-    from tubeplan.control import fhocp
+    from tubeplan.control import backends, solvercache
 
-    monkeypatch.setattr(fhocp, "_CompileChild", _StalledCompile)
-    monkeypatch.setattr(fhocp, "COMPILE_POLL", 0.0)
-    monkeypatch.setattr(fhocp, "have_compiler", lambda: True)
+    monkeypatch.setattr(solvercache, "_CompileChild", _StalledCompile)
+    monkeypatch.setattr(solvercache, "COMPILE_POLL", 0.0)
+    monkeypatch.setattr(backends, "have_compiler", lambda: True)
     nlp = FhocpNlp(data(double_integrator(), N=4))
     compiling = FatropBackend(nlp, SolverOptions(), cache_dir=tmp_path, background=True)
     waiting = FatropBackend(nlp, SolverOptions(), cache_dir=tmp_path)  # does not block on the lock

@@ -16,9 +16,10 @@ import numpy as np
 import pytest
 from helpers import rest
 
+from tubeplan.control.backends import FhocpBackend
 from tubeplan.control.closedloop import Arrival, Loop, LoopState, build_context, simulate_dwell, simulate_transition
 from tubeplan.control.dynamics import ball_inside, region_clearance, rk4, rk4_step
-from tubeplan.control.fhocp import FhocpBackend, FhocpResult, WarmStart
+from tubeplan.control.fhocp import FhocpResult, WarmStart
 from tubeplan.core.tolerances import GEOMETRY_TOL, steps_covering, steps_within
 from tubeplan.model.mission import Region, load_mission
 

@@ -26,7 +26,7 @@ import casadi as ca
 import numpy as np
 
 from tubeplan.control.closedloop import MissionContext, interval_expressions
-from tubeplan.control.fhocp import deferred_sigint
+from tubeplan.core.casadi_calls import deferred_sigint
 
 __all__ = ["KINDS", "worst_direction", "bang_bang", "sign_feedback", "optimised"]
 

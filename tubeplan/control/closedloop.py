@@ -49,10 +49,11 @@ from typing import NamedTuple, Optional, Union
 import casadi as ca
 import numpy as np
 
+from tubeplan.control.backends import FhocpBackend, build_backend
 from tubeplan.control.criterion import NominalCriterion
 from tubeplan.control.docking import DockingProblem
 from tubeplan.control.dynamics import ball_inside, holding_input, region_clearance, rk4, workspace_clearance
-from tubeplan.control.fhocp import FhocpBackend, FhocpResult, OcpData, WarmStart, build_backend, terminal_weight
+from tubeplan.control.fhocp import FhocpResult, OcpData, WarmStart, terminal_weight
 from tubeplan.control.motionbounds import (
     motion_bounds,
 )
@@ -340,7 +341,7 @@ def build_context(mission: Mission, tube: Optional[Tube] = None, *, settings: Op
         Shorthands that override ``settings.solver.backend`` and ``settings.solver.compile``.
     background_compile : bool
         When the compiled solver is not in the cache yet, compile it while the loops solve
-        uncompiled (:class:`~tubeplan.control.fhocp.FatropBackend`); :meth:`MissionContext.finish_compile`
+        uncompiled (:class:`~tubeplan.control.backends.FatropBackend`); :meth:`MissionContext.finish_compile`
         waits for it. The results are the same either way.
 
     Returns

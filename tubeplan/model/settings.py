@@ -18,7 +18,7 @@ from tubeplan.core.errors import InputError
 __all__ = ["SolverOptions", "LoopSettings", "IPOPT_OPTIONS", "FATROP_OPTIONS", "BACKENDS"]
 
 #: The names ``nmpc.solver`` and :attr:`SolverOptions.backend` accept
-#: (see :func:`tubeplan.control.fhocp.build_backend`).
+#: (see :func:`tubeplan.control.backends.build_backend`).
 BACKENDS = ("auto", "ipopt", "fatrop")
 
 #: IPOPT options chosen for many small, warm-started solves of one problem structure:

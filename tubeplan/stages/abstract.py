@@ -584,7 +584,7 @@ _TOLD_NO_COMPILER: list = []
 
 def _say_once_without_compiler() -> None:
     """Warn, once per process, that no C compiler is on PATH, so the FHOCP solver runs uncompiled."""
-    from tubeplan.control.fhocp import have_compiler
+    from tubeplan.control.solvercache import have_compiler
 
     if _TOLD_NO_COMPILER or have_compiler():
         return
