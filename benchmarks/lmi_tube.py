@@ -39,7 +39,7 @@ def child(path: str) -> dict:
 
     from tubeplan.control.lmi import synthesize
     from tubeplan.control.tube import mission_enclosure, tube_room
-    from tubeplan.model.mission import load_mission
+    from tubeplan.model.missionfile import load_mission
 
     mission = load_mission(path)
     t0 = time.perf_counter()

@@ -39,7 +39,7 @@ import numpy as np
 from tubeplan.control.dynamics import holding_input
 from tubeplan.control.fhocp import terminal_weight
 from tubeplan.control.tube import compute_tube, tightened_sets
-from tubeplan.model.mission import load_mission
+from tubeplan.model.missionfile import load_mission
 
 #: IPOPT with its defaults but quiet, and the iteration limit tubeplan gives IPOPT.
 IPOPT = {"print_level": 0, "sb": "yes", "max_iter": 200}

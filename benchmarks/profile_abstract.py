@@ -132,7 +132,7 @@ def profile(mission_path: Path, workers: int, pairs, tmp: Path) -> dict:
     from tubeplan.control.closedloop import build_context
     from tubeplan.control.dynamics import HOLD_TOLERANCE
     from tubeplan.control.tube import compute_tube
-    from tubeplan.model.mission import load_mission
+    from tubeplan.model.missionfile import load_mission
     from tubeplan.stages import abstract
     imports = time.perf_counter() - t_import
 

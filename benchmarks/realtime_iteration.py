@@ -134,7 +134,7 @@ def run_pairs(ctx) -> tuple:
 def measure(path: Path, hessian: str, accept: float) -> dict:
     from tubeplan.control.closedloop import build_context
     from tubeplan.control.tube import compute_tube
-    from tubeplan.model.mission import load_mission
+    from tubeplan.model.missionfile import load_mission
 
     mission = load_mission(path)
     tube = compute_tube(mission)

@@ -99,7 +99,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         os.environ.setdefault("TUBEPLAN_CACHE", str(Path(tmp) / "solver-cache"))
         from tubeplan.control.tube import compute_tube
-        from tubeplan.model.mission import load_mission
+        from tubeplan.model.missionfile import load_mission
         from tubeplan.model.settings import LoopSettings
 
         candidates = {c: settings_of(c) for c in a.candidates}

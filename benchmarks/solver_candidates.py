@@ -50,7 +50,7 @@ def record(mission_path: Path, limit: int):
     from tubeplan.control.closedloop import build_context
     from tubeplan.control.dynamics import HOLD_TOLERANCE
     from tubeplan.control.tube import compute_tube
-    from tubeplan.model.mission import load_mission
+    from tubeplan.model.missionfile import load_mission
     from tubeplan.stages import abstract
 
     mission = load_mission(mission_path)

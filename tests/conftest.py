@@ -22,6 +22,6 @@ def _private_solver_cache(solver_cache, monkeypatch):
 def corridor():
     """The corridor mission's loop context, uncompiled (tests of the closed loop)."""
     from tubeplan.control.closedloop import build_context
-    from tubeplan.model.mission import load_mission
+    from tubeplan.model.missionfile import load_mission
 
     return build_context(load_mission(Path(__file__).parent / "fixtures" / "corridor.yaml"), compile=False)

@@ -13,7 +13,7 @@ from tubeplan.cli.commands import cli
 from tubeplan.control.closedloop import pair_obstacles
 from tubeplan.control.tube import compute_tube
 from tubeplan.model.formats import dumps, load_wts
-from tubeplan.model.mission import load_mission, load_mission_text
+from tubeplan.model.missionfile import load_mission, load_mission_text
 from tubeplan.model.settings import LoopSettings
 from tubeplan.stages.abstract import AbstractOptions, abstract_mission, pair_key, plan_pairs
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from helpers import FIXTURES, GOOD, PAPER, run_check
 
-from tubeplan.model.mission import load_mission
+from tubeplan.model.missionfile import load_mission
 from tubeplan.stages.check import check_mission, holding_input
 
 

@@ -12,7 +12,7 @@ from helpers import rest
 
 from tubeplan.control.closedloop import build_context, simulate_dwell, simulate_transition
 from tubeplan.control.dynamics import rk4_step
-from tubeplan.model.mission import load_mission
+from tubeplan.model.missionfile import load_mission
 
 FIXTURES = Path(__file__).parent / "fixtures"
 
@@ -128,7 +128,7 @@ def test_paper_start_is_rejected_with_a_reason():
 def test_without_nominal_reset_the_nominal_runs_free_inside_the_tube():
     text = (FIXTURES / "corridor.yaml").read_text().replace("max_transition_time: 15",
                                                              "max_transition_time: 15\n  nominal_reset: false")
-    from tubeplan.model.mission import load_mission_text
+    from tubeplan.model.missionfile import load_mission_text
 
     free = build_context(load_mission_text(text, "corridor"), compile=False)
     assert free.mission.nmpc.nominal_reset is False

@@ -25,7 +25,7 @@ from tubeplan.cli.commands import cli
 from tubeplan.control.closedloop import build_context, simulate_transition
 from tubeplan.control.tube import compute_tube
 from tubeplan.core.errors import TubeplanError
-from tubeplan.model.mission import load_mission
+from tubeplan.model.missionfile import load_mission
 from tubeplan.stages.abstract import abstract_mission
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -9,7 +9,7 @@ import pytest
 from tubeplan import load_mission
 from tubeplan.control.docking import DockingProblem
 from tubeplan.control.dynamics import rk4_step
-from tubeplan.model.mission import load_mission_text
+from tubeplan.model.missionfile import load_mission_text
 
 DOUBLE_INTEGRATOR = """\
 tubeplan: 1

@@ -6,7 +6,7 @@ import pytest
 from helpers import hand_built_mission, transition_result
 
 from tubeplan.control.tube import compute_tube
-from tubeplan.model.mission import load_mission_text
+from tubeplan.model.missionfile import load_mission_text
 from tubeplan.model.mitl import avoided_propositions, formula_horizon, parse, split_polarities
 from tubeplan.stages.execute import Replay, Segment, guarantee, judge_replay
 

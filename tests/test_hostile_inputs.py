@@ -357,8 +357,9 @@ def test_labels_that_are_no_propositions_are_refused(tmp_path, planned, label):
     (tmp_path / "w.json").write_text(json.dumps(wts, indent=1))
     result = invoke("synth", tmp_path / "w.json", "-o", tmp_path / "r.json")
     assert result.exit_code == 2
-    assert re.match(rf"error: .*w\.json:\d+:\d+: states\[1\]\.labels\[0\]: {re.escape(repr(label))} is not a "
-                    "proposition", result.stderr)
+    assert re.match(r"error: .*w\.json:\d+:\d+: states\[1\]\.labels\[0\]: must be a proposition: lower-case "
+                    rf"letters, digits and _, not starting with a digit, not a formula keyword; got {re.escape(repr(label))}\n",
+                    result.stderr)
     run = json.loads(planned.read_text())
     run["cycle"][0]["labels"] = [label]
     (tmp_path / "r.json").write_text(json.dumps(run, indent=1))

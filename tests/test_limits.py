@@ -20,7 +20,7 @@ from tubeplan.cli.commands import cli
 from tubeplan.core import limits
 from tubeplan.model import mitl
 from tubeplan.model.formats import dumps, wts_to_dict
-from tubeplan.model.mission import load_mission, load_mission_text
+from tubeplan.model.missionfile import load_mission, load_mission_text
 from tubeplan.model.mitl import parse
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -21,7 +21,8 @@ from tubeplan.control.closedloop import Arrival, Loop, LoopState, build_context,
 from tubeplan.control.dynamics import ball_inside, region_clearance, rk4, rk4_step
 from tubeplan.control.fhocp import FhocpResult, WarmStart
 from tubeplan.core.tolerances import GEOMETRY_TOL, steps_covering, steps_within
-from tubeplan.model.mission import Region, load_mission
+from tubeplan.model.mission import Region
+from tubeplan.model.missionfile import load_mission
 
 FIXTURES = Path(__file__).parent / "fixtures"
 

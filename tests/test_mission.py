@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from tubeplan.cli.commands import cli
 from tubeplan.core.errors import MissionError, SpecSyntaxError
 from tubeplan.model.expr import compile_expr, parse_expr
-from tubeplan.model.mission import load_mission, load_mission_text
+from tubeplan.model.missionfile import load_mission, load_mission_text
 
 # name, key path, line, column, words the message must contain (all exit status 2)
 MALFORMED = [

@@ -23,7 +23,7 @@ from tubeplan.control.motionbounds import (
     path_region_clearance,
     velocity_box_excess,
 )
-from tubeplan.model.mission import load_mission_text
+from tubeplan.model.missionfile import load_mission_text
 
 ROOT = Path(__file__).parent.parent
 MISSIONS = ROOT / "missions"

@@ -197,7 +197,7 @@ def test_a_given_tube_holds_for_the_simulated_disturbance_only(tmp_path):
 def test_time_series_figures_span_the_whole_replay(patrol_out):
     """The errors, velocities and inputs figures cover every replayed step, not the first transition."""
     from tubeplan.model.formats import load_run
-    from tubeplan.model.mission import load_mission
+    from tubeplan.model.missionfile import load_mission
     from tubeplan.report.plots import errors_figure, inputs_figure, tube_zoom_figure, velocities_figure
     from tubeplan.stages.execute import execute_run
 
@@ -224,7 +224,7 @@ def test_time_series_figures_span_the_whole_replay(patrol_out):
 def test_an_execution_carries_typed_verdicts_and_margins_that_are_its_report(patrol_out):
     """``execute_run`` gives the verdicts and margins as objects; the report holds exactly their dicts."""
     from tubeplan.model.formats import load_run
-    from tubeplan.model.mission import load_mission
+    from tubeplan.model.missionfile import load_mission
     from tubeplan.model.mitl import parse
     from tubeplan.stages.execute import execute_run
 

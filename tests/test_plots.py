@@ -10,7 +10,7 @@ from helpers import hand_built_mission, line, transition_result
 from matplotlib.patches import Rectangle
 
 from tubeplan.control.tube import compute_tube
-from tubeplan.model.mission import load_mission_text
+from tubeplan.model.missionfile import load_mission_text
 from tubeplan.model.mitl import parse
 from tubeplan.report import plots
 from tubeplan.stages.execute import Execution, Replay, Segment, judge_replay

@@ -10,7 +10,7 @@ from helpers import PAPER
 from matplotlib.patches import Circle
 
 from tubeplan.cli.commands import cli
-from tubeplan.model.mission import load_mission
+from tubeplan.model.missionfile import load_mission
 from tubeplan.report.preview import least_residuals, preview_figure
 from tubeplan.stages.check import check_mission
 

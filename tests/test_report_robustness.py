@@ -16,7 +16,7 @@ from tubeplan.cli.commands import cli
 from tubeplan.control.tube import compute_tube
 from tubeplan.logic.windows import window_slacks
 from tubeplan.model.formats import Run, RunStep, dumps
-from tubeplan.model.mission import load_mission_text
+from tubeplan.model.missionfile import load_mission_text
 from tubeplan.model.mitl import parse
 from tubeplan.report import plots
 from tubeplan.report.htmlreport import render_html

@@ -12,8 +12,9 @@ from click.testing import CliRunner
 
 from tubeplan.cli.commands import cli
 from tubeplan.core.errors import MissionError
-from tubeplan.model import mission as mission_module
-from tubeplan.model.mission import load_mission
+from tubeplan.model import missionfile
+from tubeplan.model.mission import SOLVERS
+from tubeplan.model.missionfile import load_mission, load_mission_text
 from tubeplan.model.schema import SCHEMAS, schema_text
 
 jsonschema = pytest.importorskip("jsonschema")
@@ -86,10 +87,10 @@ def test_tube_settings_agree_with_the_loader(tube, valid):
     text = (FIXTURES / "missions" / "good" / "small.yaml").read_text(encoding="utf-8") + "tube: " + json.dumps(tube) + "\n"
     assert validator("mission").is_valid(yaml.safe_load(text)) is valid
     if valid:
-        mission_module.load_mission_text(text)
+        load_mission_text(text)
     else:
         with pytest.raises(MissionError):
-            mission_module.load_mission_text(text)
+            load_mission_text(text)
 
 
 @pytest.mark.parametrize("key, value, valid", [
@@ -103,10 +104,10 @@ def test_nmpc_choices_agree_with_the_loader(key, value, valid):
     text = yaml.safe_dump(data)
     assert validator("mission").is_valid(data) is valid
     if valid:
-        mission_module.load_mission_text(text)
+        load_mission_text(text)
     else:
         with pytest.raises(MissionError):
-            mission_module.load_mission_text(text)
+            load_mission_text(text)
 
 
 # -- every key the loader knows is in the schema, and no other -------------------------------
@@ -136,7 +137,7 @@ def loader_keys() -> dict:
     of that function with a literal path (``v.box(..., "workspace", n)``); a local variable stands
     for what it is set to (``path = f"regions[{i}]"``).
     """
-    tree = ast.parse(Path(mission_module.__file__).read_text(encoding="utf-8"))
+    tree = ast.parse(Path(missionfile.__file__).read_text(encoding="utf-8"))
     constants = {target.id: node.value for node in tree.body if isinstance(node, ast.Assign)
                  for target in node.targets if isinstance(target, ast.Name)}
 
@@ -219,7 +220,7 @@ def test_the_mission_schema_choices_are_the_loaders():
     properties = schema("mission")["properties"]
     tube = next(alt for alt in properties["tube"]["anyOf"] if alt.get("type") == "object")
     assert tube["properties"]["mode"]["enum"] == ["auto", "lmi", "lemma", "given"]
-    assert tuple(properties["nmpc"]["properties"]["solver"]["enum"]) == mission_module.SOLVERS
+    assert tuple(properties["nmpc"]["properties"]["solver"]["enum"]) == SOLVERS
 
 
 def test_the_mission_schema_tells_editors_how_to_use_it():

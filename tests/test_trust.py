@@ -9,7 +9,7 @@ from click.testing import CliRunner
 
 from tubeplan.cli.commands import cli
 from tubeplan.control.tube import compute_tube
-from tubeplan.model.mission import load_mission_text
+from tubeplan.model.missionfile import load_mission_text
 from tubeplan.stages.abstract import AbstractOptions, abstract_mission
 
 FIXTURES = Path(__file__).parent / "fixtures"

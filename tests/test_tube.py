@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 
 from tubeplan.control.lemma1 import best_rho_for_k, enclosure_bounds, estimate_bounds, lemma1_alphas, optimal_gains
 from tubeplan.control.tube import compute_tube, mission_enclosure, tightened_sets
-from tubeplan.model.mission import AUTO, Bounds, TubeSettings, load_mission
+from tubeplan.model.mission import AUTO, Bounds, TubeSettings
+from tubeplan.model.missionfile import load_mission
 
 
 @pytest.fixture(scope="module")

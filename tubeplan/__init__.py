@@ -31,7 +31,7 @@ from tubeplan.core.errors import (  # noqa: E402
 
 #: the public functions, by the module that defines them
 API = {
-    "load_mission": "tubeplan.model.mission",
+    "load_mission": "tubeplan.model.missionfile",
     "check_mission": "tubeplan.stages.check",
     "abstract_mission": "tubeplan.stages.abstract",
     "synthesize": "tubeplan.stages.synth",

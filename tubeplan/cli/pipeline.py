@@ -98,7 +98,7 @@ def execute_file(mission_path, run_path, output="-", *, plots=None, plot_format=
     A figure or page that cannot be drawn or written is a warning (``warn``, and the report's
     ``plot_warnings``).
     """
-    from tubeplan.model.mission import load_mission
+    from tubeplan.model.missionfile import load_mission
     from tubeplan.model.mitl import parse
     from tubeplan.stages.execute import execute_run
 
@@ -271,7 +271,7 @@ def run_mission(mission_path, out, *, workers=None, scheduler=None, plot_format=
     before the figures are drawn and again with their list, after ``report.html``; a figure (or
     page) that fails is a warning (``warn``, and the report's ``plot_warnings``), not a lost run.
     """
-    from tubeplan.model.mission import load_mission
+    from tubeplan.model.missionfile import load_mission
 
     fmt = _plot_format(plot_format)
     if trials < 0:

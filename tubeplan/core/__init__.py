@@ -1,4 +1,4 @@
-"""Foundations: errors and exit statuses, limits, tolerances, exact decimals, shape checks, streams and files.
+"""Foundations: errors and exit statuses, limits, tolerances, exact decimals, streams and files.
 
 Owns what every stage leans on and nothing about missions: the error classes and their exit
 statuses (:mod:`~tubeplan.core.errors`), size limits, numeric tolerances, exact decimal text,

@@ -15,16 +15,15 @@ import sys
 from contextlib import contextmanager
 from fractions import Fraction
 from pathlib import Path
-from typing import Any, Callable, NoReturn, Optional
+from typing import Any, Callable, Optional
 
 from tubeplan.core.decimals import decimal_number
 from tubeplan.core.errors import FormatError, OutputError
 from tubeplan.core.limits import MAX_NESTING
-from tubeplan.core.shapes import Shapes
 from tubeplan.core.streams import STDOUT, write_stdout
 from tubeplan.core.tempfiles import temporary_path
-from tubeplan.model.mitl import is_proposition
 from tubeplan.model.run import Run, RunStep
+from tubeplan.model.validation import JSON, Positions, Validator, line_column
 from tubeplan.model.wts import WTS, WTS_FORMAT, State, Transition
 
 __all__ = [
@@ -111,12 +110,7 @@ def _read_text(path, name: str, what: str) -> str:
             return sys.stdin.read()
     except OSError as exc:
         raise FormatError(f"{name}: cannot read {what}: {exc.strerror or exc}") from None
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = data.count(b"\n", 0, exc.start) + 1
-        column = len(data[data.rfind(b"\n", 0, exc.start) + 1:exc.start].decode("utf-8", "replace")) + 1
-        raise FormatError(f"{name}:{line}:{column}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    return JSON.decode(data, name)
 
 
 class _DuplicateKey(ValueError):
@@ -150,16 +144,16 @@ def read_json(path, what: str) -> tuple:
         raise FormatError(f"{name}:1:1: the file is empty, where a {what} file was expected")
     deep = _too_deep(text, MAX_NESTING)
     if deep is not None:
-        line, column = _line_column(text, deep)
+        line, column = line_column(text, deep)
         raise FormatError(f"{name}:{line}:{column}: nested more than {MAX_NESTING} levels deep")
     try:
         data = json.loads(text, parse_float=_exact_number, parse_int=_exact_number, parse_constant=_refuse_constant,
                           object_pairs_hook=_unique_keys)
     except _DuplicateKey as exc:
         try:
-            _value_offsets(text, duplicates=True)
+            _offsets(text, duplicates=True)
         except _Stop as found:
-            line, column = _line_column(text, found.offset)
+            line, column = line_column(text, found.offset)
             raise FormatError(f"{name}:{line}:{column}: {found.path}: the key {exc.key!r} appears twice in one "
                               "object (JSON readers disagree on which one counts)") from None
         raise FormatError(f"{name}: the key {exc.key!r} appears twice in one object") from None
@@ -173,9 +167,9 @@ def read_json(path, what: str) -> tuple:
         raise FormatError(f"{name}:{exc.lineno}:{exc.colno}: not valid JSON: {exc.msg}{hint}") from None
     except _RefusedNumber as exc:
         try:
-            _value_offsets(text, stop=_refused)
+            _offsets(text, stop=_refused)
         except _Stop as found:  # the first refused number in reading order, the one the reader met
-            line, column = _line_column(text, found.offset)
+            line, column = line_column(text, found.offset)
             raise FormatError(f"{name}:{line}:{column}: {found.path or 'the document'}: {exc}") from None
         raise FormatError(f"{name}: {exc}") from None
     return data, text
@@ -216,18 +210,15 @@ class _Stop(Exception):
         self.path, self.offset = path, offset
 
 
-def _line_column(text: str, offset: int) -> tuple:
-    return text.count("\n", 0, offset) + 1, offset - text.rfind("\n", 0, offset)
-
-
-def _value_offsets(text: str, stop=None, duplicates: bool = False) -> dict:
-    """The offset of every value of the valid JSON document ``text``, by key path (``states[0].id``).
+def _offsets(text: str, stop=None, duplicates: bool = False) -> tuple[dict[str, int], dict[str, int]]:
+    """The offset of every value of the valid JSON document ``text``, and of every key, by key path.
 
     With ``stop`` (a test of a scalar's text), raises :class:`_Stop` at the first scalar it accepts,
     in reading order: the document need only be valid up to there. With ``duplicates``, raises
     :class:`_Stop` at the first key that its object has already (its path and the key's offset).
     """
     out: dict[str, int] = {}
+    names: dict[str, int] = {}
 
     def skip(i: int) -> int:
         return _match_end(_WS, text, i)
@@ -251,6 +242,7 @@ def _value_offsets(text: str, stop=None, duplicates: bool = False) -> dict:
                 if duplicates and key in keys:
                     raise _Stop(child, start)
                 keys.add(key)
+                names[child] = start
                 i = value(skip(i) + 1, child)  # past the colon
             else:
                 i = value(i, f"{path}[{k}]")
@@ -261,7 +253,24 @@ def _value_offsets(text: str, stop=None, duplicates: bool = False) -> dict:
         return i + 1
 
     value(0, "")
-    return out
+    return out, names
+
+
+class _Offsets(Positions):
+    """The positions in a JSON text (None: none) of its values and keys, found by :func:`_offsets` when first asked."""
+
+    def __init__(self, file: str, text: Optional[str]):
+        super().__init__(file)
+        self.text = text
+
+    def position(self, path: str, *, key: bool = False):
+        if self.text is not None and not self.values:
+            self.values, self.keys = _offsets(self.text)
+        return super().position(path, key=key)
+
+    def line_column(self, mark):
+        assert self.text is not None, "the tables are filled from the text"
+        return line_column(self.text, mark)
 
 
 def where(doc, path: str) -> str:
@@ -272,61 +281,13 @@ def where(doc, path: str) -> str:
     """
     if getattr(doc, "source", None) is None:
         return path
-    at = _Checker(doc.source, doc.text)._where(path)
+    at = _Offsets(doc.source, doc.text).where(path)
     return f"{at}: {path}" if path else at
 
 
-class _Checker(Shapes[Fraction]):
-    """Type checks that raise ``FILE:LINE:COL: key.path: message`` (the position when ``text`` is known)."""
-
-    KINDS = {bool: "a boolean", Fraction: "a number", type(None): "null", dict: "an object", list: "a list",
-             str: "a string"}
-    MAPPING = "an object"
-    NUMBERS = (Fraction,)
-
-    def __init__(self, name: str, text: Optional[str] = None):
-        self.name = name
-        self.text = text
-
-    def _where(self, path: str) -> str:
-        if self.text is None:
-            return self.name
-        offsets = _value_offsets(self.text)
-        while path not in offsets:  # a missing key: point at the object that lacks it
-            path = path[:max(path.rfind("."), path.rfind("["), 0)]
-        line, column = _line_column(self.text, offsets[path])
-        return f"{self.name}:{line}:{column}"
-
-    def fail(self, path: str, message: str) -> NoReturn:
-        where = self._where(path)
-        raise FormatError(f"{where}: {path}: {message}" if path else f"{where}: {message}")
-
-    def real(self, value, path) -> float:
-        """A number as a float; one beyond the largest float is refused."""
-        value = self.number(value, path)
-        try:
-            return float(value)
-        except OverflowError:
-            self.fail(path, "is out of range (beyond the largest number, about 1.8e308)")
-
-    def labels(self, value, path: str) -> frozenset:
-        """A list of propositions (``[a-z_][a-z0-9_]*``, no keyword), as a mission's labels are."""
-        items = self.sequence(value, path)
-        out = []
-        for i, x in enumerate(items):
-            label = self.string(x, f"{path}[{i}]")
-            if not is_proposition(label):
-                self.fail(f"{path}[{i}]", f"{label!r} is not a proposition: a label is [a-z_][a-z0-9_]* and "
-                          "none of the words true false not and or implies next eventually always until inf")
-            out.append(label)
-        return frozenset(out)
-
-    def identifier(self, value, path: str) -> str:
-        """A state id: a string that is not empty."""
-        text = self.string(value, path)
-        if not text:
-            self.fail(path, "must not be empty")
-        return text
+def _validator(name: str, text: Optional[str]) -> Validator[Fraction]:
+    """The checks of a JSON document read from ``text`` (None: not read from a text), in messages called ``name``."""
+    return Validator(JSON, _Offsets(name, text))
 
 
 def _plain(value):
@@ -347,15 +308,15 @@ def wts_from_dict(data: Any, name: str = "<wts>", sha256: Optional[str] = None,
 
     ``text``, the JSON text ``data`` was read from, lets errors give a line and column.
     """
-    c = _Checker(name, text)
-    c.mapping(data, "")
+    c = _validator(name, text)
+    c.mapping(data, "", closed=False)
     fmt = c.require(data, "format", "")
     if fmt != WTS_FORMAT:
         c.fail("format", f"expected {WTS_FORMAT!r}, got {_plain(fmt)!r}")
     states, seen = [], set()
     for i, s in enumerate(c.sequence(c.require(data, "states", ""), "states")):
         p = f"states[{i}]"
-        c.mapping(s, p)
+        c.mapping(s, p, closed=False)
         sid = c.identifier(c.require(s, "id", p), f"{p}.id")
         if sid in seen:
             c.fail(f"{p}.id", f"duplicate state id {sid!r}")
@@ -363,7 +324,7 @@ def wts_from_dict(data: Any, name: str = "<wts>", sha256: Optional[str] = None,
         labels = c.labels(c.require(s, "labels", p), f"{p}.labels")
         center = s.get("center")
         if center is not None:
-            center = tuple(c.real(x, f"{p}.center[{j}]") for j, x in enumerate(c.sequence(center, f"{p}.center")))
+            center = c.vector(center, f"{p}.center")
         radius = s.get("radius")
         if radius is not None:
             radius = c.real(radius, f"{p}.radius")
@@ -381,7 +342,7 @@ def wts_from_dict(data: Any, name: str = "<wts>", sha256: Optional[str] = None,
     transitions, pairs = [], set()
     for i, t in enumerate(c.sequence(c.require(data, "transitions", ""), "transitions")):
         p = f"transitions[{i}]"
-        c.mapping(t, p)
+        c.mapping(t, p, closed=False)
         src = c.string(c.require(t, "source", p), f"{p}.source")
         dst = c.string(c.require(t, "target", p), f"{p}.target")
         for key, sid in (("source", src), ("target", dst)):
@@ -390,9 +351,7 @@ def wts_from_dict(data: Any, name: str = "<wts>", sha256: Optional[str] = None,
         if (src, dst) in pairs:
             c.fail(p, f"a second transition {src} -> {dst} (at most one per ordered pair)")
         pairs.add((src, dst))
-        dur = c.number(c.require(t, "duration", p), f"{p}.duration")
-        if dur <= 0:
-            c.fail(f"{p}.duration", f"must be positive, got {decimal_number(dur)}")
+        dur = c.number(c.require(t, "duration", p), f"{p}.duration", positive=True)
         stats = t.get("stats") or {}
         transitions.append(Transition(src, dst, dur, _plain(stats) if isinstance(stats, dict) else {}))
     rejected = tuple(_plain(r) for r in c.sequence(data.get("rejected", []), "rejected") if isinstance(r, dict))
@@ -424,8 +383,8 @@ def run_from_dict(data: Any, name: str = "<run>", text: Optional[str] = None) ->
 
     ``text``, the JSON text ``data`` was read from, lets errors give a line and column.
     """
-    c = _Checker(name, text)
-    c.mapping(data, "")
+    c = _validator(name, text)
+    c.mapping(data, "", closed=False)
     fmt = c.require(data, "format", "")
     if fmt != RUN_FORMAT:
         c.fail("format", f"expected {RUN_FORMAT!r}, got {_plain(fmt)!r}")
@@ -445,7 +404,7 @@ def run_from_dict(data: Any, name: str = "<run>", text: Optional[str] = None) ->
         out = []
         for i, s in enumerate(c.sequence(c.require(data, key, ""), key)):
             p = f"{key}[{i}]"
-            c.mapping(s, p)
+            c.mapping(s, p, closed=False)
             sid = c.identifier(c.require(s, "state", p), f"{p}.state")
             time = c.number(c.require(s, "time", p), f"{p}.time")
             labels = c.labels(s.get("labels", []), f"{p}.labels")

@@ -2,7 +2,7 @@
 
 The schemas ship inside the package (``tubeplan/model/schemas``); ``tubeplan schema NAME`` prints one.
 The mission schema checks the shape of a mission file (keys, types, choices) and is kept in step
-with :mod:`tubeplan.model.mission` by the tests; whatever depends on the number of coordinates or on
+with :mod:`tubeplan.model.missionfile` by the tests; whatever depends on the number of coordinates or on
 the geometry is left to ``tubeplan check``.
 """
 from __future__ import annotations

@@ -997,7 +997,7 @@ def abstract_file(mission_path, output="-", *, workers: Optional[int] = None, sc
     Raises :class:`~tubeplan.core.errors.MissionError` for a malformed mission (exit 2) and
     :class:`InfeasibleError` when ``check`` finds errors (exit 1).
     """
-    from tubeplan.model.mission import load_mission
+    from tubeplan.model.missionfile import load_mission
     from tubeplan.stages.check import check_errors_summary, check_mission
 
     only = parse_pairs(pairs) if pairs is not None else None

@@ -217,7 +217,7 @@ def check_file(path, allow_unused_propositions: bool = True) -> CheckReport:
     refused (:class:`InputError`, exit status 2) as ``tubeplan run`` refuses it: almost always a
     misspelt label.
     """
-    from tubeplan.model.mission import load_mission
+    from tubeplan.model.missionfile import load_mission
 
     mission = load_mission(path)
     unused = [w for w in mission.warnings if w.code == "unused-proposition"]
