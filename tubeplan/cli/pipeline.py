@@ -362,7 +362,8 @@ def _run_stages(mission, out: Path, *, final: Path, loaded: float, workers, sche
     """The stages, writing into ``out`` (the staging folder); ``final`` is where the outputs will be.
     ``loaded``: the seconds reading the mission took (part of check's)."""
     from tubeplan.stages.abstract import abstract_mission, write_wts
-    from tubeplan.stages.check import check_errors_summary, check_mission
+    from tubeplan.stages.check import check_mission
+    from tubeplan.stages.checkreport import check_errors_summary
     from tubeplan.stages.execute import execute_run
     from tubeplan.stages.synth import synthesize
 

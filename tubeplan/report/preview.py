@@ -32,7 +32,8 @@ from tubeplan.core.errors import InputError, OutputError, printable
 from tubeplan.model.formats import open_output
 from tubeplan.model.mission import Box, Mission
 from tubeplan.model.mitl import avoided_propositions
-from tubeplan.stages.check import HOLD_TOLERANCE, CheckReport
+from tubeplan.stages.check import HOLD_TOLERANCE
+from tubeplan.stages.checkreport import CheckReport
 
 __all__ = ["holdability_grid", "least_residuals", "preview_figure", "write_preview", "check_preview_path",
            "PREVIEW_FORMATS"]

@@ -998,7 +998,8 @@ def abstract_file(mission_path, output="-", *, workers: Optional[int] = None, sc
     :class:`InfeasibleError` when ``check`` finds errors (exit 1).
     """
     from tubeplan.model.missionfile import load_mission
-    from tubeplan.stages.check import check_errors_summary, check_mission
+    from tubeplan.stages.check import check_mission
+    from tubeplan.stages.checkreport import check_errors_summary
 
     only = parse_pairs(pairs) if pairs is not None else None
     mission = load_mission(mission_path)
