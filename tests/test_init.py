@@ -138,17 +138,17 @@ def test_force_writes_through_a_link_as_an_output_does_and_refuses_a_loop(tmp_pa
 
 def test_a_file_made_while_init_writes_is_kept(tmp_path, monkeypatch):
     """Without --force nothing is replaced, not even a file that appears between the look and the write."""
-    import tubeplan.model.formats
+    import tubeplan.core.outputs
 
     target = tmp_path / "mission.yaml"
-    real = tubeplan.model.formats._temporary
+    real = tubeplan.core.outputs._temporary
 
     def meanwhile(folder, name):
         opened = real(folder, name)
         target.write_text("mine\n", encoding="utf-8")  # after the look, before the file is put in place
         return opened
 
-    monkeypatch.setattr(tubeplan.model.formats, "_temporary", meanwhile)
+    monkeypatch.setattr(tubeplan.core.outputs, "_temporary", meanwhile)
     result = invoke("init", target)
     assert (result.exit_code, result.stderr) == (2, f"error: {target}: exists\n")
     assert target.read_text(encoding="utf-8") == "mine\n"

@@ -553,8 +553,8 @@ def test_an_output_socket_is_refused_before_the_work(small, tmp_path):
 
 def test_the_temporary_of_a_long_name_in_a_folder_of_stale_ones_is_cleaned_up(tmp_path):
     """Temporaries with a shortened name are still named after their writer: a dead one's are removed."""
+    from tubeplan.core.outputs import write_text_atomic
     from tubeplan.core.tempfiles import remove_stale, temporary_path
-    from tubeplan.model.formats import write_text_atomic
 
     name = _long(255, "é")
     tmp = temporary_path(tmp_path / name)

@@ -327,7 +327,7 @@ def check_command(settings, mission, as_json, plot, allow_unused_propositions):
     from tubeplan.stages.check import check_file
 
     if plot is not None:
-        from tubeplan.model.formats import ensure_writable
+        from tubeplan.core.outputs import ensure_writable
         from tubeplan.report.preview import check_preview_path
 
         check_preview_path(plot)

@@ -12,7 +12,7 @@ from importlib import resources
 from pathlib import Path
 
 from tubeplan.core.errors import InputError, OutputError
-from tubeplan.model.formats import write_text_atomic
+from tubeplan.core.outputs import write_text_atomic
 
 __all__ = ["TEMPLATE", "example_names", "example_text", "example_description", "write_mission"]
 

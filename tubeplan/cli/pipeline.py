@@ -28,7 +28,8 @@ from typing import Callable, Optional
 
 from tubeplan.core.errors import InputError, OutputError, printable
 from tubeplan.core.limits import MAX_REPLAY_STEPS
-from tubeplan.model.formats import dumps, ensure_writable, load_run, run_to_dict, write_text_atomic
+from tubeplan.core.outputs import ensure_writable, write_text_atomic
+from tubeplan.model.formats import dumps, load_run, run_to_dict
 
 __all__ = ["execute_file", "run_mission", "PipelineResult", "PLOT_FORMATS", "LOCK_NAME"]
 

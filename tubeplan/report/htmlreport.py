@@ -23,9 +23,9 @@ import urllib.parse
 from pathlib import Path
 from typing import Callable, Optional
 
+from tubeplan.core.outputs import write_text_atomic
 from tubeplan.logic.evaluator import evaluate
 from tubeplan.logic.timing import robustness_text
-from tubeplan.model.formats import write_text_atomic
 from tubeplan.model.mitl import avoided_propositions
 
 __all__ = ["render_html", "write_html", "figure_images"]

@@ -27,7 +27,7 @@ from tubeplan.core.errors import OutputError
 from tubeplan.logic.evaluator import truth_at
 from tubeplan.logic.timing import robustness_text
 from tubeplan.logic.windows import unopened_windows, window_activations
-from tubeplan.model.formats import open_output
+from tubeplan.core.outputs import open_output
 from tubeplan.model.mitl import avoided_propositions, format_formula
 from tubeplan.stages.execute import Execution
 
@@ -983,7 +983,7 @@ def save_figures(ex: Execution, folder, fmt: str = "png", on_error=None) -> list
 
     With a one-coordinate position there is no plane: the ``PLANE_FIGURES`` are not written; the
     ``TRIAL_FIGURES`` only with Monte Carlo trials (:func:`drawn_figures`).
-    Each file is written as :func:`tubeplan.model.formats.open_output` writes (a temporary file of
+    Each file is written as :func:`tubeplan.core.outputs.open_output` writes (a temporary file of
     its own, then renamed; a device in place). Without ``on_error`` the first figure that cannot be
     drawn or written raises; with it, ``on_error(message)`` is called instead and the others are
     still written (a figure is a by-product: it must not cost the report).

@@ -29,7 +29,7 @@ from matplotlib.patches import Circle, Patch, Rectangle
 
 from tubeplan.core.casadi_calls import deferred_sigint
 from tubeplan.core.errors import InputError, OutputError, printable
-from tubeplan.model.formats import open_output
+from tubeplan.core.outputs import open_output
 from tubeplan.model.mission import Box, Mission
 from tubeplan.model.mitl import avoided_propositions
 from tubeplan.stages.check import HOLD_TOLERANCE

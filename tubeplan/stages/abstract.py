@@ -63,9 +63,10 @@ from tubeplan.control.tube import Tube
 from tubeplan.core.casadi_calls import deferred_sigint
 from tubeplan.core.decimals import decimal_number
 from tubeplan.core.errors import ClusterError, InfeasibleError, InputError
+from tubeplan.core.outputs import ensure_writable, write_text_atomic
 from tubeplan.core.tempfiles import remove_stale, write_atomic
 from tubeplan.core.tolerances import GEOMETRY_TOL, TIME_TOL, steps_covering, steps_within
-from tubeplan.model.formats import dumps, ensure_writable, sha256_text, write_text_atomic
+from tubeplan.model.formats import dumps, sha256_text
 from tubeplan.model.mission import Mission
 from tubeplan.model.provenance import decision_hash
 from tubeplan.model.settings import LoopSettings

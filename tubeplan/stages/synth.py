@@ -26,6 +26,7 @@ from tubeplan.core.limits import (
     MAX_LASSO_SEARCH,
     MAX_PRODUCT_NODES,
 )
+from tubeplan.core.outputs import write_text_atomic
 from tubeplan.logic.automaton import ClockRangeError, TimedBuchiAutomaton, formula_constants
 from tubeplan.logic.lassos import least_lasso
 from tubeplan.logic.product import Lasso, Product, ProductLimitError, time_unit
@@ -40,7 +41,6 @@ from tubeplan.model.formats import (
     load_wts,
     run_to_dict,
     where,
-    write_text_atomic,
 )
 from tubeplan.model.provenance import decision_record
 
@@ -472,8 +472,8 @@ def write_exports(wts: WTS, result: SynthResult, *, export_tba=None, export_prod
     Both are built from the part of the automaton that the runs of ``wts`` take
     (:func:`tubeplan.logic.exports.explore_wts`); an ``.xml`` product gets its query file beside it.
     """
+    from tubeplan.core.outputs import ensure_writable
     from tubeplan.logic import exports
-    from tubeplan.model.formats import ensure_writable
 
     tba_kind = _export_kind(export_tba, _TBA_KINDS, "automaton")
     product_kind = _export_kind(export_product, _PRODUCT_KINDS, "product")
