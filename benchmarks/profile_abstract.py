@@ -129,8 +129,8 @@ def profile(mission_path: Path, workers: int, pairs, tmp: Path) -> dict:
     os.environ["TUBEPLAN_CACHE"] = str(tmp / "solver-cache")
     t_import = time.perf_counter()
     from tubeplan.control import closedloop
-    from tubeplan.control.closedloop import build_context
     from tubeplan.control.dynamics import HOLD_TOLERANCE
+    from tubeplan.control.missioncontext import build_context
     from tubeplan.control.tube import compute_tube
     from tubeplan.model.missionfile import load_mission
     from tubeplan.stages import abstract

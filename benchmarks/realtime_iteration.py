@@ -132,7 +132,7 @@ def run_pairs(ctx) -> tuple:
 
 
 def measure(path: Path, hessian: str, accept: float) -> dict:
-    from tubeplan.control.closedloop import build_context
+    from tubeplan.control.missioncontext import build_context
     from tubeplan.control.tube import compute_tube
     from tubeplan.model.missionfile import load_mission
 

@@ -47,8 +47,8 @@ DEFAULT_CANDIDATES = ("hpipm:exact,hpipm:regularize,hpipm:eigen-clip,daqp:eigen-
 
 def record(mission_path: Path, limit: int):
     """The context and the first ``limit`` FHOCPs (parameters, warm start, fatrop's result) fatrop solved."""
-    from tubeplan.control.closedloop import build_context
     from tubeplan.control.dynamics import HOLD_TOLERANCE
+    from tubeplan.control.missioncontext import build_context
     from tubeplan.control.tube import compute_tube
     from tubeplan.model.missionfile import load_mission
     from tubeplan.stages import abstract

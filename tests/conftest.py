@@ -21,7 +21,7 @@ def _private_solver_cache(solver_cache, monkeypatch):
 @pytest.fixture(scope="module")
 def corridor():
     """The corridor mission's loop context, uncompiled (tests of the closed loop)."""
-    from tubeplan.control.closedloop import build_context
+    from tubeplan.control.missioncontext import build_context
     from tubeplan.model.missionfile import load_mission
 
     return build_context(load_mission(Path(__file__).parent / "fixtures" / "corridor.yaml"), compile=False)

@@ -17,7 +17,8 @@ from click.testing import CliRunner
 from hypothesis import strategies as st
 
 from tubeplan.cli.commands import cli
-from tubeplan.control.closedloop import Margins, SolveLog, TransitionResult
+from tubeplan.control.closedloop import TransitionResult
+from tubeplan.control.loopstate import Margins, SolveLog
 from tubeplan.logic.evaluator import holds as reference_holds
 from tubeplan.model import mitl
 from tubeplan.model.formats import dumps, wts_to_dict
@@ -288,7 +289,7 @@ def transition_result(source, target, t0, duration, path, *, offset=None, wobble
 
     ``offset(t)`` moves the nominal state along the first coordinate; ``wobble`` sways the real position
     around the nominal one by ``wobble * sin(t)``; ``driven``: the inputs are the path's accelerations (the
-    nominal ones 0.9 of them), not zero; ``margins``: the :class:`~tubeplan.control.closedloop.Margins`.
+    nominal ones 0.9 of them), not zero; ``margins``: the :class:`~tubeplan.control.loopstate.Margins`.
     """
     t = t0 + np.arange(0, round(duration / DT) + 1) * DT
     s = (t - t0) / duration

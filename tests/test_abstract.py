@@ -10,7 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from tubeplan.cli.commands import cli
-from tubeplan.control.closedloop import pair_obstacles
+from tubeplan.control.missioncontext import pair_obstacles
 from tubeplan.control.tube import compute_tube
 from tubeplan.model.formats import dumps, load_wts
 from tubeplan.model.missionfile import load_mission, load_mission_text

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 from helpers import rest
 
-from tubeplan.control.closedloop import build_context, simulate_dwell, simulate_transition
+from tubeplan.control.closedloop import simulate_dwell, simulate_transition
 from tubeplan.control.dynamics import rk4_step
+from tubeplan.control.missioncontext import build_context
 from tubeplan.model.missionfile import load_mission
 
 FIXTURES = Path(__file__).parent / "fixtures"

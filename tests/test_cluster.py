@@ -22,7 +22,8 @@ import pytest
 from click.testing import CliRunner
 
 from tubeplan.cli.commands import cli
-from tubeplan.control.closedloop import build_context, simulate_transition
+from tubeplan.control.closedloop import simulate_transition
+from tubeplan.control.missioncontext import build_context
 from tubeplan.control.tube import compute_tube
 from tubeplan.core.errors import TubeplanError
 from tubeplan.model.missionfile import load_mission

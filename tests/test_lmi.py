@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 
 from tubeplan.control import lmi, tube
 from tubeplan.control.adversary import worst_direction
-from tubeplan.control.closedloop import build_context
 from tubeplan.control.lmi import closed_loop_matrices, restore, synthesize, synthesize_cached, vertex_residual
+from tubeplan.control.missioncontext import build_context
 from tubeplan.control.tube import compute_tube, mission_enclosure, tube_room
 from tubeplan.model.mission import TubeSettings
 from tubeplan.model.missionfile import load_mission, load_mission_text

@@ -17,9 +17,11 @@ import pytest
 from helpers import rest
 
 from tubeplan.control.backends import FhocpBackend
-from tubeplan.control.closedloop import Arrival, Loop, LoopState, build_context, simulate_dwell, simulate_transition
+from tubeplan.control.closedloop import Loop, simulate_dwell, simulate_transition
 from tubeplan.control.dynamics import ball_inside, region_clearance, rk4, rk4_step
 from tubeplan.control.fhocp import FhocpResult, WarmStart
+from tubeplan.control.loopstate import Arrival, LoopState
+from tubeplan.control.missioncontext import build_context
 from tubeplan.core.tolerances import GEOMETRY_TOL, steps_covering, steps_within
 from tubeplan.model.mission import Region
 from tubeplan.model.missionfile import load_mission
@@ -264,8 +266,8 @@ def test_the_loop_follows_the_settings_it_is_given():
 
 @pytest.mark.parametrize("mission", ["corridor.yaml", "five.yaml"])  # a given tube and an LMI tube
 def test_the_checks_of_an_interval_are_the_norms_and_clearances_they_stand_for(mission):
-    from tubeplan.control.closedloop import Interval, Margins
     from tubeplan.control.dynamics import workspace_clearance
+    from tubeplan.control.loopstate import Interval, Margins
 
     ctx = build_context(load_mission(FIXTURES / mission), compile=False)
     ids = [r.id for r in ctx.mission.regions]

@@ -24,7 +24,8 @@ import pytest
 
 from tubeplan import load_mission
 from tubeplan.control.adversary import sign_feedback, worst_direction
-from tubeplan.control.closedloop import build_context, simulate_transition
+from tubeplan.control.closedloop import simulate_transition
+from tubeplan.control.missioncontext import build_context
 from tubeplan.logic.evaluator import evaluate
 from tubeplan.model.mitl import parse
 from tubeplan.model.run import Run, RunStep

@@ -11,7 +11,7 @@ that 1 is the tube's boundary):
   the componentwise sign of ``E^T P delta`` (also a state feedback);
 - **optimised**: a piecewise-constant disturbance over a window of sampling intervals, chosen by
   IPOPT to maximise the form at the window's end, with the closed loop of the replay itself
-  (:func:`tubeplan.control.closedloop.interval_expressions`) as the model. Outside its window it is zero.
+  (:func:`tubeplan.control.missioncontext.interval_expressions`) as the model. Outside its window it is zero.
 
 Without ``nominal_reset`` the nominal trajectory does not depend on the disturbance, so the
 optimisation sees exactly the nominal inputs the replay will use. The verdict of a trial is always
@@ -25,7 +25,7 @@ from typing import Optional, Union
 import casadi as ca
 import numpy as np
 
-from tubeplan.control.closedloop import MissionContext, interval_expressions
+from tubeplan.control.missioncontext import MissionContext, interval_expressions
 from tubeplan.core.casadi_calls import deferred_sigint
 
 __all__ = ["KINDS", "worst_direction", "bang_bang", "sign_feedback", "optimised"]

@@ -6,7 +6,7 @@ interval; the cost (18a) becomes ``sum_k h (|xi_k|_Q^2 + |u_k - u_ref|_R^2) + |x
 ``xi = (chi - chi_d, v)``, i.e. the error state of (19) written in absolute coordinates (the same
 problem after a shift of the variables). Constraints (18c): the tightened workspace box, velocity box
 and input box on every stage, and each region marked as an obstacle of the problem (the caller marks
-the regions other than source and target, see :func:`tubeplan.control.closedloop.pair_obstacles`) as
+the regions other than source and target, see :func:`tubeplan.control.missioncontext.pair_obstacles`) as
 ``|chi - c_j|^2 >= (radius_j + margin)^2``. The terminal set (18d) ``|xi_N|_P <= epsilon`` is hard,
 or soft (default) through a penalised slack, since far from the target the hard set is infeasible for
 a short horizon (docs/method.md).

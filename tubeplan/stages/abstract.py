@@ -49,15 +49,10 @@ import casadi as ca
 import numpy as np
 
 from tubeplan import __version__
-from tubeplan.control.closedloop import (
-    MissionContext,
-    build_context,
-    pair_obstacles,
-    simulate_dwell,
-    simulate_transition,
-)
+from tubeplan.control.closedloop import simulate_dwell, simulate_transition
 from tubeplan.control.dynamics import HOLD_TOLERANCE
 from tubeplan.control.fhocp import INACTIVE
+from tubeplan.control.missioncontext import MissionContext, build_context, pair_obstacles
 from tubeplan.control.motionbounds import path_region_clearance
 from tubeplan.control.tube import Tube
 from tubeplan.core.casadi_calls import deferred_sigint

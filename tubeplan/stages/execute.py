@@ -41,15 +41,10 @@ import casadi as ca
 import numpy as np
 
 from tubeplan import __version__
-from tubeplan.control.closedloop import (
-    MissionContext,
-    TransitionResult,
-    build_context,
-    simulate_dwell,
-    simulate_transition,
-)
+from tubeplan.control.closedloop import TransitionResult, simulate_dwell, simulate_transition
 from tubeplan.control.criterion import NominalCriterion
 from tubeplan.control.dynamics import inside_by_clearance, region_clearance, workspace_clearance
+from tubeplan.control.missioncontext import MissionContext, build_context
 from tubeplan.core.casadi_calls import deferred_sigint
 from tubeplan.core.decimals import format_number
 from tubeplan.core.errors import InputError, SpecSyntaxError, printable
