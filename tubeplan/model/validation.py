@@ -210,8 +210,10 @@ class Validator(Generic[N]):
         return str(value)
 
     def got(self, value: Any) -> str:
-        """What a message says it got instead: :meth:`kind`, and the value when the vocabulary shows it."""
-        return f"{self.kind(value)} {self.show(value)}" if self.vocabulary.shows_value else self.kind(value)
+        """What a message says it got instead: :meth:`kind`, then a scalar value when the vocabulary shows it."""
+        if self.vocabulary.shows_value and not isinstance(value, (list, dict)):
+            return f"{self.kind(value)} {self.show(value)}"
+        return self.kind(value)
 
     def is_number(self, value: Any) -> bool:
         return isinstance(value, self.vocabulary.numbers) and not isinstance(value, bool)
