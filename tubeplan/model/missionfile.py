@@ -34,7 +34,7 @@ Defaults of the optional keys
 - ``initial_region``: the region whose ball contains the robot's initial ball.
 
 Propositions of the specification that no region carries are legal; they are collected as
-:class:`MissionWarning` in ``Mission.warnings``.
+:class:`~tubeplan.model.mission.MissionWarning` in ``Mission.warnings``.
 
 Limits (:mod:`tubeplan.core.limits`): the document is nested at most ``MAX_NESTING`` levels deep (also
 once its aliases are expanded), its aliases reach at most ``MAX_YAML_ALIAS_NODES`` nodes in all
@@ -81,6 +81,11 @@ from tubeplan.model.mission import (
 from tubeplan.model.validation import YAML, Position, Positions, Validator, join, line_column
 
 __all__ = ["load_mission", "load_mission_text"]
+
+
+# ------------------------------------------------------------------------------------------------
+# Reading the YAML document with positions
+
 
 _MAX_INT_DIGITS = 1000
 
