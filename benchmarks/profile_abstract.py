@@ -110,12 +110,12 @@ def _noop() -> int:
 
 def _pool_start(workers: int, mission, tube, settings) -> float:
     """Seconds until a pool of ``workers`` processes has built its contexts and answered once each."""
-    from tubeplan.stages import abstract
+    from tubeplan.stages import simulate
 
     t0 = time.perf_counter()
     method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
     pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method),
-                                  initializer=abstract._worker_init, initargs=(os.getpid(), mission, tube, settings))
+                                  initializer=simulate._worker_init, initargs=(os.getpid(), mission, tube, settings))
     try:
         pids = set()
         while len(pids) < workers:  # the initializer has run in every process that answers
@@ -133,7 +133,8 @@ def profile(mission_path: Path, workers: int, pairs, tmp: Path) -> dict:
     from tubeplan.control.missioncontext import build_context
     from tubeplan.control.tube import compute_tube
     from tubeplan.model.missionfile import load_mission
-    from tubeplan.stages import abstract
+    from tubeplan.stages import abstract, simulate
+    from tubeplan.stages.pairs import AbstractOptions, plan_pairs
     imports = time.perf_counter() - t_import
 
     mission = load_mission(mission_path)
@@ -148,9 +149,9 @@ def profile(mission_path: Path, workers: int, pairs, tmp: Path) -> dict:
     ctx = build_context(mission, tube)  # from the cache
     warm_build = time.perf_counter() - t0
 
-    options = abstract.AbstractOptions()
+    options = AbstractOptions()
     holdable = {rid: res < HOLD_TOLERANCE for rid, (_, res) in ctx.hold.items()}
-    tasks, _ = abstract.plan_pairs(mission, tube, holdable, options, pairs)
+    tasks, _ = plan_pairs(mission, tube, holdable, options, pairs)
 
     clock, statuses, rescues = Clock(), collections.Counter(), collections.Counter()
     measure, certify = closedloop.Loop.measure, closedloop.Loop.certify
@@ -159,7 +160,7 @@ def profile(mission_path: Path, workers: int, pairs, tmp: Path) -> dict:
     try:
         t0 = time.perf_counter()
         for task in tasks:
-            accepted += abstract.run_pair(ctx, task).accepted
+            accepted += simulate.run_pair(ctx, task).accepted
         loops = time.perf_counter() - t0
     finally:
         closedloop.Loop.measure, closedloop.Loop.certify = measure, certify
@@ -196,7 +197,7 @@ def main() -> int:
     ap.add_argument("--pairs", default=None, help="Only these pairs, as A:B,C:D.")
     ap.add_argument("--json", type=Path, default=None, help="Also write the figures as JSON here.")
     a = ap.parse_args()
-    from tubeplan.stages.abstract import parse_pairs
+    from tubeplan.stages.pairs import parse_pairs
 
     pairs = parse_pairs(a.pairs) if a.pairs else None
     tmp = Path(tempfile.mkdtemp(prefix="tubeplan-profile-"))

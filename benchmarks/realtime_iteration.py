@@ -120,12 +120,13 @@ def real_time_backend(converged, hessian: str, accept: float, log: dict):
 def run_pairs(ctx) -> tuple:
     """``{(source, target): duration}`` of the accepted pairs, the rejected ones, and the CPU seconds."""
     from tubeplan.control.dynamics import HOLD_TOLERANCE
-    from tubeplan.stages import abstract
+    from tubeplan.stages import simulate
+    from tubeplan.stages.pairs import AbstractOptions, plan_pairs
 
     holdable = {rid: res < HOLD_TOLERANCE for rid, (_, res) in ctx.hold.items()}
-    tasks, _ = abstract.plan_pairs(ctx.mission, ctx.tube, holdable, abstract.AbstractOptions(loop=ctx.settings))
+    tasks, _ = plan_pairs(ctx.mission, ctx.tube, holdable, AbstractOptions(loop=ctx.settings))
     cpu = time.process_time()
-    outcomes = [abstract.run_pair(ctx, task) for task in tasks]
+    outcomes = [simulate.run_pair(ctx, task) for task in tasks]
     cpu = time.process_time() - cpu
     accepted = {(o.source, o.target): o.duration for o in outcomes if o.accepted}
     return accepted, sum(not o.accepted for o in outcomes), cpu

@@ -70,7 +70,8 @@ def _cpu() -> float:
 def abstract_with(mission, tube, settings, workers: int) -> tuple:
     """The WTS's transitions ``{(source, target): duration}``, the rejected pairs, and the CPU seconds."""
     from tubeplan.control.missioncontext import build_context
-    from tubeplan.stages.abstract import AbstractOptions, abstract_mission
+    from tubeplan.stages.abstract import abstract_mission
+    from tubeplan.stages.pairs import AbstractOptions
 
     build_context(mission, tube, settings=settings).finish_compile()  # compiled before the timed run
     cpu = _cpu()

@@ -51,7 +51,8 @@ def record(mission_path: Path, limit: int):
     from tubeplan.control.missioncontext import build_context
     from tubeplan.control.tube import compute_tube
     from tubeplan.model.missionfile import load_mission
-    from tubeplan.stages import abstract
+    from tubeplan.stages import simulate
+    from tubeplan.stages.pairs import AbstractOptions, plan_pairs
 
     mission = load_mission(mission_path)
     tube = compute_tube(mission)
@@ -59,7 +60,7 @@ def record(mission_path: Path, limit: int):
     ctx.solver.finish_compile()
     primary = ctx.solver.primary
     holdable = {rid: res < HOLD_TOLERANCE for rid, (_, res) in ctx.hold.items()}
-    tasks, _ = abstract.plan_pairs(mission, tube, holdable, abstract.AbstractOptions(), None)
+    tasks, _ = plan_pairs(mission, tube, holdable, AbstractOptions(), None)
     recorded: list = []
     solve = primary.solve_nlp
 
@@ -73,7 +74,7 @@ def record(mission_path: Path, limit: int):
     for task in tasks:
         if len(recorded) >= limit:
             break
-        abstract.run_pair(ctx, task)
+        simulate.run_pair(ctx, task)
     primary.solve_nlp = solve
     return primary, recorded
 

@@ -15,7 +15,8 @@ from tubeplan.control.tube import compute_tube
 from tubeplan.model.formats import dumps, load_wts
 from tubeplan.model.missionfile import load_mission, load_mission_text
 from tubeplan.model.settings import LoopSettings
-from tubeplan.stages.abstract import AbstractOptions, abstract_mission, pair_key, plan_pairs
+from tubeplan.stages.abstract import abstract_mission
+from tubeplan.stages.pairs import AbstractOptions, pair_key, plan_pairs
 
 FIXTURES = Path(__file__).parent / "fixtures"
 MISSIONS = Path(__file__).parent.parent / "missions"
@@ -162,7 +163,7 @@ def test_every_loop_setting_changes_the_pair_key():
 def test_worker_contexts_are_per_thread_and_follow_the_mission():
     import threading
 
-    from tubeplan.stages.abstract import WorkerContexts
+    from tubeplan.stages.simulate import WorkerContexts
 
     m = load_mission(FIXTURES / "corridor.yaml")
     tube = compute_tube(m)
@@ -270,7 +271,8 @@ def test_each_solver_gives_the_same_durations(solver):
 def test_a_cached_pair_is_rejected_when_a_region_outside_its_corridor_now_meets_its_grown_nominal(corridor):
     """Regions outside a pair's corridor are not in its key: the cached nominal path is checked against them,
     with the tube's growth and between samples, as the acceptance criterion checks a fresh one."""
-    from tubeplan.stages.abstract import PairOutcome, _recheck
+    from tubeplan.stages.paircache import recheck
+    from tubeplan.stages.pairs import PairOutcome
 
     m = corridor.mission
     task = next(t for t in plan_pairs(m, corridor.tube, {r.id: True for r in m.regions})[0]
@@ -280,12 +282,12 @@ def test_a_cached_pair_is_rejected_when_a_region_outside_its_corridor_now_meets_
     outcome = PairOutcome("A", "C", True, "accepted", 5, {}, task.key, (tuple(line),))
     grown = m.robot.radius + corridor.tube.e_radius
     # B (radius 0.6) clears the line by 0.2: kept; grown by 0.2 - grown + 0.01 more, it is rejected
-    assert _recheck(corridor, task, outcome).accepted
+    assert recheck(corridor, task, outcome).accepted
     assert 0.8 - 0.6 > grown
     bigger = dataclasses.replace(m, regions=tuple(dataclasses.replace(r, radius=0.8 - grown + 0.01) if r.id == "B"
                                                   else r for r in m.regions))
     ctx = dataclasses.replace(corridor, mission=bigger, criterion=type(corridor.criterion)(bigger, corridor.tube))
-    again = _recheck(ctx, task, outcome)
+    again = recheck(ctx, task, outcome)
     assert not again.accepted and again.duration is None
     assert again.reason.startswith(f"the nominal path, its ball grown by the tube (r + e = {grown:.4g}), comes 0.01 "
                                    "into region B (outside the FHOCP's obstacle corridor) at t = ")

@@ -105,14 +105,15 @@ def test_abstract_refuses_a_disturbance_that_is_not_finite_also_with_a_cache(tmp
 
 
 def test_the_pair_cache_keeps_a_diverged_pair_without_crashing(tmp_path):
-    from tubeplan.stages.abstract import PairOutcome, PairTask, _Cache
+    from tubeplan.stages.paircache import PairCache
+    from tubeplan.stages.pairs import PairOutcome, PairTask
 
     nan, inf = float("nan"), float("inf")
     task = PairTask("home", "a", (("rest", (-2.0, -2.0, 0.0, 0.0)),), (), key="k" * 64)
     diverged = PairOutcome("home", "a", False, "the simulation diverged at t = 0.1 s", None,
                            {"least_clearance": nan, "largest_error": inf, "solves": 3}, task.key,
                            trajectories=(((-2.0, -2.0), (nan, nan)),))
-    cache = _Cache(tmp_path / "cache")
+    cache = PairCache(tmp_path / "cache")
     cache.put(diverged)
     back = cache.get(task, 0.1, 1000, 2)
     assert cache.invalid == []

@@ -10,7 +10,8 @@ from click.testing import CliRunner
 from tubeplan.cli.commands import cli
 from tubeplan.control.tube import compute_tube
 from tubeplan.model.missionfile import load_mission_text
-from tubeplan.stages.abstract import AbstractOptions, abstract_mission
+from tubeplan.stages.abstract import abstract_mission
+from tubeplan.stages.pairs import AbstractOptions
 
 FIXTURES = Path(__file__).parent / "fixtures"
 FIVE = (FIXTURES / "five.yaml").read_text()
@@ -170,8 +171,8 @@ def test_check_refuses_an_unknown_solver_as_abstract_would(tmp_path):
 
 
 def test_skip_labels_mean_the_same_in_check_and_abstract():
-    from tubeplan.stages.abstract import plan_pairs
     from tubeplan.stages.check import check_mission
+    from tubeplan.stages.pairs import plan_pairs
 
     # C carries goal and dock; skipping dock skips C in abstract, so check must treat C as skipped too
     text = FIVE.replace("labels: [goal]", "labels: [goal, dock]").replace("regions:", "abstraction: {skip_labels: [dock]}\nregions:")

@@ -284,7 +284,8 @@ def main():
         signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-# The defaults are the library's (tubeplan.stages.abstract), repeated so that --help stays fast.
+# The defaults are the library's (tubeplan.stages.abstract and tubeplan.stages.simulate), repeated so that
+# --help stays fast.
 _MAX_PAIRS, _CONNECT_TIMEOUT, _STALL_TIMEOUT = 10_000, 30.0, 600.0
 
 
