@@ -1,16 +1,19 @@
 """Shared test pieces: the mission fixtures and ``tubeplan check`` as a user runs it; a naive lasso
 evaluator, random WTSs and formulas, lasso enumeration, the known WTSs of the synth, automaton
-and TChecker tests, and hand-built closed-loop results for execute and its figures.
+and TChecker tests, and hand-built closed-loop results, replays, executions and trials for execute,
+its figures and its page.
 
 The evaluator is a second, deliberately naive oracle written from docs/mitl.md (it walks the
 unrolled run); :func:`check_holds` also asks the reference evaluator and insists they agree.
 """
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from fractions import Fraction
 from functools import lru_cache
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 from click.testing import CliRunner
@@ -24,6 +27,11 @@ from tubeplan.model import mitl
 from tubeplan.model.formats import dumps, wts_to_dict
 from tubeplan.model.run import Run, RunStep
 from tubeplan.model.wts import WTS, State, Transition
+from tubeplan.stages.execute import Execution
+from tubeplan.stages.judge import VerdictRecord, Verdicts, judge_replay
+from tubeplan.stages.margins import ReplayMargins
+from tubeplan.stages.replay import Replay, Segment
+from tubeplan.stages.trials import Trial, Trials
 
 Fr = Fraction
 
@@ -305,3 +313,50 @@ def transition_result(source, target, t0, duration, path, *, offset=None, wobble
         source=source, target=target, accepted=True, reason="accepted", duration=duration,
         steps=round(duration / 0.1), t=t, real=real, nominal=nominal, inputs=inputs, nominal_inputs=inputs * 0.9,
         solving=SolveLog(), margins=Margins(*margins), ended_inside_target=True)
+
+
+def hand_replay(steps, *, repetitions: int = 1, **style) -> Replay:
+    """A replay of ``steps`` one after the other from 0 s, as execute replays a run.
+
+    Each step is ``(source, target, duration, path)`` (:func:`transition_result`'s path), or with a
+    fifth entry, a dict of that step's own options: ``planned`` (its planned duration, if not the
+    real one) and any of :func:`transition_result`'s, which ``style`` gives every step. The last
+    step is the cycle, which ``steps`` holds ``repetitions`` times; the others are the prefix. The
+    times are exact decimals, as the closed loop gives them.
+    """
+    segments, t, planned = [], Fraction(0), Fraction(0)
+    for source, target, duration, path, *own in steps:
+        options = {**style, **(own[0] if own else {})}
+        d = Fraction(str(duration))
+        own_plan = options.pop("planned", None)
+        p = Fraction(str(duration if own_plan is None else own_plan))
+        result = transition_result(source, target, float(t), float(d), path, **options)
+        segments.append(Segment(source, target, planned, planned + p, float(t), dataclasses.replace(result, duration=d),
+                                t))
+        t, planned = t + d, planned + p
+    return Replay(tuple(segments), prefix_steps=len(segments) - repetitions, cycle_len=1, repetitions=repetitions)
+
+
+def hand_execution(mission, replay: Replay, formula=None) -> Execution:
+    """``replay`` on ``mission`` judged on ``formula`` (a formula or its text; by default the mission's
+    specification) on the mission's own tube, as execute gives it but with no guarantee, provenance
+    or trials."""
+    from tubeplan.control.tube import compute_tube
+
+    tube = compute_tube(mission)
+    f = mitl.parse(formula or mission.specification) if not isinstance(formula, mitl.Formula) else formula
+    j = judge_replay(replay, mission, tube, f)
+    return Execution(replay, SimpleNamespace(mission=mission, tube=tube), f, j.realised, j.verdicts, j.margins)
+
+
+def hand_trials(rows, *, seed: int = 0, tube_measure: str = "box") -> Trials:
+    """Monte Carlo trials from ``rows``, each a dict of ``trial``, ``kind``, ``satisfied``, ``tube_ratio`` and
+    ``least_avoided_clearance``, and optionally ``disturbance`` and ``failure``."""
+    def trial(r) -> Trial:
+        verdict = VerdictRecord(r["satisfied"])
+        margins = ReplayMargins(measured=True, least_avoided_clearance=r["least_avoided_clearance"],
+                                tube={"max_ratio": r["tube_ratio"]})
+        return Trial(r["trial"], r["kind"], r.get("disturbance", ""), Verdicts(verdict, verdict, verdict), margins,
+                     r.get("failure"))
+
+    return Trials(seed, tuple(trial(r) for r in rows), tube_measure)

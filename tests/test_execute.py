@@ -3,12 +3,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import hand_built_mission, transition_result
+from helpers import hand_built_mission, hand_replay
 
 from tubeplan.control.tube import compute_tube
 from tubeplan.model.missionfile import load_mission_text
 from tubeplan.model.mitl import avoided_propositions, formula_horizon, parse, split_polarities
-from tubeplan.stages.execute import Replay, Segment, guarantee, judge_replay
+from tubeplan.stages.judge import guarantee, judge_replay
+from tubeplan.stages.replay import Replay
 
 MISSION = hand_built_mission("hand-built", """\
   - {id: G, center: [3, 0], radius: 0.5, labels: [goal]}
@@ -24,11 +25,8 @@ def mission():
 def _replay(mission, duration, path, offset=None, planned=None):
     """Prefix A -> G in ``duration`` (planned: the same, or ``planned``), then a 1 s dwell cycle at G,
     as execute would replay it."""
-    go = transition_result("A", "G", 0.0, duration, path, offset=offset)
-    stay = transition_result("G", "G", duration, 1.0, lambda s: (3.0, 0.0))
-    end = duration if planned is None else planned
-    segs = (Segment("A", "G", 0, end, 0.0, go), Segment("G", "G", end, end + 1, duration, stay))
-    return Replay(segs, prefix_steps=1, cycle_len=1, repetitions=1)
+    return hand_replay([("A", "G", duration, path, {"offset": offset, "planned": planned}),
+                        ("G", "G", 1.0, lambda s: (3.0, 0.0))])
 
 
 def straight(s):
@@ -143,8 +141,8 @@ def test_robust_verdict_fails_on_a_leg_off_its_schedule(mission):
 def test_guarantee_of_a_given_tube_is_the_simulated_disturbance_only(mission):
     j = _judge(mission, _replay(mission, 3.0, straight))
     g = guarantee(mission, compute_tube(mission), j.verdicts, j.robust)
-    assert g["scope"] == "the simulated disturbance only"
-    assert any("not certified" in r for r in g["reasons"])
+    assert g.scope == "the simulated disturbance only"
+    assert any("not certified" in r for r in g.reasons)
 
 
 def test_split_polarities_names_each_occurrence_by_its_sign():

@@ -3,6 +3,7 @@ real headless browser (Chromium) with no broken image, laid out for a phone's wi
 from __future__ import annotations
 
 import base64
+import dataclasses
 import html
 import json
 import os
@@ -12,17 +13,23 @@ import subprocess
 import tempfile
 import unicodedata
 import urllib.parse
+from fractions import Fraction
 from html.parser import HTMLParser
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 from click.testing import CliRunner
+from helpers import hand_trials
 from test_plots import hand_built_execution
 
 from tubeplan.cli.commands import cli
+from tubeplan.control.tube import Premise
+from tubeplan.model.mitl import parse
 from tubeplan.report import plots
+from tubeplan.report.figures import drawn_figures, figure_entry
 from tubeplan.report.htmlreport import figure_images, render_html, write_html
-from tubeplan.stages.execute import _segment_dict
+from tubeplan.stages.judge import Guarantee, VerdictRecord
 
 MISSIONS = Path(__file__).resolve().parent.parent / "missions"
 ARTIFACTS = Path(os.environ.get("TUBEPLAN_TEST_ARTIFACTS", Path(__file__).parent / "artifacts"))
@@ -130,9 +137,7 @@ def table(text: str, first_header: str, header: str) -> dict:
 
 @pytest.fixture(scope="module")
 def ex():
-    ex = hand_built_execution()
-    ex.report["transitions"] = [_segment_dict(s) for s in ex.replay.segments]
-    return ex
+    return hand_built_execution()
 
 
 @pytest.fixture(scope="module")
@@ -152,7 +157,7 @@ def _close_figures():
 def test_the_page_is_valid_html_with_every_figure_embedded(ex, tmp_path):
     path = write_html(ex, tmp_path / "report.html")
     text = path.read_text(encoding="utf-8")
-    check_page(text, figures=len(plots.drawn_figures(ex)))
+    check_page(text, figures=len(drawn_figures(ex)))
     # what the page must hold
     for needed in ("Verdicts and guarantee", "Plan", "Formula and windows", "Tube certificate", "Transitions replayed",
                    "F[3,15] home", "!c U[1,8] drop", "G !obs"):
@@ -164,9 +169,9 @@ def test_the_page_is_valid_html_with_every_figure_embedded(ex, tmp_path):
 
 
 def test_user_text_is_escaped(ex):
-    report = dict(ex.report, mission={"name": "<script>alert(1)</script> & co", "sha256": "0"},
-                  formula="a <-> b")
-    ex2 = type(ex)(report, ex.replay, ex.context, ex.formula, ex.realised, ex.satisfied)
+    mission = dataclasses.replace(ex.mission, name="<script>alert(1)</script> & co", sha256="0")
+    ex2 = dataclasses.replace(ex, context=SimpleNamespace(mission=mission, tube=ex.context.tube),
+                              formula=parse("a <-> b"))
     text = render_html(ex2, [])
     assert "<script>" not in text and "&lt;script&gt;alert(1)&lt;/script&gt; &amp; co" in text
     assert "a &lt;-&gt; b" in text
@@ -175,11 +180,11 @@ def test_user_text_is_escaped(ex):
 @pytest.mark.slow
 def test_figures_written_as_files_are_embedded_from_them(ex, tmp_path):
     paths = plots.save_figures(ex, tmp_path / "plots", "svg")
-    entries = [plots.figure_entry(ex, p.stem, p) for p in paths]
-    images = figure_images(ex, entries)
-    assert [e["name"] for e, _ in images] == [p.stem for p in paths]
+    entries = [figure_entry(ex, p.stem, p) for p in paths]
+    images = figure_images(dataclasses.replace(ex, figures=tuple(entries)))
+    assert [e.name for e, _ in images] == [p.stem for p in paths]
     assert all(uri.startswith("data:image/svg+xml;base64,") for _, uri in images)
-    assert [e["path"] for e, _ in images] == [str(p) for p in paths]
+    assert [e.path for e, _ in images] == [str(p) for p in paths]
 
 
 def _chromium(*args, timeout=90):
@@ -230,7 +235,7 @@ def browser_check(page: Path, name: str, widths=(1400,)) -> dict:
 def test_a_browser_loads_the_page_with_no_broken_image(ex, tmp_path):
     page = write_html(ex, tmp_path / "report.html")
     found = browser_check(page, "report-hand-built")
-    assert found["images"] == len(plots.drawn_figures(ex))
+    assert found["images"] == len(drawn_figures(ex))
     assert found["broken"] == 0
     assert found["fetched"] == []  # nothing from the network, nothing from disk
 
@@ -277,26 +282,26 @@ def long_page(ex) -> tuple:
     """``(execution, WTS document)`` with long tables: ROWS replayed steps, ROWS transitions and ROWS
     rejected pairs of the abstraction, ROWS Monte Carlo trials, and a guarantee with proven and
     assumed premises; every row's text is its own (``p007``, ``q007``, ...)."""
-    base = _segment_dict(ex.replay.segments[0])
-    steps = [dict(base, source=f"p{k:03d}", target=f"q{k:03d}", planned=[3.0 * k, 3.0 * k + 3], start=3.0 * k,
-                  end=3.0 * k + 3, min_obstacle_clearance=0.5 + k / 1000) for k in range(ROWS)]
-    guarantee = {"scope": "all admissible disturbances", "disturbance_bound": 0.05, "certificate": "lmi",
-                 "robust": {"satisfied": True}, "reasons": [],
-                 "premises": [{"statement": "every Jacobian lies in the box", "basis": "interval arithmetic",
-                               "proven": True},
-                              {"statement": "the real disturbance has norm at most 0.05", "proven": False,
-                               "basis": "an assumption about the robot's environment"}]}
-    trials = {"count": ROWS, "satisfied": ROWS, "seed": 0, "inside_tube": True, "tube_measure": "box",
-              "runs": [{"trial": k, "kind": "constant", "disturbance": f"push t{k:03d}", "satisfied": True,
-                        "tube_ratio": 0.5, "least_avoided_clearance": 0.3, "failure": None} for k in range(ROWS)]}
-    report = dict(ex.report, transitions=steps, guarantee=guarantee, trials=trials)
+    base = ex.replay.segments[0]
+    steps = [dataclasses.replace(base, source=f"p{k:03d}", target=f"q{k:03d}", planned_start=Fraction(3 * k),
+                                 planned_end=Fraction(3 * k + 3), start=3.0 * k, exact_start=Fraction(3 * k),
+                                 result=dataclasses.replace(base.result, margins=dataclasses.replace(
+                                     base.result.margins, min_obstacle_clearance=0.5 + k / 1000)))
+             for k in range(ROWS)]
+    guarantee = Guarantee("all admissible disturbances", 0.05, "lmi", {"satisfied": True},
+                          (Premise("every Jacobian lies in the box", True, "interval arithmetic"),
+                           Premise("the real disturbance has norm at most 0.05", False,
+                                   "an assumption about the robot's environment")))
+    trials = hand_trials([{"trial": k, "kind": "constant", "disturbance": f"push t{k:03d}", "satisfied": True,
+                           "tube_ratio": 0.5, "least_avoided_clearance": 0.3, "failure": None} for k in range(ROWS)])
     wts = {"transitions": [{"source": f"a{k:03d}", "target": f"b{k:03d}", "duration": 2.5,
                             "stats": {"solves": 10, "max_e_deviation": 0.01, "max_tube_ratio": 0.4,
                                       "min_obstacle_clearance": 0.2, "median_solve_ms": 3.0, "solver_fallbacks": 0}}
                            for k in range(ROWS)],
            "rejected": [{"source": f"r{k:03d}", "target": f"s{k:03d}", "reason": f"no move {k:03d}"}
                         for k in range(ROWS)]}
-    return type(ex)(report, ex.replay, ex.context, ex.formula, ex.realised, ex.satisfied), wts
+    replay = dataclasses.replace(ex.replay, segments=tuple(steps))
+    return dataclasses.replace(ex, replay=replay, guarantee=guarantee, trials=trials), wts
 
 
 def every_row_token(tokens: str) -> list:
@@ -327,9 +332,8 @@ def test_an_assumed_premise_is_not_shown_as_a_failure(ex):
     assert assumed == ["assumed"]  # a style of its own, neither red nor green
     assert ".assumed { background: #fff; color: #3d4852;" in text  # dark grey on white, outlined
     # a failure is still red
-    failed = dict(long_ex.report, verdicts=dict(long_ex.report["verdicts"], tube={"satisfied": False,
-                                                                               "explanation": "left the tube"}))
-    text = render_html(type(ex)(failed, ex.replay, ex.context, ex.formula, ex.realised, False), [], wts)
+    failed = dataclasses.replace(long_ex.verdicts, tube=VerdictRecord(False, explanation="left the tube"))
+    text = render_html(dataclasses.replace(long_ex, verdicts=failed), [], wts)
     assert ("bad", "violated") in re.findall(r'<span class="badge ([a-z ]+)">([^<]*)</span>', text)
 
 
@@ -372,8 +376,8 @@ def test_links_to_figure_files_are_relative_to_the_page(ex, tmp_path, monkeypatc
     work.mkdir()
     monkeypatch.chdir(work)  # the paths the report names are relative to the working directory
     paths = plots.save_figures(ex, Path("..") / "out" / "plots", "png")
-    entries = [plots.figure_entry(ex, p.stem, p) for p in paths]
-    page = write_html(ex, Path("..") / "out" / "report.html", entries=entries)
+    entries = [figure_entry(ex, p.stem, p) for p in paths]
+    page = write_html(dataclasses.replace(ex, figures=tuple(entries)), Path("..") / "out" / "report.html")
     text = (out / "report.html").read_text(encoding="utf-8")
     tags = check_page(text, figures=len(paths), page=out / "report.html")  # every link resolves from the page
     files = {a["href"] for t, a in tags if t == "a" and not a["href"].startswith("#")}

@@ -198,7 +198,8 @@ def test_time_series_figures_span_the_whole_replay(patrol_out):
     """The errors, velocities and inputs figures cover every replayed step, not the first transition."""
     from tubeplan.model.formats import load_run
     from tubeplan.model.missionfile import load_mission
-    from tubeplan.report.plots import errors_figure, inputs_figure, tube_zoom_figure, velocities_figure
+    from tubeplan.report.series import errors_figure, inputs_figure, velocities_figure
+    from tubeplan.report.workspace import tube_zoom_figure
     from tubeplan.stages.execute import execute_run
 
     mission = load_mission(MISSIONS / "patrol.yaml")
@@ -231,10 +232,11 @@ def test_an_execution_carries_typed_verdicts_and_margins_that_are_its_report(pat
     mission = load_mission(MISSIONS / "patrol.yaml")
     ex = execute_run(mission, load_run(patrol_out / "run.json"))
     assert ex.verdicts is not None and ex.margins is not None
-    assert ex.verdicts.satisfied == ex.satisfied == ex.report["satisfied"]
-    assert ex.verdicts.to_dict() == ex.report["verdicts"] and ex.margins.to_dict() == ex.report["margins"]
-    assert ex.margins.measured and ex.margins.windows == ex.report["margins"]["windows"]
+    report = ex.to_dict()
+    assert ex.verdicts.satisfied == ex.satisfied == report["satisfied"]
+    assert ex.verdicts.to_dict() == report["verdicts"] and ex.margins.to_dict() == report["margins"]
+    assert ex.margins.measured and ex.margins.windows == report["margins"]["windows"]
     # a formula the run violates: the typed verdict names the failing conjunct
     ex = execute_run(mission, load_run(patrol_out / "run.json"), formula=parse("G !dock & F[0,1] dock"))
     assert not ex.verdicts.timed_run.satisfied and ex.verdicts.timed_run.failing is not None
-    assert ex.report["verdicts"]["timed_run"] == ex.verdicts.timed_run.to_dict()
+    assert ex.to_dict()["verdicts"]["timed_run"] == ex.verdicts.timed_run.to_dict()

@@ -30,8 +30,10 @@ from tubeplan.logic.evaluator import evaluate
 from tubeplan.model.mitl import parse
 from tubeplan.model.run import Run, RunStep
 from tubeplan.stages.abstract import abstract_mission
-from tubeplan.stages.execute import execute_run, random_disturbance, robust_verdict, schedule
+from tubeplan.stages.execute import execute_run
+from tubeplan.stages.judge import robust_verdict, schedule
 from tubeplan.stages.synth import synthesize
+from tubeplan.stages.trials import random_disturbance
 
 REPO = Path(__file__).resolve().parent.parent
 MISSIONS = [REPO / "missions" / f"{name}.yaml" for name in ("paper-feasible", "patrol", "deadline", "warehouse",
@@ -100,8 +102,8 @@ def test_random_plans_execute_on_schedule_and_hold_exactly_when_they_satisfy(abs
         robust = robust_verdict(replay, mission, ctx.tube, formula, execution.realised)
         assert robust["satisfied"] == planned, robust
         assert execution.satisfied == planned
-        scope = execution.report["guarantee"]["scope"]
-        assert (scope == "all admissible disturbances") == planned, execution.report["guarantee"]["reasons"]
+        scope = execution.to_dict()["guarantee"]["scope"]
+        assert (scope == "all admissible disturbances") == planned, execution.to_dict()["guarantee"]["reasons"]
         verdicts.append(planned)
 
 
@@ -132,7 +134,7 @@ def test_synths_plan_is_satisfied_for_every_admissible_disturbance(abstracted, p
     run = synthesize(wts, parse(mission.specification)).run
     assert run.satisfiable, run.reason
     execution = execute_run(mission, run, ctx=ctx)
-    g = execution.report["guarantee"]
+    g = execution.to_dict()["guarantee"]
     assert execution.satisfied and g["scope"] == "all admissible disturbances", g["reasons"]
     assert schedule(execution.replay) == []
     compose = next(p for p in g["premises"] if p["statement"].startswith("the transitions of the plan compose"))
@@ -145,7 +147,7 @@ def test_a_window_that_closes_on_the_plans_arrival_is_met(abstracted):
     run = synthesize(wts, parse(mission.specification)).run
     execution = execute_run(mission, run, ctx=ctx)
     assert execution.satisfied
-    window = next(w for w in execution.report["margins"]["windows"] if w["text"] == "F[0,9.8] drop")
+    window = next(w for w in execution.to_dict()["margins"]["windows"] if w["text"] == "F[0,9.8] drop")
     assert window["satisfied"] and window["slack"] <= 0.1 + 1e-9
 
 
@@ -155,8 +157,8 @@ def test_an_obstacle_across_the_direct_path_is_passed_for_every_disturbance(abst
     assert Fraction(direct.duration) > Fraction(56, 10)  # longer than the straight 5.6 m at top speed 1 m/s
     run = synthesize(wts, parse(mission.specification)).run
     execution = execute_run(mission, run, ctx=ctx)
-    assert execution.report["guarantee"]["scope"] == "all admissible disturbances"
-    assert 0 < execution.report["margins"]["least_avoided_clearance"] < 0.2  # it passes close to the wall
+    assert execution.to_dict()["guarantee"]["scope"] == "all admissible disturbances"
+    assert 0 < execution.to_dict()["margins"]["least_avoided_clearance"] < 0.2  # it passes close to the wall
 
 
 def _boundary_states(M: np.ndarray, level: float, count: int, rng: np.random.Generator) -> np.ndarray:

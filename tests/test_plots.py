@@ -1,19 +1,18 @@
 """The figures of an execution, read back from the figure objects, on a hand-built replay (no solver)."""
 from __future__ import annotations
 
-from fractions import Fraction
-from types import SimpleNamespace
-
 import numpy as np
 import pytest
-from helpers import hand_built_mission, line, transition_result
+from helpers import hand_built_mission, hand_execution, hand_replay, hand_trials, line
 from matplotlib.patches import Rectangle
 
-from tubeplan.control.tube import compute_tube
 from tubeplan.model.missionfile import load_mission_text
-from tubeplan.model.mitl import parse
 from tubeplan.report import plots
-from tubeplan.stages.execute import Execution, Replay, Segment, judge_replay
+from tubeplan.report.figures import drawn_figures, figure_entry
+from tubeplan.report.montecarlo import trials_figure
+from tubeplan.report.timeline import timeline_end, timeline_figure, timeline_occurrences
+from tubeplan.report.workspace import TUBE_VISIBLE_PT, tube_zoom_figure, workspace_figure
+from tubeplan.stages.execute import Execution
 
 MISSION = hand_built_mission("hand-built $x$", """\
   - {id: D, center: [0, -3], radius: 0.5, labels: [drop]}
@@ -32,22 +31,10 @@ def hand_built_execution(formula: str | None = None, steps=(("A", "D", 3.0), ("D
     (and 8). ``steps``: ``(source, target, duration)``, the last one the cycle."""
     mission = load_mission_text(mission_text, "hand-built")
     # straight legs, the real position swaying around the nominal one, driven, with margins to draw
-    leg = dict(wobble=0.01, driven=True, margins=(0.01, 0.01, 0.1, 1.0, 1.0))
-    segs, t = [], 0.0
-    for source, target, duration in steps:
-        path = line(CENTRES[source], CENTRES[target])
-        segs.append(Segment(source, target, Fraction(str(t)), Fraction(str(t + duration)), t,
-                            transition_result(source, target, t, duration, path, **leg)))
-        t += duration
-    replay = Replay(tuple(segs), prefix_steps=len(steps) - 1, cycle_len=1, repetitions=1)
-    tube = compute_tube(mission)
-    f = parse(formula or mission.specification)
-    j = judge_replay(replay, mission, tube, f)
-    report = {"mission": {"name": mission.name, "sha256": mission.sha256}, "formula": formula or mission.specification,
-              "satisfied": j.satisfied, "verdicts": j.verdicts.to_dict(), "margins": j.margins.to_dict(), "failure": None,
-              "transitions": [], "tube": tube.to_dict(), "generator": {"tubeplan": "test"}}
-    ctx = SimpleNamespace(mission=mission, tube=tube)
-    return Execution(report, replay, ctx, f, j.realised, j.satisfied)
+    replay = hand_replay([(source, target, duration, line(CENTRES[source], CENTRES[target]))
+                          for source, target, duration in steps],
+                         wobble=0.01, driven=True, margins=(0.01, 0.01, 0.1, 1.0, 1.0))
+    return hand_execution(mission, replay, formula)
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +68,7 @@ def test_time_series_figures_span_the_whole_replay(ex, name):
 
 
 def test_tube_figure_time_axis_spans_the_whole_replay(ex):
-    fig = plots.tube_zoom_figure(ex)
+    fig = tube_zoom_figure(ex)
     _, over_time = fig.axes[:2]
     assert over_time.get_xlim() == pytest.approx((0.0, 8.0))
 
@@ -91,7 +78,7 @@ def _window_bars(fig):
 
 
 def test_every_timed_operator_is_on_the_timeline_relative_to_its_opening(ex):
-    fig = plots.timeline_figure(ex)
+    fig = timeline_figure(ex)
     ax = fig.axes[0]
     rows = [t.get_text().strip() for t in ax.get_yticklabels()]
     assert rows == ["replayed steps", "F[0,50] (drop & F[3,15] home)", "F[3,15] home", "G !obs", "!c U[1,8] drop"]
@@ -119,13 +106,13 @@ def test_every_timed_operator_is_on_the_timeline_relative_to_its_opening(ex):
 
 def test_a_window_that_is_missed_is_drawn_failed_at_its_end():
     ex = hand_built_execution("F[0,2] home")
-    fig = plots.timeline_figure(ex)
+    fig = timeline_figure(ex)
     failed = [line for line in fig.axes[0].get_lines() if (line.get_gid() or "") == "failed F[0,2] home"]
     assert len(failed) == 1 and failed[0].get_xdata()[0] == pytest.approx(2.0)
 
 
 def test_workspace_draws_labels_above_the_paths_and_the_legend_outside(ex):
-    fig = plots.workspace_figure(ex)
+    fig = workspace_figure(ex)
     ax = fig.axes[0]
     path_z = max(line.get_zorder() for line in ax.get_lines())
     labels = [t for t in ax.texts if t.get_text() in {"A", "D", "H", "O", "C"} or t.get_text().startswith("O\n")]
@@ -146,23 +133,23 @@ def test_workspace_draws_labels_above_the_paths_and_the_legend_outside(ex):
 
 
 def test_the_figures_are_listed_with_their_kind_and_span(ex):
-    names = plots.drawn_figures(ex)
+    names = drawn_figures(ex)
     assert names == ["workspace", "errors", "velocities", "inputs", "tube", "timeline"]
-    spans = {n: plots.figure_entry(ex, n, f"{n}.png") for n in names}
-    assert spans["errors"]["kind"] == "time-series" and spans["errors"]["span"] == [0.0, 8.0]
-    assert spans["timeline"]["kind"] == "timeline" and spans["timeline"]["span"][1] >= 50
-    assert spans["workspace"]["path"] == "workspace.png"
+    spans = {n: figure_entry(ex, n, f"{n}.png") for n in names}
+    assert spans["errors"].kind == "time-series" and spans["errors"].span == [0.0, 8.0]
+    assert spans["timeline"].kind == "timeline" and spans["timeline"].span[1] >= 50
+    assert spans["workspace"].path == "workspace.png"
 
 
 def test_user_text_reaches_the_figures_as_written(ex):
-    fig = plots.workspace_figure(ex)
+    fig = workspace_figure(ex)
     fig.canvas.draw()  # mathtext would fail on an unbalanced or odd $ in the mission's name
     assert "hand-built \\$x\\$" in fig.axes[0].get_title()
 
 
 def test_an_untimed_until_is_on_the_timeline_and_met_where_the_run_says():
     ex = hand_built_execution("!c U home")
-    fig = plots.timeline_figure(ex)
+    fig = timeline_figure(ex)
     bars = _window_bars(fig)
     until = bars["window !c U home opened at 0"]
     assert until.get_x() == pytest.approx(0.0) and until.get_x() + until.get_width() >= 8.0  # [0, inf)
@@ -188,7 +175,7 @@ def _inside(box, pts):
 
 def test_workspace_marks_the_stays_as_well_as_the_arrivals(ex, waits):
     def visits(execution):
-        fig = plots.workspace_figure(execution)
+        fig = workspace_figure(execution)
         return {t.get_gid().split()[1]: t.get_text() for t in fig.axes[0].texts if (t.get_gid() or "").startswith("visits")}
 
     # 1 s at the start in A, arrivals at H and D, and the closing 1 s stay at D
@@ -231,15 +218,15 @@ def test_no_legend_hides_data(waits, name):
 
 def test_overlapping_windows_of_one_operator_do_not_pile_up():
     ex = hand_built_execution("G F home")
-    occ = next(o for o in plots.timeline_occurrences(ex) if o.text == "F home")
+    occ = next(o for o in timeline_occurrences(ex) if o.text == "F home")
     assert len(occ.activations) >= 3  # opened at every position, each window unbounded
-    fig = plots.timeline_figure(ex)
+    fig = timeline_figure(ex)
     ax = fig.axes[0]
     row = [t.get_text().strip() for t in ax.get_yticklabels()].index("F home")
     bars = [p for p in ax.patches if isinstance(p, Rectangle) and (p.get_gid() or "").startswith("window")
             and abs(p.get_y() + p.get_height() / 2 - row) < 0.5]
     # at any point of the row, at most two layers: the union of the windows and the tightest over it
-    for t in np.linspace(0, plots.timeline_end(ex), 200):
+    for t in np.linspace(0, timeline_end(ex), 200):
         for y in np.linspace(row - 0.25, row + 0.25, 21):
             assert sum(p.get_x() <= t <= p.get_x() + p.get_width() and p.get_y() <= y <= p.get_y() + p.get_height()
                        for p in bars) <= 2
@@ -265,15 +252,15 @@ def test_the_tube_on_the_workspace_can_be_seen(e):
     text = MISSION.replace("e_radius: 0.1,", f"e_radius: {e},")
     assert "e_radius: 0.1," in MISSION
     ex = hand_built_execution(mission_text=text)
-    fig = plots.workspace_figure(ex)
+    fig = workspace_figure(ex)
     fig.draw_without_rendering()
     main = fig.axes[0]
     tube = next(t.get_text() for t in fig.legends[0].get_texts() if t.get_text().startswith("tube"))
-    if _tube_radius_pt(main) >= plots.TUBE_VISIBLE_PT:
+    if _tube_radius_pt(main) >= TUBE_VISIBLE_PT:
         assert "to scale" in tube and len(fig.axes) == 1
     else:  # too thin at the workspace's scale: a zoom shows it, and the legend says so
         assert "too thin" in tube and "to scale)" not in tube
-        assert max(_tube_radius_pt(ax) for ax in fig.axes[1:]) >= 5 * plots.TUBE_VISIBLE_PT
+        assert max(_tube_radius_pt(ax) for ax in fig.axes[1:]) >= 5 * TUBE_VISIBLE_PT
     assert (e == 0.1) == ("to scale" in tube)
     # nothing drawn off the page
     page = fig.bbox
@@ -290,7 +277,7 @@ def test_a_violated_trial_is_crossed_in_a_colour_no_kind_of_disturbance_uses(ex)
     kinds = ["bang-bang", "optimised", "random", "worst-direction"]
     rows = [{"trial": k, "kind": kinds[k % 4], "tube_ratio": 0.5 + 0.1 * k, "least_avoided_clearance": 0.02,
              "satisfied": k != 3} for k in range(8)]
-    fig = plots.trials_figure(replace(ex, trials=rows))
+    fig = trials_figure(replace(ex, trials=hand_trials(rows)))
     for ax in fig.axes:
         crosses = {to_rgb(line.get_color()) for line in ax.get_lines() if line.get_marker() == "x"}
         kind_colours = {to_rgb(line.get_color()) for line in ax.get_lines() if line.get_label() in kinds}

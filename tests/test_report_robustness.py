@@ -6,11 +6,10 @@ import dataclasses
 import json
 from fractions import Fraction
 from pathlib import Path
-from types import SimpleNamespace
 
 import pytest
 from click.testing import CliRunner
-from helpers import hand_built_mission, line, transition_result
+from helpers import hand_built_mission, hand_execution, hand_replay, line
 
 from tubeplan.cli.commands import cli
 from tubeplan.control.tube import compute_tube
@@ -18,9 +17,11 @@ from tubeplan.logic.windows import window_slacks
 from tubeplan.model.formats import Run, RunStep, dumps
 from tubeplan.model.missionfile import load_mission_text
 from tubeplan.model.mitl import parse
-from tubeplan.report import plots
 from tubeplan.report.htmlreport import render_html
-from tubeplan.stages.execute import Execution, Replay, Segment, judge_replay
+from tubeplan.report.timeline import timeline_figure
+from tubeplan.stages.execute import Execution
+from tubeplan.stages.judge import judge_replay
+from tubeplan.stages.replay import Replay
 
 MISSIONS = Path(__file__).resolve().parent.parent / "missions"
 SPEC = "G !obs & F[6,12] goal1 & F[20,30] goal2"
@@ -46,21 +47,9 @@ def plan_execution(formula: str = SPEC) -> Execution:
     held to its planned time, judged on ``formula``."""
     mission = load_mission_text(MISSION, "paper plan")
     steps = PLAN + [("R11", "R11", "1")] * STAYS
-    segs, t = [], Fraction(0)
-    for source, target, duration in steps:
-        d = Fraction(duration)
-        result = transition_result(source, target, float(t), float(d), line(CENTRES[source], CENTRES[target]))
-        result = dataclasses.replace(result, duration=d)  # exact, as the closed loop gives it
-        segs.append(Segment(source, target, t, t + d, float(t), result))
-        t += d
-    replay = Replay(tuple(segs), prefix_steps=len(PLAN), cycle_len=1, repetitions=STAYS)
-    tube = compute_tube(mission)
-    f = parse(formula)
-    j = judge_replay(replay, mission, tube, f)
-    report = {"mission": {"name": mission.name, "sha256": mission.sha256}, "formula": formula,
-              "satisfied": j.satisfied, "verdicts": j.verdicts.to_dict(), "margins": j.margins.to_dict(),
-              "failure": None, "transitions": [], "tube": tube.to_dict(), "generator": {"tubeplan": "test"}}
-    return Execution(report, replay, SimpleNamespace(mission=mission, tube=tube), f, j.realised, j.satisfied)
+    replay = hand_replay([(source, target, duration, line(CENTRES[source], CENTRES[target]))
+                          for source, target, duration in steps], repetitions=STAYS)
+    return hand_execution(mission, replay, formula)
 
 
 @pytest.fixture(scope="module")
@@ -90,7 +79,7 @@ def windows(report: dict) -> dict:
 
 
 def test_goal2_may_come_19_3_s_later_though_its_slack_is_0_7_s(ex):
-    goal2 = windows(ex.report)["F[20,30] goal2"]
+    goal2 = windows(ex.to_dict())["F[20,30] goal2"]
     # the slack: the first arrival inside [20, 30] (20.7 s) is 0.7 s after the window opened
     assert (goal2["met_at"], goal2["slack"]) == (20.7, 0.7)
     # but the robot is at goal2 from 10.7 s on: every arrival may come 19.3 s later (10.7 s to 30 s), and no
@@ -101,13 +90,13 @@ def test_goal2_may_come_19_3_s_later_though_its_slack_is_0_7_s(ex):
 
 
 def test_the_report_holds_every_window_and_the_whole_formula(ex):
-    w = windows(ex.report)
+    w = windows(ex.to_dict())
     assert w["F[6,12] goal1"]["time_robustness"] == {"left": 0.3, "right": 5.7}
     assert w["F[6,12] goal1"]["time_robustness_per_leg"] == {"left": 0.3, "right": 5.7}
     # nothing the timing does brings an obstacle into the run: infinite both ways, written "inf"
     assert w["G !obs"]["time_robustness"] == w["G !obs"]["time_robustness_per_leg"] == {"left": "inf", "right": "inf"}
     # the formula: the least of its conjuncts, goal1's window
-    mg = ex.report["margins"]
+    mg = ex.to_dict()["margins"]
     assert mg["time_robustness"] == mg["time_robustness_per_leg"] == {"left": 0.3, "right": 5.7}
     # the old keys stay as they were
     assert (w["F[6,12] goal1"]["slack_after_start"], w["F[6,12] goal1"]["slack_before_end"]) == (0.3, 5.7)
@@ -117,7 +106,7 @@ def test_the_report_file_writes_infinity_as_the_string_inf_and_satisfies_its_sch
     jsonschema = pytest.importorskip("jsonschema")
     from tubeplan.model.schema import schema_text
 
-    text = dumps(ex.report["margins"])
+    text = dumps(ex.margins.to_dict())
     assert '"left": "inf"' in text and "Infinity" not in text
     report = json.loads(schema_text("report"))
     validator = jsonschema.Draft202012Validator({"$defs": report["$defs"], **report["properties"]["margins"]})
@@ -138,7 +127,7 @@ def test_a_replay_that_did_not_complete_has_no_time_robustness():
 def test_a_violated_window_says_how_far_the_arrivals_must_move(late):
     # goal1 comes at 6.3 s: 0.7 s too early for [7, 9]; no advance helps
     assert not late.satisfied
-    w = windows(late.report)["F[7,9] goal1"]
+    w = windows(late.to_dict())["F[7,9] goal1"]
     assert (w["satisfied"], w["met_at"], w["slack"]) == (False, None, None)
     assert w["time_robustness"] == {"left": "inf", "right": 0.7}
     assert w["time_robustness_per_leg"] == {"left": "inf", "right": 0.7}
@@ -243,7 +232,7 @@ def test_evaluate_keeps_its_first_line_and_prints_it_alone_without_the_option(tm
 
 
 def test_the_timeline_draws_the_robustness_from_the_arrival_that_met_each_window(ex):
-    fig = plots.timeline_figure(ex)
+    fig = timeline_figure(ex)
     ax = fig.axes[0]
     end = ax.get_xlim()[1]
     bars = [ln for ln in ax.get_lines() if ln.get_gid() == "time robustness"]
@@ -294,11 +283,9 @@ def test_execute_reports_the_robustness_of_the_paper_feasible_plan(tmp_path):
 
 def test_a_per_leg_robustness_not_computed_reads_n_a(ex):
     # the per-leg search has a limit: past it the report holds null, and every reader says n/a
-    report = json.loads(dumps(ex.report))
-    report["margins"]["time_robustness_per_leg"] = None
-    for w in report["margins"]["windows"]:
-        w["time_robustness_per_leg"] = None
-    limited = dataclasses.replace(ex, report=report)
+    margins = dataclasses.replace(ex.margins, time_robustness_per_leg=None,
+                                  windows=[dict(w, time_robustness_per_leg=None) for w in ex.margins.windows])
+    limited = dataclasses.replace(ex, margins=margins)
     lines = limited.summary().splitlines()
     assert "  time robustness: the arrivals may be 5.7 s later or 0.3 s earlier (per leg: n/a)" in lines
     assert "  F[20,30] goal2: met at 20.7 s; the arrivals may be 19.3 s later; no advance changes the verdict " \

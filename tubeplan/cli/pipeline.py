@@ -13,6 +13,7 @@ check). Each output is written whole (atomically) or not at all. The pair cache 
 """
 from __future__ import annotations
 
+import dataclasses
 import errno
 import fcntl
 import logging
@@ -51,10 +52,10 @@ def _plot_format(fmt: str) -> str:
 
 
 def _figures(ex, folder, fmt: str, warn: Callable[[str], None]):
-    """Draw the figures into ``folder``; the execution with their paths in ``plots`` and ``figures``
-    of its report, and what failed in ``plot_warnings`` (and through ``warn``): no figure is worth
-    the report."""
-    from tubeplan.report.plots import figure_entry, save_figures
+    """Draw the figures into ``folder``; the execution with those written as its ``figures``, and what
+    failed in its ``plot_warnings`` (and through ``warn``): no figure is worth the report."""
+    from tubeplan.report.figures import figure_entry
+    from tubeplan.report.plots import save_figures
 
     failures: list = []
 
@@ -63,29 +64,30 @@ def _figures(ex, folder, fmt: str, warn: Callable[[str], None]):
         warn(message)
 
     paths = save_figures(ex, folder, fmt, on_error=failed)
-    ex = ex.with_report(plots=[str(p) for p in paths], figures=[figure_entry(ex, Path(p).stem, p) for p in paths])
-    return ex.with_report(plot_warnings=failures) if failures else ex
+    return dataclasses.replace(ex, figures=tuple(figure_entry(ex, Path(p).stem, p) for p in paths),
+                               plot_warnings=(*ex.plot_warnings, *failures))
 
 
-def _html(ex, path, shown, warn: Callable[[str], None], *, entries=None, wts=None):
+def _html(ex, path, shown, warn: Callable[[str], None], *, files=None, wts=None):
     """Write ``report.html`` to ``path`` (``shown``: the path the report names); the execution with
-    ``html`` in its report, or with a warning in ``plot_warnings`` (and through ``warn``) when the
-    page cannot be written, like a figure."""
+    its ``html``, or with a warning in its ``plot_warnings`` (and through ``warn``) when the page
+    cannot be written, like a figure. ``files``: where to read each figure now, by name, when not
+    yet at the path the report names."""
     from tubeplan.report.htmlreport import write_html
 
-    failures = list(ex.report.get("plot_warnings") or [])
+    failures = list(ex.plot_warnings)
 
     def failed(message: str) -> None:
         failures.append(message)
         warn(message)
 
-    page = ex.with_report(html=str(shown))
+    page = dataclasses.replace(ex, html=str(shown))
     try:
-        write_html(page, path, entries=entries, wts=wts, warn=failed)
+        write_html(page, path, files=files, wts=wts, warn=failed)
     except OutputError as exc:
         page = ex
         failed(f"report.html not written: {exc}")
-    return page.with_report(plot_warnings=failures) if failures else page
+    return dataclasses.replace(page, plot_warnings=tuple(failures))
 
 
 def execute_file(mission_path, run_path, output="-", *, plots=None, plot_format="png", cycles=None,
@@ -128,7 +130,7 @@ def execute_file(mission_path, run_path, output="-", *, plots=None, plot_format=
     if plots:
         ex = _figures(ex, plots, fmt, warn)
     if html is not None:
-        ex = _html(ex, html, html, warn, entries=ex.report.get("figures"), wts=wts_doc)
+        ex = _html(ex, html, html, warn, wts=wts_doc)
     write_text_atomic(output, dumps(ex.to_dict()))
     return ex
 
@@ -404,21 +406,19 @@ def _run_stages(mission, out: Path, *, final: Path, loaded: float, workers, sche
     t0 = time.perf_counter()
     ex = execute_run(mission, result.run, trials=trials, seed=seed)
     seconds["execute"] = time.perf_counter() - t0
-    ex = ex.with_report(plots=[], stages_seconds={k: round(v, 3) for k, v in seconds.items()})
+    ex = dataclasses.replace(ex, stages_seconds={k: round(v, 3) for k, v in seconds.items()})
     write_text_atomic(out / "report.json", dumps(ex.to_dict()))  # first: whatever befalls the figures
     t0 = time.perf_counter()
     ex = _figures(ex, out / "plots", fmt, warn)
-    # where the page reads each figure now (in the staging folder), and the path the report names
-    staged = [dict(entry, file=entry["path"], path=str(final / Path(entry["path"]).relative_to(out)))
-              for entry in ex.report["figures"]]
+    figures = ex.figures or ()
+    staged = {f.name: f.path for f in figures}  # where the page reads each figure now: the staging folder
     seconds["plots"] = time.perf_counter() - t0
-    ex = ex.with_report(plots=[str(final / Path(p).relative_to(out)) for p in ex.report["plots"]],
-                        figures=[{k: v for k, v in entry.items() if k != "file"} for entry in staged],
-                        stages_seconds={k: round(v, 3) for k, v in seconds.items()})
-    ex = _html(ex, out / "report.html", final / "report.html", warn, entries=staged, wts=wts.to_dict())
+    ex = dataclasses.replace(ex, figures=tuple(dataclasses.replace(f, path=str(final / Path(f.path).relative_to(out)))
+                                               for f in figures),
+                             stages_seconds={k: round(v, 3) for k, v in seconds.items()})
+    ex = _html(ex, out / "report.html", final / "report.html", warn, files=staged, wts=wts.to_dict())
     write_text_atomic(out / "report.json", dumps(ex.to_dict()))
-    drawn = len(ex.report["plots"])
     say(printable(f"execute: {'satisfied' if ex.satisfied else 'violated'} in {seconds['execute']:.1f} s; "
-                  f"{drawn} figure(s) in {final / 'plots'}"
-                  + (f"; the report as a page: {ex.report['html']}" if ex.report.get("html") else "")))
+                  f"{len(ex.plots)} figure(s) in {final / 'plots'}"
+                  + (f"; the report as a page: {ex.html}" if ex.html else "")))
     return PipelineResult(0 if ex.satisfied else 1, "execute", ex.summary(), seconds, ex)

@@ -1,7 +1,7 @@
 """Disturbances that try to push the real robot out of its tube.
 
 ``execute --trials N`` replays the plan under disturbances of norm at most ``d~``; besides random
-ones (:func:`tubeplan.stages.execute.random_disturbance`) it uses three adversaries that aim at the
+ones (:func:`tubeplan.stages.trials.random_disturbance`) it uses three adversaries that aim at the
 quadratic form ``delta^T P delta`` with ``P = Tube.push_metric()`` (``M / c^2`` for an LMI tube, so
 that 1 is the tube's boundary):
 

@@ -23,10 +23,15 @@ import urllib.parse
 from pathlib import Path
 from typing import Callable, Optional
 
+from tubeplan import __version__
 from tubeplan.core.outputs import write_text_atomic
 from tubeplan.logic.evaluator import evaluate
 from tubeplan.logic.timing import robustness_text
-from tubeplan.model.mitl import avoided_propositions
+from tubeplan.model.mitl import avoided_propositions, format_formula
+from tubeplan.report.figures import drawn_figures, figure_entry
+from tubeplan.report.plots import FIGURES
+from tubeplan.stages.execute import Execution, ReportFigure
+from tubeplan.stages.judge import Guarantee
 
 __all__ = ["render_html", "write_html", "figure_images"]
 
@@ -159,22 +164,22 @@ def _table(headers: list, rows: list, classes: Optional[list] = None, numeric: t
     return "\n".join(out)
 
 
-def figure_images(ex, entries: Optional[list] = None, warn: Callable[[str], None] = log.warning) -> list:
+def figure_images(ex: Execution, files: Optional[dict] = None, warn: Callable[[str], None] = log.warning) -> list:
     """``(entry, data URI)`` of every figure that applies to ``ex``.
 
-    A figure listed in ``entries`` (the report's ``figures``; an entry's ``file``, when present, is
-    where to read it now, else its ``path``) is read from its file when that is PNG or SVG; any
-    other figure (a PDF, one not written) is drawn again, as PNG.
+    A figure that ``ex`` lists (its ``figures``) is read from its file when that is PNG or SVG: from
+    ``files[name]`` when given (where the file is now, when that is not yet where the report names
+    it), else from its ``path``; any other figure (a PDF, one not written) is drawn again, as PNG.
     """
-    from tubeplan.report import plots
-
-    by_name = {e["name"]: e for e in entries or []}
+    by_name = {f.name: f for f in ex.figures or ()}
+    files = files or {}
     out = []
-    for name in plots.drawn_figures(ex):
+    for name in drawn_figures(ex):
         entry = by_name.get(name)
         data = mime = None
-        if entry is not None:
-            source = Path(entry.get("file") or entry["path"])
+        where = files.get(name) or (entry.path if entry is not None else None)
+        if where is not None:
+            source = Path(where)
             mime = _MIME.get(source.suffix.lstrip(".").lower())
             if mime:
                 try:
@@ -184,25 +189,24 @@ def figure_images(ex, entries: Optional[list] = None, warn: Callable[[str], None
         if data is None:
             try:
                 buf = io.BytesIO()
-                plots.FIGURES[name](ex).savefig(buf, dpi=110, format="png")
+                FIGURES[name](ex).savefig(buf, dpi=110, format="png")
                 data, mime = buf.getvalue(), "image/png"
             except Exception as exc:  # a figure that cannot be drawn costs that figure only
                 warn(f"report.html: figure {name} not drawn: {type(exc).__name__}: {exc}")
                 continue
-        shown = {k: v for k, v in (entry or plots.figure_entry(ex, name, None)).items() if k != "file"}
-        out.append((shown, f"data:{mime};base64," + base64.b64encode(data).decode("ascii")))
+        uri = f"data:{mime};base64," + base64.b64encode(data).decode("ascii")
+        out.append((entry or figure_entry(ex, name, None), uri))
     return out
 
 
-def _plan_rows(ex) -> tuple:
+def _plan_rows(ex: Execution) -> tuple:
     """Rows of the plan: every replayed position with its planned and real arrival and labels."""
-    r = ex.report
-    m = ex.context.mission
+    m = ex.mission
     labels = {g.id: sorted(g.labels) for g in m.regions}
     rp = ex.replay
     cycle_from = rp.prefix_steps + (rp.repetitions - 1) * rp.cycle_len  # the repetition taken as the cycle
     rows, classes = [], []
-    trans = r.get("transitions", [])
+    trans = [s.to_dict() for s in rp.segments]  # as the report gives them
     if trans:
         first = trans[0]["source"]
         rows.append(["0", _e(first), _num(0.0), _num(0.0), _e(", ".join(labels.get(first, []))) or "—", "prefix"])
@@ -217,9 +221,10 @@ def _plan_rows(ex) -> tuple:
     return rows, classes
 
 
-def _windows_table(report: dict) -> str:
+def _windows_table(windows: list) -> str:
+    """The formula's timed operators, one row each (``margins.windows``)."""
     rows = []
-    for w in report.get("margins", {}).get("windows", []):
+    for w in windows:
         window = f"[{_num(w['window'][0])}, {'∞' if w['window'][1] is None else _num(w['window'][1])}]"
         at = w.get("window_at")
         at_text = "—" if not at else f"[{_num(at[0])}, {'∞' if at[1] is None else _num(at[1])}]"
@@ -281,10 +286,9 @@ def _window_span(w: dict) -> str:
     return f"[{_num(at[0])}, {'∞' if at[1] is None else _num(at[1])}] s"
 
 
-def _tightest(report: dict) -> str:
-    """The summary's line on the windows: the first that failed, else the window with an end of
-    least slack, else why there is none."""
-    windows = report.get("margins", {}).get("windows", [])
+def _tightest(windows: list) -> str:
+    """The summary's line on the windows (``margins.windows``): the first that failed, else the window
+    with an end of least slack, else why there is none."""
     for w in windows:
         if w.get("satisfied") is False:
             when = f" at {_num(w['violated_at'])} s" if w.get("violated_at") is not None else (
@@ -308,9 +312,9 @@ def _tightest(report: dict) -> str:
             f"(window {_window_span(w)}{event})")
 
 
-def _duration(ex) -> str:
+def _duration(ex: Execution) -> str:
     """The summary's line on the plan: how long it is planned and how long the replay took."""
-    trans = ex.report.get("transitions", [])
+    trans = [s.to_dict() for s in ex.replay.segments]
     if not trans:
         return "no step was replayed"
     planned = trans[-1]["planned"][1] - trans[0]["planned"][0]
@@ -327,17 +331,17 @@ def _duration(ex) -> str:
     return f"{_num(planned)} s planned, {real} ({steps}{cycle})"
 
 
-def _guarantee_line(g: dict) -> str:
-    if not g:
+def _guarantee_line(g: Optional[Guarantee]) -> str:
+    if g is None:
         return "none stated"
-    text = (f"<strong>{_e(g['scope'])}</strong> (|d| &le; {_num(g.get('disturbance_bound'))}, certificate "
-            f"{_e(g.get('certificate') or 'none')})")
-    prem = g.get("premises", [])
+    text = (f"<strong>{_e(g.scope)}</strong> (|d| &le; {_num(g.disturbance_bound)}, certificate "
+            f"{_e(g.certificate or 'none')})")
+    prem = g.premises
     if prem:
-        proven = sum(1 for p in prem if p["proven"])
+        proven = sum(1 for p in prem if p.proven)
         text += f"; {proven} of {len(prem)} premises proven, {len(prem) - proven} assumed"
-    if g.get("reasons"):
-        text += "; " + _e("; ".join(g["reasons"]))
+    if g.reasons:
+        text += "; " + _e("; ".join(g.reasons))
     return text
 
 
@@ -355,7 +359,7 @@ def _anchor(name: str) -> str:
     return "".join(c if c.isascii() and (c.isalnum() or c in "-_") else "_" for c in name)
 
 
-def render_html(ex, images: list, wts: Optional[dict] = None, warnings: Optional[list] = None,
+def render_html(ex: Execution, images: list, wts: Optional[dict] = None, warnings: Optional[list] = None,
                 base=None) -> str:
     """The page (see the module docstring) of the execution ``ex`` with the figures ``images``
     (``(entry, data URI)`` pairs, :func:`figure_images`) and, when given, the WTS document.
@@ -364,35 +368,36 @@ def render_html(ex, images: list, wts: Optional[dict] = None, warnings: Optional
     the figures' files are relative to it.
     """
     base = Path(base if base is not None else ".")
-    r = ex.report
-    name = r["mission"]["name"]
+    name = ex.mission.name
+    formula = format_formula(ex.formula)
     parts = []
     sections = [("verdicts", "Verdicts"), ("plan", "Plan"), ("formula", "Formula and windows"),
                 ("margins", "Margins"), ("tube", "Tube certificate"), ("transitions", "Transitions")]
     if wts is not None:
         sections.append(("abstraction", "Abstraction"))
-    if r.get("trials"):
+    if ex.trials is not None:
         sections.append(("trials", "Monte Carlo"))
     sections.append(("figures", "Figures"))
-    parts.append(f'<h1 id="top">{_e(name)} {_badge(r["satisfied"], "SATISFIED", "VIOLATED")}</h1>')
-    parts.append(f'<p><span class="formula">{_e(r["formula"])}</span></p>')
+    parts.append(f'<h1 id="top">{_e(name)} {_badge(ex.satisfied, "SATISFIED", "VIOLATED")}</h1>')
+    parts.append(f'<p><span class="formula">{_e(formula)}</span></p>')
 
     # the summary
-    g = r.get("guarantee") or {}
-    failed = [k.replace("_", " ") for k, v in r["verdicts"].items() if not v["satisfied"]]
-    verdict = _badge(r["satisfied"], "satisfied", "violated") + " " + (
+    g = ex.guarantee
+    verdicts = ex.verdicts.items()
+    failed = [k.replace("_", " ") for k, v in verdicts if not v.satisfied]
+    verdict = _badge(ex.satisfied, "satisfied", "violated") + " " + (
         _e("; ".join(f"{k} violated" for k in failed)) if failed else
-        _e(", ".join(k.replace("_", " ") for k in r["verdicts"]) + ": all satisfied"))
+        _e(", ".join(k.replace("_", " ") for k, _ in verdicts) + ": all satisfied"))
+    mg = ex.margins
+    windows = mg.windows or []
     facts = [("Verdict", verdict), ("Guarantee", _guarantee_line(g)), ("Plan duration", _duration(ex)),
-             ("Tightest window", _tightest(r))]
-    mg = r.get("margins") or {}
-    if mg.get("time_robustness") is not None:
+             ("Tightest window", _tightest(windows))]
+    if mg.time_robustness is not None:
         # the formula's own verdict on the timed run, the one its robustness keeps
-        held = evaluate(ex.formula, ex.realised).satisfied if ex.realised is not None else r["satisfied"]
-        facts.append(("Time robustness", _e(robustness_text(held, mg["time_robustness"],
-                                                           mg.get("time_robustness_per_leg")))))
-    if mg.get("least_avoided_clearance") is not None:
-        facts.append(("Least gap to avoided regions", f"{_num(mg['least_avoided_clearance'])} m"))
+        held = evaluate(ex.formula, ex.realised).satisfied if ex.realised is not None else ex.satisfied
+        facts.append(("Time robustness", _e(robustness_text(held, mg.time_robustness, mg.time_robustness_per_leg))))
+    if mg.least_avoided_clearance is not None:
+        facts.append(("Least gap to avoided regions", f"{_num(mg.least_avoided_clearance)} m"))
     parts.append('<section class="summary" id="summary" aria-label="Summary"><dl>'
                  + "".join(f"<dt>{_e(k)}</dt><dd>{v}</dd>" for k, v in facts) + "</dl>"
                  + '<nav aria-label="Sections"><ul>' + "".join(f'<li><a href="#{k}">{_e(t)}</a></li>'
@@ -401,27 +406,25 @@ def render_html(ex, images: list, wts: Optional[dict] = None, warnings: Optional
 
     # verdicts and guarantee
     parts.append('<h2 id="verdicts">Verdicts and guarantee</h2>')
-    rows = [[_e(k.replace("_", " ")), _badge(v["satisfied"]), _e(v.get("explanation") or "—")]
-            for k, v in r["verdicts"].items()]
+    rows = [[_e(k.replace("_", " ")), _badge(v.satisfied), _e(v.explanation or "—")] for k, v in verdicts]
     parts.append(_table(["verdict", "result", "why"], rows))
-    if r.get("failure"):
-        parts.append(f'<p><span class="badge bad">replay stopped</span> {_e(r["failure"])}</p>')
-    if g:
-        parts.append(f"<p>The verdict holds for <strong>{_e(g['scope'])}</strong> "
-                     f"(|d| &le; {_num(g.get('disturbance_bound'))}; "
-                     f"certificate: {_e(g.get('certificate') or 'none')}; nominal run robust to the tube: "
-                     f"{_badge((g.get('robust') or {}).get('satisfied'), 'yes', 'no')}).</p>")
-        if g.get("reasons"):
-            parts.append('<ul class="tight">' + "".join(f"<li>{_e(x)}</li>" for x in g["reasons"]) + "</ul>")
-        prem = [[_e(p["statement"]), _e(p["basis"]), _PROVEN if p["proven"] else _ASSUMED]
-                for p in g.get("premises", [])]
+    if ex.replay.failure:
+        parts.append(f'<p><span class="badge bad">replay stopped</span> {_e(ex.replay.failure)}</p>')
+    if g is not None:
+        parts.append(f"<p>The verdict holds for <strong>{_e(g.scope)}</strong> "
+                     f"(|d| &le; {_num(g.disturbance_bound)}; "
+                     f"certificate: {_e(g.certificate or 'none')}; nominal run robust to the tube: "
+                     f"{_badge(g.robust.get('satisfied'), 'yes', 'no')}).</p>")
+        if g.reasons:
+            parts.append('<ul class="tight">' + "".join(f"<li>{_e(x)}</li>" for x in g.reasons) + "</ul>")
+        prem = [[_e(p.statement), _e(p.basis), _PROVEN if p.proven else _ASSUMED] for p in g.premises]
         if prem:
             parts.append("<h3>What the guarantee rests on</h3>")
             parts.append('<p class="note">A proven premise is checked by tubeplan; an assumed one is taken as '
                          "given (about the robot, its environment or the controller's implementation) and is "
                          "not checked: the guarantee holds as far as it does.</p>")
             parts.append(_table(["premise", "basis", "status"], prem))
-    prov = r.get("provenance") or {}
+    prov = ex.provenance or {}
     if prov.get("status") == "mismatch":
         parts.append('<p><span class="badge bad">run planned on another mission</span> '
                      + _e("; ".join(prov.get("problems", []))) + "</p>")
@@ -437,7 +440,7 @@ def render_html(ex, images: list, wts: Optional[dict] = None, warnings: Optional
 
     # formula
     parts.append('<h2 id="formula">Formula and windows</h2>')
-    parts.append(f'<p><span class="formula">{_e(r["formula"])}</span></p>')
+    parts.append(f'<p><span class="formula">{_e(formula)}</span></p>')
     parts.append('<p class="note">Every timed operator, at any depth, with its tightest opening on the realised '
                  "timed run. A nested operator is opened at each position whose truth of it matters, and its "
                  "window counts from there; the slack is the distance of the meeting time to the nearer end of "
@@ -446,12 +449,12 @@ def render_html(ex, images: list, wts: Optional[dict] = None, warnings: Optional
                  "after an opening may move, all by the same amount, before the operator's verdict there "
                  "changes (any: no amount changes it); per leg, when smaller: with each leg late (or early) on "
                  "its own, how large the delays may grow in all.</p>")
-    parts.append(_windows_table(r))
+    parts.append(_windows_table(windows))
 
     # margins
     parts.append('<h2 id="margins">Margins</h2>')
-    avoid = sorted(avoided_propositions(ex.formula)) if getattr(ex, "formula", None) is not None else []
-    regions = sorted(mg.get("avoided_region_clearance") or {})
+    avoid = sorted(avoided_propositions(ex.formula))
+    regions = sorted(mg.avoided_region_clearance)
     which = (f" (here {_e(', '.join(avoid))}: {_e(', '.join(regions)) or 'no region'})" if avoid else
              " (here none: no proposition occurs only negated)")
     parts.append('<p class="note">Measured on the whole replayed real trajectory. A gap is the distance between '
@@ -460,26 +463,25 @@ def render_html(ex, images: list, wts: Optional[dict] = None, warnings: Optional
                  "“least gap to the other regions” also counts the regions to visit that a leg passes by, so it "
                  "can be smaller.</p>")
     rows = []
-    if "least_avoided_clearance" in mg:
-        rows.append(["least gap to the regions to avoid [m]", _num(mg.get("least_avoided_clearance"))])
-    if "workspace_clearance" in mg:
-        rows.append(["least gap to the workspace boundary [m]", _num(mg.get("workspace_clearance"))])
-    tb = mg.get("tube") or {}
+    if mg.measured:
+        rows.append(["least gap to the regions to avoid [m]", _num(mg.least_avoided_clearance)])
+        rows.append(["least gap to the workspace boundary [m]", _num(mg.workspace_clearance)])
+    tb = mg.tube
     if tb:
         rows.append(["largest position deviation / e_radius [m]",
                      f"{_num(tb.get('max_e_deviation'))} / {_num(tb.get('e_radius'))}"])
         rows.append(["largest velocity deviation / v_radius [m/s]",
                      f"{_num(tb.get('max_v_deviation'))} / {_num(tb.get('v_radius'))}"])
         rows.append(["largest tube measure (at most 1 inside)", _num(tb.get("max_ratio"))])
-    for key in ("input", "velocity"):
-        if key in mg:
-            rows.append([f"largest {key} / bound", f"{_num(100 * mg[key]['ratio'], 3)} %"])
-    for rid, c in (mg.get("avoided_region_clearance") or {}).items():
+    if mg.measured:
+        for key, measured in (("input", mg.input), ("velocity", mg.velocity)):
+            rows.append([f"largest {key} / bound", f"{_num(100 * measured['ratio'], 3)} %"])
+    for rid, c in mg.avoided_region_clearance.items():
         rows.append([f"least gap to {_e(rid)} (to avoid) [m]", _num(c)])
     parts.append(_table(["margin", "value"], rows, numeric=(1,)))
 
     # tube
-    tube = r.get("tube") or {}
+    tube = ex.context.tube.to_dict()  # its numbers as the report gives them
     parts.append('<h2 id="tube">Tube certificate</h2>')
     parts.append(f"<p>Mode <code>{_e(tube.get('mode'))}</code>, "
                  f"{_badge(tube.get('certified'), 'certified', 'not certified')} by "
@@ -496,7 +498,8 @@ def render_html(ex, images: list, wts: Optional[dict] = None, warnings: Optional
                  "The Margins' gaps count only the regions to avoid.</p>")
     rows = [[_e(t["source"]), _e(t["target"]), _num(t["planned_duration"]), _num(t["duration"]),
              _badge(t["accepted"], "accepted", "rejected"), _e(t["reason"]) or "—", _num(t["max_e_deviation"]),
-             _num(t["max_v_deviation"]), _num(t["min_obstacle_clearance"])] for t in r.get("transitions", [])]
+             _num(t["max_v_deviation"]), _num(t["min_obstacle_clearance"])]
+            for t in (s.to_dict() for s in ex.replay.segments)]
     parts.append(_table(["from", "to", "planned [s]", "real [s]", "outcome", "reason", "max |e| [m]",
                          "max |e_v| [m/s]", "least gap to the other regions [m]"], rows, numeric=(2, 3, 6, 7, 8),
                         compact=True))
@@ -527,42 +530,40 @@ def render_html(ex, images: list, wts: Optional[dict] = None, warnings: Optional
         else:
             parts.append('<p class="note">None.</p>')
 
-    links = {entry["name"]: _href(entry["path"], base) for entry, _ in images if entry.get("path")}
+    links = {entry.name: _href(entry.path, base) for entry, _ in images if entry.path}
     # trials
-    trials = r.get("trials")
-    if trials:
+    trials = ex.trials
+    if trials is not None:
         parts.append('<h2 id="trials">Monte Carlo</h2>')
-        parts.append(f"<p>{trials['satisfied']} of {trials['count']} trials satisfied (seed {trials['seed']}); "
-                     f"inside the tube: {_badge(trials.get('inside_tube'), 'yes', 'no')}; tube measure "
-                     f"<code>{_e(trials.get('tube_measure'))}</code>.</p>")
-        rows = [[_num(x["trial"]), _e(x["kind"]), _e(x["disturbance"]), _badge(x["satisfied"]),
-                 _num(x.get("tube_ratio")), _num(x.get("least_avoided_clearance")), _e(x.get("failure") or "—")]
-                for x in trials.get("runs", [])]
+        parts.append(f"<p>{trials.satisfied} of {trials.count} trials satisfied (seed {trials.seed}); "
+                     f"inside the tube: {_badge(trials.inside_tube, 'yes', 'no')}; tube measure "
+                     f"<code>{_e(trials.tube_measure)}</code>.</p>")
+        rows = [[_num(x.index), _e(x.kind), _e(x.disturbance), _badge(x.satisfied),
+                 _num(x.tube_ratio), _num(x.least_avoided_clearance), _e(x.failure or "—")]
+                for x in trials.runs]
         parts.append(_table(["trial", "kind", "disturbance", "verdict", "tube measure",
                              "least gap to the regions to avoid [m]", "failure"], rows, numeric=(0, 4, 5),
                             compact=True))
-        shown = [_figure(entry, uri, links.get(entry["name"])) for entry, uri in images
-                 if entry["kind"] == "monte-carlo"]
+        shown = [_figure(entry, uri, links.get(entry.name)) for entry, uri in images if entry.kind == "monte-carlo"]
         if shown:
             parts.append('<div class="figures">' + "\n".join(shown) + "</div>")
 
     # figures
     parts.append('<h2 id="figures">Figures</h2>')
-    rows = [[f'<a href="#figure-{_anchor(entry["name"])}">{_e(entry["name"])}</a>', _e(entry["kind"]),
-             "—" if entry["span"] is None else f"{_num(entry['span'][0])} – {_num(entry['span'][1])}",
-             f'<a href="{_e(links[entry["name"]])}"><code>{_e(urllib.parse.unquote(links[entry["name"]]))}</code></a>'
-             if entry["name"] in links else "embedded only"] for entry, _ in images]
+    rows = [[f'<a href="#figure-{_anchor(entry.name)}">{_e(entry.name)}</a>', _e(entry.kind),
+             "—" if entry.span is None else f"{_num(entry.span[0])} – {_num(entry.span[1])}",
+             f'<a href="{_e(links[entry.name])}"><code>{_e(urllib.parse.unquote(links[entry.name]))}</code></a>'
+             if entry.name in links else "embedded only"] for entry, _ in images]
     parts.append(_table(["figure", "kind", "time span [s]", "file"], rows, compact=True))
     if images:
         parts.append('<p class="note">Tap or click a figure to see it at full size'
                      + (" (its file)." if links else ".") + "</p>")
-    shown = [_figure(entry, uri, links.get(entry["name"])) for entry, uri in images if entry["kind"] != "monte-carlo"]
+    shown = [_figure(entry, uri, links.get(entry.name)) for entry, uri in images if entry.kind != "monte-carlo"]
     if shown:
         parts.append('<div class="figures">' + "\n".join(shown) + "</div>")
     for w in warnings or []:
         parts.append(f'<p><span class="badge bad">warning</span> {_e(w)}</p>')
-    gen = (r.get("generator") or {}).get("tubeplan")
-    parts.append(f'<p class="note">Written by tubeplan {_e(gen)}.</p>')
+    parts.append(f'<p class="note">Written by tubeplan {_e(__version__)}.</p>')
     body = "\n".join(parts)
     return ("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
             "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n"
@@ -570,30 +571,30 @@ def render_html(ex, images: list, wts: Optional[dict] = None, warnings: Optional
             f"{body}\n</main>\n</body>\n</html>\n")
 
 
-def _figure(entry: dict, uri: str, href: Optional[str]) -> str:
+def _figure(entry: ReportFigure, uri: str, href: Optional[str]) -> str:
     """One figure, full width, a link to see it at full size: its file (``href``, relative to the
     page) when it has one, else the same image enlarged over the page (no script: the link's
     target turns it into an overlay, which "close" ends)."""
-    name = _anchor(entry["name"])
-    span = "" if entry["span"] is None else f", t = {_num(entry['span'][0])} – {_num(entry['span'][1])} s"
-    img = f'<img src="{uri}" alt="{_e(entry["name"])}: {_e(entry["caption"])}">'
+    name = _anchor(entry.name)
+    span = "" if entry.span is None else f", t = {_num(entry.span[0])} – {_num(entry.span[1])} s"
+    img = f'<img src="{uri}" alt="{_e(entry.name)}: {_e(entry.caption)}">'
     zoom = close = ""
     if href is None:
         href = f"#zoom-{name}"
         zoom = f'<span class="zoom" id="zoom-{name}"></span>'
         close = f'<a class="close" href="#figure-{name}">close ✕</a>'
     return (f'<figure id="figure-{name}">{zoom}<a class="frame" href="{_e(href)}" title="see it at full size">'
-            f'{img}</a>{close}\n<figcaption><strong>{_e(entry["name"])}</strong> ({_e(entry["kind"])}{span}): '
-            f"{_e(entry['caption'])}</figcaption></figure>")
+            f'{img}</a>{close}\n<figcaption><strong>{_e(entry.name)}</strong> ({_e(entry.kind)}{span}): '
+            f"{_e(entry.caption)}</figcaption></figure>")
 
 
-def write_html(ex, path, *, entries: Optional[list] = None, wts: Optional[dict] = None,
+def write_html(ex: Execution, path, *, files: Optional[dict] = None, wts: Optional[dict] = None,
                warn: Callable[[str], None] = log.warning) -> Path:
-    """Write the page of ``ex`` to ``path`` (atomically); figures from ``entries`` (see
-    :func:`figure_images`), the abstraction's tables from the WTS document ``wts``.
+    """Write the page of ``ex`` to ``path`` (atomically); its figures read from their files (or from
+    ``files``, see :func:`figure_images`), the abstraction's tables from the WTS document ``wts``.
 
     The links to the figures' files are relative to the folder the page is read from: that of
-    the report's ``html`` (where the page will be) when it names one, else that of ``path``.
+    the execution's ``html`` (where the page will be) when it names one, else that of ``path``.
     """
     problems = []
 
@@ -601,8 +602,7 @@ def write_html(ex, path, *, entries: Optional[list] = None, wts: Optional[dict] 
         problems.append(message)
         warn(message)
 
-    images = figure_images(ex, entries, warn=note)
-    base = Path(ex.report.get("html") or path).parent
-    write_text_atomic(path, render_html(ex, images, wts, warnings=(ex.report.get("plot_warnings") or []) + problems,
-                                        base=base))
+    images = figure_images(ex, files, warn=note)
+    base = Path(ex.html or path).parent
+    write_text_atomic(path, render_html(ex, images, wts, warnings=[*ex.plot_warnings, *problems], base=base))
     return Path(path)
