@@ -15,7 +15,7 @@ Defaults of the optional keys
 - ``robot.initial.velocity``: zero.
 - ``dynamics.disturbance``: zero (``"0"`` for every coordinate).
 - ``bounds``: both ``lipschitz`` and ``J_lower`` null, i.e. estimated from the Jacobians of ``f`` by
-  :mod:`tubeplan.control.tube` (which says so).
+  :mod:`tubeplan.control.lemma1` (which says so).
 - ``tube``: ``{mode: auto}``: the LMI tube when it is certified, else Lemma 1's, else the less
   conservative of the two with the reasons neither is certified (:mod:`tubeplan.control.tube`). ``mode: lmi``
   and ``mode: auto`` take an optional ``max_gain`` (a bound on ``|K|_2``); ``mode: lemma`` takes ``k``
