@@ -136,3 +136,17 @@ def test_the_hook_skips_yaml_that_is_not_a_mission():
     assert run_hook(HOOKS).returncode == 0
     from tubeplan.cli.precommit import main
     assert main(["--strict", str(HOOKS)]) == 2
+
+
+def test_every_module_path_named_in_the_text_exists():
+    """A doc, docstring or message that names ``tubeplan/.../x.py`` or ``tubeplan.layer.module`` names a real one."""
+    missing = set()
+    for f, text in scanned_files():
+        for path in re.findall(r"\btubeplan/(?:[a-z_]+/)*[a-z_][a-z0-9_]*\.py\b", text):
+            if not (ROOT / path).is_file():
+                missing.add(f"{f.relative_to(ROOT)}: {path}")
+        for dotted in re.findall(r"(?<![\w./-])tubeplan\.(?:core|model|logic|control|stages|report|cli)\.[a-z_][a-z0-9_]*", text):
+            parts = dotted.split(".")
+            if not ((ROOT / "/".join(parts)).with_suffix(".py").is_file() or (ROOT / "/".join(parts)).is_dir()):
+                missing.add(f"{f.relative_to(ROOT)}: {dotted}")
+    assert sorted(missing) == []
