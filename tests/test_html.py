@@ -178,12 +178,18 @@ def test_user_text_is_escaped(ex):
 
 
 @pytest.mark.slow
-def test_figures_written_as_files_are_embedded_from_them(ex, tmp_path):
-    paths = plots.save_figures(ex, tmp_path / "plots", "svg")
+def test_figures_written_as_files_are_embedded_as_written(ex, tmp_path):
+    kept: dict = {}
+    paths = plots.save_figures(ex, tmp_path / "plots", "svg", images=kept)
     entries = [figure_entry(ex, p.stem, p) for p in paths]
-    images = figure_images(dataclasses.replace(ex, figures=tuple(entries)))
+    for p in paths:
+        p.write_bytes(b"not read back")  # the page embeds the bytes it was given, not the files' content
+    images = figure_images(dataclasses.replace(ex, figures=tuple(entries)), kept)
     assert [e.name for e, _ in images] == [p.stem for p in paths]
-    assert all(uri.startswith("data:image/svg+xml;base64,") for _, uri in images)
+    prefix = "data:image/svg+xml;base64,"
+    assert all(uri.startswith(prefix) for _, uri in images)
+    assert [base64.b64decode(uri[len(prefix):]) for _, uri in images] == [kept[p.stem] for p in paths]
+    assert all(kept[p.stem].lstrip().startswith(b"<?xml") for p in paths)
     assert [e.path for e, _ in images] == [str(p) for p in paths]
 
 

@@ -107,6 +107,12 @@ def test_every_module_says_first_what_it_owns(layer, module, path):
     assert first.endswith(".") and len(first) > 20, f"tubeplan.{layer}.{module}: first line {first!r}"
 
 
+def test_modules_stay_short():
+    long = {f"{layer}/{module}.py": n for layer, module, path in modules()
+            if (n := len(path.read_text().splitlines())) > MAX_MODULE_LINES}
+    assert long == {}, f"split these along a seam: {long}"
+
+
 def test_the_docstring_rule_is_read():
     """The ``May import:`` line is parsed as written: a layer with none fails, a list is read whole."""
     assert allowed("core") == set()

@@ -53,7 +53,8 @@ def _plot_format(fmt: str) -> str:
 
 def _figures(ex, folder, fmt: str, warn: Callable[[str], None]):
     """Draw the figures into ``folder``; the execution with those written as its ``figures``, and what
-    failed in its ``plot_warnings`` (and through ``warn``): no figure is worth the report."""
+    failed in its ``plot_warnings`` (and through ``warn``): no figure is worth the report. Returns the
+    execution and the figures' bytes by name, for the page."""
     from tubeplan.report.figures import figure_entry
     from tubeplan.report.plots import save_figures
 
@@ -63,16 +64,17 @@ def _figures(ex, folder, fmt: str, warn: Callable[[str], None]):
         failures.append(message)
         warn(message)
 
-    paths = save_figures(ex, folder, fmt, on_error=failed)
-    return dataclasses.replace(ex, figures=tuple(figure_entry(ex, Path(p).stem, p) for p in paths),
-                               plot_warnings=(*ex.plot_warnings, *failures))
+    images: dict = {}
+    paths = save_figures(ex, folder, fmt, on_error=failed, images=images)
+    ex = dataclasses.replace(ex, figures=tuple(figure_entry(ex, Path(p).stem, p) for p in paths),
+                             plot_warnings=(*ex.plot_warnings, *failures))
+    return ex, images
 
 
-def _html(ex, path, shown, warn: Callable[[str], None], *, files=None, wts=None):
+def _html(ex, path, shown, warn: Callable[[str], None], *, images=None, wts=None):
     """Write ``report.html`` to ``path`` (``shown``: the path the report names); the execution with
     its ``html``, or with a warning in its ``plot_warnings`` (and through ``warn``) when the page
-    cannot be written, like a figure. ``files``: where to read each figure now, by name, when not
-    yet at the path the report names."""
+    cannot be written, like a figure. ``images``: the figures' bytes by name, as they were written."""
     from tubeplan.report.htmlreport import write_html
 
     failures = list(ex.plot_warnings)
@@ -83,7 +85,7 @@ def _html(ex, path, shown, warn: Callable[[str], None], *, files=None, wts=None)
 
     page = dataclasses.replace(ex, html=str(shown))
     try:
-        write_html(page, path, files=files, wts=wts, warn=failed)
+        write_html(page, path, images=images, wts=wts, warn=failed)
     except OutputError as exc:
         page = ex
         failed(f"report.html not written: {exc}")
@@ -127,10 +129,11 @@ def execute_file(mission_path, run_path, output="-", *, plots=None, plot_format=
     ex = execute_run(mission, run, formula=parsed, cycles=cycles, trials=trials, seed=seed,
                      progress=progress, allow_mismatch=allow_mismatch, max_replay_steps=max_replay_steps,
                      run_name="standard input" if str(run_path) == "-" else str(run_path))
+    images = None
     if plots:
-        ex = _figures(ex, plots, fmt, warn)
+        ex, images = _figures(ex, plots, fmt, warn)
     if html is not None:
-        ex = _html(ex, html, html, warn, wts=wts_doc)
+        ex = _html(ex, html, html, warn, images=images, wts=wts_doc)
     write_text_atomic(output, dumps(ex.to_dict()))
     return ex
 
@@ -409,14 +412,13 @@ def _run_stages(mission, out: Path, *, final: Path, loaded: float, workers, sche
     ex = dataclasses.replace(ex, stages_seconds={k: round(v, 3) for k, v in seconds.items()})
     write_text_atomic(out / "report.json", dumps(ex.to_dict()))  # first: whatever befalls the figures
     t0 = time.perf_counter()
-    ex = _figures(ex, out / "plots", fmt, warn)
+    ex, images = _figures(ex, out / "plots", fmt, warn)
     figures = ex.figures or ()
-    staged = {f.name: f.path for f in figures}  # where the page reads each figure now: the staging folder
     seconds["plots"] = time.perf_counter() - t0
     ex = dataclasses.replace(ex, figures=tuple(dataclasses.replace(f, path=str(final / Path(f.path).relative_to(out)))
                                                for f in figures),
                              stages_seconds={k: round(v, 3) for k, v in seconds.items()})
-    ex = _html(ex, out / "report.html", final / "report.html", warn, files=staged, wts=wts.to_dict())
+    ex = _html(ex, out / "report.html", final / "report.html", warn, images=images, wts=wts.to_dict())
     write_text_atomic(out / "report.json", dumps(ex.to_dict()))
     say(printable(f"execute: {'satisfied' if ex.satisfied else 'violated'} in {seconds['execute']:.1f} s; "
                   f"{len(ex.plots)} figure(s) in {final / 'plots'}"

@@ -12,7 +12,7 @@ from typing import Optional
 
 from tubeplan.core.errors import FormatError
 
-__all__ = ["format_number", "decimal_number", "finite_or_none", "format_vector"]
+__all__ = ["format_number", "decimal_number", "finite_or_none", "rounded", "format_vector"]
 
 
 def format_number(x: Fraction) -> str:
@@ -67,6 +67,15 @@ def decimal_number(x) -> float | int:
 def finite_or_none(x) -> Optional[float]:
     """A float for a JSON file: ``None`` (null) for a missing, infinite or NaN value, which JSON cannot hold."""
     return None if x is None or not math.isfinite(x) else float(x)
+
+
+def rounded(x, digits: int = 4) -> Optional[float]:
+    """``x`` rounded to ``digits`` decimals, as a report gives a measurement (a clearance, a deviation,
+    a time of the replay): no more precision than the simulation has; None where not finite."""
+    if x is None:
+        return None
+    x = float(x)
+    return round(x, digits) if math.isfinite(x) else None
 
 
 def format_vector(x, digits: Optional[int] = None) -> str:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import Optional
 
-from tubeplan.core.rounding import rounded
+from tubeplan.core.decimals import rounded
 from tubeplan.logic.evaluator import _evaluator_for
 from tubeplan.logic.timing import robustness_dict, time_robustness
 from tubeplan.model.mitl import (

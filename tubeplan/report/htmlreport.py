@@ -164,29 +164,22 @@ def _table(headers: list, rows: list, classes: Optional[list] = None, numeric: t
     return "\n".join(out)
 
 
-def figure_images(ex: Execution, files: Optional[dict] = None, warn: Callable[[str], None] = log.warning) -> list:
+def figure_images(ex: Execution, images: Optional[dict] = None, warn: Callable[[str], None] = log.warning) -> list:
     """``(entry, data URI)`` of every figure that applies to ``ex``.
 
-    A figure that ``ex`` lists (its ``figures``) is read from its file when that is PNG or SVG: from
-    ``files[name]`` when given (where the file is now, when that is not yet where the report names
-    it), else from its ``path``; any other figure (a PDF, one not written) is drawn again, as PNG.
+    A figure that ``ex`` lists (its ``figures``) as PNG or SVG is embedded as it was written, from
+    ``images[name]`` (its bytes, as :func:`~tubeplan.report.plots.save_figures` keeps them); any
+    other figure (a PDF, one not written, one whose bytes are not given) is drawn again, as PNG.
+    Nothing is read from disk.
     """
     by_name = {f.name: f for f in ex.figures or ()}
-    files = files or {}
+    images = images or {}
     out = []
     for name in drawn_figures(ex):
         entry = by_name.get(name)
-        data = mime = None
-        where = files.get(name) or (entry.path if entry is not None else None)
-        if where is not None:
-            source = Path(where)
-            mime = _MIME.get(source.suffix.lstrip(".").lower())
-            if mime:
-                try:
-                    data = source.read_bytes()
-                except OSError as exc:
-                    warn(f"report.html: figure {name} not read from {source}: {exc.strerror or exc}")
-        if data is None:
+        data = images.get(name) if entry is not None else None
+        mime = _MIME.get(Path(entry.path).suffix.lstrip(".").lower()) if data is not None and entry else None
+        if data is None or mime is None:
             try:
                 buf = io.BytesIO()
                 FIGURES[name](ex).savefig(buf, dpi=110, format="png")
@@ -588,10 +581,10 @@ def _figure(entry: ReportFigure, uri: str, href: Optional[str]) -> str:
             f"{_e(entry.caption)}</figcaption></figure>")
 
 
-def write_html(ex: Execution, path, *, files: Optional[dict] = None, wts: Optional[dict] = None,
+def write_html(ex: Execution, path, *, images: Optional[dict] = None, wts: Optional[dict] = None,
                warn: Callable[[str], None] = log.warning) -> Path:
-    """Write the page of ``ex`` to ``path`` (atomically); its figures read from their files (or from
-    ``files``, see :func:`figure_images`), the abstraction's tables from the WTS document ``wts``.
+    """Write the page of ``ex`` to ``path`` (atomically); its figures embedded from ``images`` (their
+    bytes by name, see :func:`figure_images`), the abstraction's tables from the WTS document ``wts``.
 
     The links to the figures' files are relative to the folder the page is read from: that of
     the execution's ``html`` (where the page will be) when it names one, else that of ``path``.
@@ -602,7 +595,7 @@ def write_html(ex: Execution, path, *, files: Optional[dict] = None, wts: Option
         problems.append(message)
         warn(message)
 
-    images = figure_images(ex, files, warn=note)
+    embedded = figure_images(ex, images, warn=note)
     base = Path(ex.html or path).parent
-    write_text_atomic(path, render_html(ex, images, wts, warnings=[*ex.plot_warnings, *problems], base=base))
+    write_text_atomic(path, render_html(ex, embedded, wts, warnings=[*ex.plot_warnings, *problems], base=base))
     return Path(path)

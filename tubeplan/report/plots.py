@@ -9,8 +9,10 @@ inputs and a 1-D position over time (:mod:`~tubeplan.report.series`), the timeli
 """
 from __future__ import annotations
 
+import io
 import logging
 from pathlib import Path
+from typing import Optional
 
 from tubeplan.core.errors import OutputError
 from tubeplan.core.outputs import open_output
@@ -38,7 +40,7 @@ FIGURES = {
 }
 
 
-def save_figures(ex: Execution, folder, fmt: str = "png", on_error=None) -> list:
+def save_figures(ex: Execution, folder, fmt: str = "png", on_error=None, images: Optional[dict] = None) -> list:
     """Write every figure as ``<folder>/<name>.<fmt>``; return the paths written.
 
     With a one-coordinate position there is no plane: the ``PLANE_FIGURES`` are not written; the
@@ -46,7 +48,9 @@ def save_figures(ex: Execution, folder, fmt: str = "png", on_error=None) -> list
     Each file is written as :func:`tubeplan.core.outputs.open_output` writes (a temporary file of
     its own, then renamed; a device in place). Without ``on_error`` the first figure that cannot be
     drawn or written raises; with it, ``on_error(message)`` is called instead and the others are
-    still written (a figure is a by-product: it must not cost the report).
+    still written (a figure is a by-product: it must not cost the report). ``images``, when given,
+    receives each written figure's bytes by name, so that a page can embed them without reading the
+    files back.
     """
     folder = Path(folder)
 
@@ -67,9 +71,10 @@ def save_figures(ex: Execution, folder, fmt: str = "png", on_error=None) -> list
         make = FIGURES[name]
         path = folder / f"{name}.{fmt}"
         try:
-            fig = make(ex)
+            buf = io.BytesIO()
+            make(ex).savefig(buf, dpi=130, format=fmt)
             with open_output(path, binary=True) as fh:
-                fig.savefig(fh, dpi=130, format=fmt)
+                fh.write(buf.getvalue())
         except OutputError as exc:
             failed(f"figure {name} not written: {exc}", exc)
             continue
@@ -78,4 +83,6 @@ def save_figures(ex: Execution, folder, fmt: str = "png", on_error=None) -> list
                    OutputError(f"{path}: cannot draw the figure: {type(exc).__name__}: {exc}"))
             continue
         paths.append(path)
+        if images is not None:
+            images[name] = buf.getvalue()
     return paths

@@ -19,7 +19,6 @@ from typing import Optional, TypedDict
 
 import casadi
 import numpy as np
-from matplotlib import patheffects
 from matplotlib.artist import Artist
 from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
@@ -32,6 +31,7 @@ from tubeplan.core.errors import InputError, OutputError, printable
 from tubeplan.core.outputs import open_output
 from tubeplan.model.mission import Box, Mission
 from tubeplan.model.mitl import avoided_propositions
+from tubeplan.report.style import HALO, user_text
 from tubeplan.stages.check import HOLD_TOLERANCE
 from tubeplan.stages.checkreport import CheckReport
 
@@ -39,7 +39,6 @@ __all__ = ["holdability_grid", "least_residuals", "preview_figure", "write_previ
            "PREVIEW_FORMATS"]
 
 PREVIEW_FORMATS = ("png", "svg", "pdf")
-HALO = [patheffects.withStroke(linewidth=2.6, foreground="white")]
 BAD = "tab:red"
 SAFE = "tab:blue"
 HELD = "tab:green"
@@ -157,10 +156,6 @@ def _problems(report: CheckReport) -> _Problems:
     return out
 
 
-def _text(text) -> str:
-    return str(text).replace("$", "\\$")
-
-
 def preview_figure(report: CheckReport, grid: int = 101) -> Figure:
     """The preview of the mission that ``report`` checked (see the module docstring)."""
     m, sets, tube = report.mission, report.sets, report.tube
@@ -221,7 +216,7 @@ def preview_figure(report: CheckReport, grid: int = 101) -> Figure:
         if bad:
             ax.add_patch(Circle(g.center[:2], g.radius, fill=False, ec=BAD, lw=2.2, zorder=4))
         extra = sorted(g.labels - {g.id})
-        name = _text(g.id + (f"\n{{{','.join(extra)}}}" if extra else ""))
+        name = user_text(g.id + (f"\n{{{','.join(extra)}}}" if extra else ""))
         if math.dist(start[:2], g.center[:2]) < g.radius:  # the label above the start's marker, not under it
             ax.annotate(name, (start[0], start[1]), xytext=(0, START_MS / 2 + START_GAP), textcoords="offset points",
                         ha="center", va="bottom", fontsize=7.5, color="0.05", zorder=10, path_effects=HALO,
@@ -264,10 +259,10 @@ def preview_figure(report: CheckReport, grid: int = 101) -> Figure:
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     slice_note = "" if m.n == 2 else " (plane through the start)"
-    ax.set_title(_text(f"{m.name}: preview before abstract, {verdict}{slice_note}\n{m.specification}"), fontsize=9)
+    ax.set_title(user_text(f"{m.name}: preview before abstract, {verdict}{slice_note}\n{m.specification}"), fontsize=9)
     fig.legend(handles=handles, loc="outside right upper", fontsize=7.5, frameon=False)
     if lines:
-        fig.text(0.01, 0.005, _text("\n".join(lines)), fontsize=7.5, va="bottom", ha="left", color="0.1")
+        fig.text(0.01, 0.005, user_text("\n".join(lines)), fontsize=7.5, va="bottom", ha="left", color="0.1")
         engine = fig.get_layout_engine()
         assert isinstance(engine, ConstrainedLayoutEngine)  # the figure is made with layout="constrained"
         below = (0.08 + 0.16 * len(lines)) / height  # the summary's share of the figure's height
@@ -317,7 +312,7 @@ def _line_preview(report: CheckReport, box: Box, which: str, problems: _Problems
         ax.axvspan(g.center[0] - g.radius, g.center[0] + g.radius, color=colour, alpha=0.2, lw=0, gid=f"region {g.id}")
         if bad:
             ax.axvspan(g.center[0] - g.radius, g.center[0] + g.radius, fill=False, ec=BAD, lw=2.2)
-        ax.text(g.center[0], 1.01, _text(("✕ " if bad else "") + g.id), transform=ax.get_xaxis_transform(),
+        ax.text(g.center[0], 1.01, user_text(("✕ " if bad else "") + g.id), transform=ax.get_xaxis_transform(),
                 ha="center", va="bottom", fontsize=7, color=BAD if bad else "0.1")
     lo, hi = m.workspace.lower[0], m.workspace.upper[0]
     for b in (lo, hi):
@@ -327,9 +322,9 @@ def _line_preview(report: CheckReport, box: Box, which: str, problems: _Problems
             ax.axvline(b, color="0.3", ls="--", lw=1)
     ax.plot(m.robot.initial_position[0], 0, "*", ms=14, mec="black",
             color="gold" if problems["start_held"] else BAD, label="start")
-    ax.set_xlabel(_text(f"{m.dynamics.position[0]} [m]"))
+    ax.set_xlabel(user_text(f"{m.dynamics.position[0]} [m]"))
     ax.set_ylabel("drift at rest [m/s²]")
-    ax.set_title(_text(f"{m.name}: preview before abstract, {verdict}"), fontsize=9, pad=14)
+    ax.set_title(user_text(f"{m.name}: preview before abstract, {verdict}"), fontsize=9, pad=14)
     handles = [*ax.get_legend_handles_labels()[0], Patch(fc=SAFE, alpha=0.2, label="region")]
     if obstacles:
         handles.append(Patch(fc=OBSTACLE, alpha=0.2, label="region to avoid (obstacle)"))

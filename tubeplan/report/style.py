@@ -6,13 +6,14 @@ name each replayed step above them.
 """
 from __future__ import annotations
 
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 from matplotlib import patheffects
 from matplotlib.font_manager import FontProperties
 from matplotlib.textpath import text_to_path
 
-from tubeplan.stages.execute import Execution
+if TYPE_CHECKING:  # the check preview draws with these styles and never needs the execute stage
+    from tubeplan.stages.execute import Execution
 
 __all__ = ["REAL", "NOMINAL", "SAFE", "AVOID", "TUBE", "HALO", "STEP_FONT", "STEP_ROW", "user_text", "text_width",
            "axes_width_pt", "label_rows", "step_name", "replay_span", "mark_steps", "legend_below"]

@@ -14,7 +14,7 @@ from typing import Optional
 import numpy as np
 
 from tubeplan.control.dynamics import workspace_clearance
-from tubeplan.core.rounding import rounded
+from tubeplan.core.decimals import rounded
 from tubeplan.logic.timing import robustness_dict, time_robustness
 from tubeplan.logic.windows import window_slacks
 from tubeplan.model.mission import Mission

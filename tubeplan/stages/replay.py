@@ -34,9 +34,9 @@ import numpy as np
 from tubeplan.control.closedloop import TransitionResult, simulate_dwell, simulate_transition
 from tubeplan.control.dynamics import inside_by_clearance, region_clearance
 from tubeplan.control.missioncontext import MissionContext
+from tubeplan.core.decimals import rounded
 from tubeplan.core.errors import InputError
 from tubeplan.core.limits import MAX_REPLAY_SECONDS, MAX_REPLAY_STEPS
-from tubeplan.core.rounding import rounded
 from tubeplan.model.formats import Run, RunStep, where
 from tubeplan.model.mission import Mission
 from tubeplan.model.mitl import Formula, avoided_propositions, formula_horizon

@@ -17,7 +17,7 @@ import numpy as np
 
 from tubeplan.control.missioncontext import MissionContext
 from tubeplan.core.casadi_calls import deferred_sigint
-from tubeplan.core.rounding import rounded
+from tubeplan.core.decimals import rounded
 from tubeplan.model.mitl import Formula
 from tubeplan.model.run import Run
 from tubeplan.stages.judge import Verdicts, judge_replay
