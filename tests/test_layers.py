@@ -23,6 +23,8 @@ PACKAGE = Path(tubeplan.__file__).parent
 #: the layers, lowest first: the order a reader meets them in docs/method.md
 LAYERS = ["core", "model", "logic", "control", "stages", "report", "cli"]
 TOP_FILES = {"__init__.py", "__main__.py"}
+#: the data an installed wheel adds at the top (the grammars and the example missions; see pyproject.toml)
+WHEEL_DATA = {"grammar", "examples"}
 #: the longest a module may grow before it is split along a seam a reader would name
 MAX_MODULE_LINES = 700
 
@@ -68,7 +70,7 @@ def imports(path: Path) -> set:
 
 def test_the_top_holds_only_the_layers():
     entries = {p.name for p in PACKAGE.iterdir() if p.name != "__pycache__"}
-    assert entries == TOP_FILES | set(LAYERS)
+    assert entries - WHEEL_DATA == TOP_FILES | set(LAYERS)
     assert all((PACKAGE / layer / "__init__.py").is_file() for layer in LAYERS)
 
 
