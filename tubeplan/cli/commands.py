@@ -414,9 +414,11 @@ def synth_command(settings, wts, formula, output, export_tba, export_product, ma
 @click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None,
               help="Folder of per-pair results; unchanged pairs are not simulated again.")
 @click.option("--pairs", default=None, metavar="A:B,...", help="Only these ordered pairs.")
+@click.option("--trajectories", is_flag=True,
+              help="Keep every transition's nominal trajectory and tube radius in the WTS (docs/formats.md).")
 @cluster_options
-def abstract_command(settings, mission, output, workers, scheduler, cache_dir, pairs, max_pairs, connect_timeout,
-                     stall_timeout):
+def abstract_command(settings, mission, output, workers, scheduler, cache_dir, pairs, trajectories, max_pairs,
+                     connect_timeout, stall_timeout):
     """Simulate the tube-NMPC closed loop for every ordered pair of regions; write the WTS.
 
     Exit status 0: WTS written; 1: mission infeasible (errors of `tubeplan check`); 2: malformed input,
@@ -426,7 +428,8 @@ def abstract_command(settings, mission, output, workers, scheduler, cache_dir, p
 
     wts = abstract_file(mission, output, workers=workers, scheduler=scheduler, cache_dir=cache_dir,
                         pairs=pairs, progress=settings.show_progress, max_pairs=max_pairs,
-                        connect_timeout=connect_timeout, stall_timeout=stall_timeout, say=settings.info)
+                        connect_timeout=connect_timeout, stall_timeout=stall_timeout, say=settings.info,
+                        trajectories=trajectories)
     st = wts.stats or {}
     settings.info(f"{len(wts.transitions)} transitions, {len(wts.rejected)} rejected "
                   f"({st['simulated']} simulated, {st['cached']} cached) in {st['wall_s']:.1f} s")

@@ -8,17 +8,18 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+import secrets
 import sys
 from fractions import Fraction
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Optional, Union
 
 from tubeplan.core.decimals import decimal_number
 from tubeplan.core.errors import FormatError
 from tubeplan.core.limits import MAX_NESTING
 from tubeplan.model.run import Run, RunStep
 from tubeplan.model.validation import JSON, Positions, Validator, line_column
-from tubeplan.model.wts import WTS, WTS_FORMAT, State, Transition
+from tubeplan.model.wts import WTS, WTS_FORMAT, State, Trajectory, Transition
 
 __all__ = [
     "WTS_FORMAT",
@@ -344,7 +345,11 @@ def wts_from_dict(data: Any, name: str = "<wts>", sha256: Optional[str] = None,
         pairs.add((src, dst))
         dur = c.number(c.require(t, "duration", p), f"{p}.duration", positive=True)
         stats = t.get("stats") or {}
-        transitions.append(Transition(src, dst, dur, _plain(stats) if isinstance(stats, dict) else {}))
+        trajectory = None
+        if t.get("trajectory") is not None:
+            dimension = next((len(s.center) for s in states if s.center), None)
+            trajectory = _trajectory(c, t["trajectory"], f"{p}.trajectory", dur, dimension)
+        transitions.append(Transition(src, dst, dur, _plain(stats) if isinstance(stats, dict) else {}, trajectory))
     rejected = tuple(_plain(r) for r in c.sequence(data.get("rejected", []), "rejected") if isinstance(r, dict))
     return WTS(
         states=tuple(states),
@@ -361,6 +366,45 @@ def wts_from_dict(data: Any, name: str = "<wts>", sha256: Optional[str] = None,
         source=name if text is not None else None,
         text=text,
     )
+
+
+def _trajectory(c: Validator[Fraction], data: Any, p: str, duration: Fraction, n: Optional[int]) -> Trajectory:
+    """A transition's ``trajectory`` (docs/formats.md): times from 0 to ``duration``, one state per time.
+
+    ``n`` is the states' dimension (None: that of the first position).
+    """
+    c.mapping(data, p, required=("times", "position", "velocity", "tube_radius"), optional=("path_deviation",))
+    times = tuple(c.number(x, f"{p}.times[{i}]") for i, x in
+                  enumerate(c.sequence(data["times"], f"{p}.times", "a list of times", nonempty=True)))
+    if times[0] != 0:
+        c.fail(f"{p}.times[0]", f"must be 0 (the transition's start), got {decimal_number(times[0])}")
+    for i in range(1, len(times)):
+        if times[i] <= times[i - 1]:
+            c.fail(f"{p}.times[{i}]", f"times must increase strictly, got {decimal_number(times[i])} after "
+                   f"{decimal_number(times[i - 1])}")
+    if times[-1] != duration:
+        c.fail(f"{p}.times[{len(times) - 1}]", f"the last time must be the transition's duration "
+               f"{decimal_number(duration)}, got {decimal_number(times[-1])}")
+    samples = []
+    for key in ("position", "velocity"):
+        rows = c.sequence(data[key], f"{p}.{key}", f"a list of {len(times)} vectors, one per time")
+        if len(rows) != len(times):
+            c.fail(f"{p}.{key}", f"must have {len(times)} entries, one per time, got {len(rows)}")
+        if n is None and rows:
+            n = len(c.sequence(rows[0], f"{p}.{key}[0]", "a list of numbers", nonempty=True))
+        samples.append(tuple(c.vector(row, f"{p}.{key}[{i}]", n) for i, row in enumerate(rows)))
+    radius: Union[float, tuple]
+    if isinstance(data["tube_radius"], list):
+        rows = data["tube_radius"]
+        if len(rows) != len(times):
+            c.fail(f"{p}.tube_radius", f"must be one number, or {len(times)}, one per time; got {len(rows)}")
+        radius = tuple(c.real(x, f"{p}.tube_radius[{i}]", nonnegative=True) for i, x in enumerate(rows))
+    else:
+        radius = c.real(data["tube_radius"], f"{p}.tube_radius", nonnegative=True)
+    deviation = data.get("path_deviation")
+    if deviation is not None:
+        deviation = c.real(deviation, f"{p}.path_deviation", nonnegative=True)
+    return Trajectory(times, samples[0], samples[1], radius, deviation)
 
 
 def load_wts(path) -> WTS:
@@ -443,9 +487,31 @@ def _encode(value):
     raise TypeError(f"cannot write {type(value).__name__} as JSON")
 
 
-def dumps(data) -> str:
-    """Deterministic JSON text: sorted keys, two-space indent, trailing newline."""
-    return json.dumps(data, indent=2, sort_keys=True, default=_encode, allow_nan=False) + "\n"
+def dumps(data, *, inline: tuple = ()) -> str:
+    """Deterministic JSON text: sorted keys, two-space indent, trailing newline.
+
+    Under a key named in ``inline`` (at any depth), a mapping's list values are each written on one
+    line (a trajectory's hundreds of samples stay a few lines).
+    """
+    if not inline:
+        return json.dumps(data, indent=2, sort_keys=True, default=_encode, allow_nan=False) + "\n"
+    token = secrets.token_hex(8)
+    lines: list = []
+
+    def one_line(value):
+        lines.append(json.dumps(value, separators=(",", ":"), default=_encode, allow_nan=False))
+        return f"\0{token}:{len(lines) - 1}"
+
+    def mark(value, under: bool = False):
+        if isinstance(value, dict):
+            return {k: one_line(v) if under and isinstance(v, (list, tuple)) else mark(v, k in inline)
+                    for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [mark(v) for v in value]
+        return value
+
+    text = json.dumps(mark(data), indent=2, sort_keys=True, default=_encode, allow_nan=False) + "\n"
+    return re.sub(rf'"\\u0000{token}:(\d+)"', lambda m: lines[int(m.group(1))], text)
 
 
 def wts_to_dict(w: WTS) -> dict:

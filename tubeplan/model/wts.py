@@ -7,13 +7,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from fractions import Fraction
-from typing import Optional
+from typing import Optional, Union
 
 from tubeplan.core.decimals import decimal_number
 
-__all__ = ["WTS_FORMAT", "State", "Transition", "WTS"]
+__all__ = ["WTS_FORMAT", "TRAJECTORY_DECIMALS", "State", "Trajectory", "Transition", "WTS"]
 
 WTS_FORMAT = "tubeplan-wts/1"
+
+#: Decimals a trajectory's positions and velocities are written with: each within ``5e-10`` of the
+#: computed value (``Trajectory.path_deviation`` allows for it).
+TRAJECTORY_DECIMALS = 9
 
 
 @dataclass(frozen=True)
@@ -25,11 +29,41 @@ class State:
 
 
 @dataclass(frozen=True)
+class Trajectory:
+    """A transition's nominal trajectory on the sampling grid, and the position tube around it.
+
+    ``times`` run from 0 to the transition's duration (exact); ``position`` and ``velocity`` hold the
+    nominal state at each. ``tube_radius`` is the radius of the position tube, one number for the
+    whole transition or one per sample. ``path_deviation`` bounds how far the continuous nominal path
+    lies from the segment between two consecutive samples as written (None: no bound is claimed).
+    """
+
+    times: tuple
+    position: tuple
+    velocity: tuple
+    tube_radius: Union[float, tuple]
+    path_deviation: Optional[float] = None
+
+    def to_dict(self) -> dict:
+        """The ``trajectory`` entry of a transition in the WTS file (docs/formats.md)."""
+        def rows(values):
+            return [[round(float(x), TRAJECTORY_DECIMALS) + 0.0 for x in p] for p in values]  # + 0.0: no -0.0
+
+        radius = self.tube_radius
+        return {"times": [decimal_number(t) for t in self.times], "position": rows(self.position),
+                "velocity": rows(self.velocity),
+                "tube_radius": list(radius) if isinstance(radius, tuple) else radius,
+                "path_deviation": self.path_deviation}
+
+
+@dataclass(frozen=True)
 class Transition:
     source: str
     target: str
     duration: Fraction
     stats: dict = field(default_factory=dict, compare=False, hash=False)
+    #: the nominal trajectory and its tube (``abstract --trajectories``); synth ignores it
+    trajectory: Optional[Trajectory] = field(default=None, compare=False, hash=False)
 
 
 @dataclass(frozen=True)
@@ -87,7 +121,8 @@ class WTS:
             "initial": list(self.initial),
             "transitions": [
                 {"source": t.source, "target": t.target, "duration": decimal_number(t.duration),
-                 **({"stats": t.stats} if t.stats else {})}
+                 **({"stats": t.stats} if t.stats else {}),
+                 **({"trajectory": t.trajectory.to_dict()} if t.trajectory is not None else {})}
                 for t in self.transitions
             ],
             "rejected": [dict(r) for r in self.rejected],

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import os
 import sys
 import time
@@ -34,6 +35,7 @@ import numpy as np
 from tubeplan import __version__
 from tubeplan.control.dynamics import HOLD_TOLERANCE
 from tubeplan.control.missioncontext import MissionContext, build_context
+from tubeplan.control.motionbounds import chord_deviation
 from tubeplan.control.tube import Tube
 from tubeplan.core.decimals import decimal_number
 from tubeplan.core.errors import InfeasibleError, InputError
@@ -42,12 +44,12 @@ from tubeplan.core.tolerances import steps_covering, steps_within
 from tubeplan.model.formats import dumps, sha256_text
 from tubeplan.model.mission import Mission
 from tubeplan.model.provenance import decision_hash
-from tubeplan.model.wts import WTS, State, Transition
+from tubeplan.model.wts import TRAJECTORY_DECIMALS, WTS, State, Transition
 from tubeplan.stages.paircache import PairCache, recheck
 from tubeplan.stages.pairs import AbstractOptions, PairOutcome, parse_pairs, plan_pairs
 from tubeplan.stages.simulate import CONNECT_TIMEOUT, STALL_TIMEOUT, Estimate, run_dask, run_local, run_pair
 
-__all__ = ["abstract_mission", "write_wts", "abstract_file", "MAX_PAIRS"]
+__all__ = ["abstract_mission", "write_wts", "abstract_file", "path_deviation", "MAX_PAIRS"]
 
 log = logging.getLogger(__name__)
 
@@ -192,7 +194,7 @@ def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = N
             bar.close()
     ctx.finish_compile()  # the compiled solver is in the cache for the next run
     wall = time.perf_counter() - t_start
-    return _wts(mission, tube, ctx, tasks, refused, outcomes, {
+    return _wts(mission, tube, ctx, tasks, refused, outcomes, options.trajectories, {
         "wall_s": round(wall, 3), "pairs": len(tasks), "simulated": len(todo),
         "cached": len(tasks) - len(todo), "cache_invalid": len(cache.invalid),
         "workers": None if scheduler else n_workers,
@@ -217,11 +219,32 @@ def _least_to_simulate(mission: Mission, cache_dir) -> int:
 # the WTS
 
 
-def _wts(mission: Mission, tube: Tube, ctx: MissionContext, tasks, refused, outcomes: dict, run_stats: dict) -> WTS:
+def path_deviation(ctx: MissionContext) -> Optional[float]:
+    """How far the continuous nominal path may lie from the segment between two written samples.
+
+    At each time between two consecutive sampling times, the nominal position is within
+    ``accel h^2 / 8`` of the linear interpolation of the computed samples (the chord deviation of
+    :mod:`tubeplan.control.motionbounds`, valid where the acceptance criterion has shown the path
+    stays in the motion bounds' domain), and the samples as written are each within ``sqrt(n)
+    10^-TRAJECTORY_DECIMALS`` of the computed ones; the sum, rounded up. None (no bound) with
+    ``nominal_reset`` (the nominal is reset to the real state, so it jumps at sampling times) or
+    without finite motion bounds.
+    """
+    criterion = ctx.criterion
+    if ctx.mission.nmpc.nominal_reset or criterion is None or not criterion.finite:
+        return None
+    rounding = math.sqrt(ctx.mission.n) * 10.0 ** -TRAJECTORY_DECIMALS
+    return float(np.nextafter(float(chord_deviation(criterion.accel, ctx.h)) + rounding, math.inf))
+
+
+def _wts(mission: Mission, tube: Tube, ctx: MissionContext, tasks, refused, outcomes: dict, trajectories: bool,
+         run_stats: dict) -> WTS:
     transitions, rejected = [], []
+    deviation = path_deviation(ctx) if trajectories else None
     for o in list(outcomes.values()) + list(refused):
         if o.accepted:
-            transitions.append(Transition(o.source, o.target, Fraction(o.duration), o.stats))
+            trajectory = o.trajectory(ctx.step, ctx.substeps, tube.e_radius, deviation) if trajectories else None
+            transitions.append(Transition(o.source, o.target, Fraction(o.duration), o.stats, trajectory))
         else:
             rejected.append({"source": o.source, "target": o.target, "reason": o.reason})
     transitions.sort(key=lambda t: (t.source, t.target))
@@ -265,8 +288,11 @@ def _wts(mission: Mission, tube: Tube, ctx: MissionContext, tasks, refused, outc
 
 
 def write_wts(wts: WTS, path) -> WTS:
-    """Write ``wts`` atomically (``-``: stdout), deterministic apart from ``stats``; return it with its sha256."""
-    text = dumps(wts.to_dict())
+    """Write ``wts`` atomically (``-``: stdout), deterministic apart from ``stats``; return it with its sha256.
+
+    A transition's trajectory is written with each of its lists on one line.
+    """
+    text = dumps(wts.to_dict(), inline=("trajectory",))
     write_text_atomic(path, text)
     return dataclasses.replace(wts, sha256=sha256_text(text))
 
@@ -274,8 +300,11 @@ def write_wts(wts: WTS, path) -> WTS:
 def abstract_file(mission_path, output="-", *, workers: Optional[int] = None, scheduler: Optional[str] = None,
                   cache_dir=None, pairs: Optional[str] = None, progress: bool = False, max_pairs: int = MAX_PAIRS,
                   connect_timeout: float = CONNECT_TIMEOUT, stall_timeout: float = STALL_TIMEOUT,
-                  say: Optional[Callable[[str], None]] = None) -> WTS:
+                  say: Optional[Callable[[str], None]] = None, trajectories: bool = False) -> WTS:
     """``tubeplan abstract``: load and check the mission, simulate its pairs, write the WTS.
+
+    ``trajectories`` keeps every accepted transition's nominal trajectory and tube radius
+    (:attr:`AbstractOptions.trajectories`).
 
     Raises :class:`~tubeplan.core.errors.MissionError` for a malformed mission (exit 2) and
     :class:`InfeasibleError` when ``check`` finds errors (exit 1).
@@ -293,5 +322,6 @@ def abstract_file(mission_path, output="-", *, workers: Optional[int] = None, sc
                               "(run `tubeplan check` for all)")
     wts = abstract_mission(mission, report.tube, workers=workers, scheduler=scheduler, cache_dir=cache_dir,
                                 pairs=only, progress=progress, max_pairs=max_pairs, connect_timeout=connect_timeout,
-                                stall_timeout=stall_timeout, say=say)
+                                stall_timeout=stall_timeout, say=say,
+                                options=AbstractOptions(trajectories=trajectories))
     return write_wts(wts, output)

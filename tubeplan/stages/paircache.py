@@ -37,14 +37,15 @@ def cache_entry_problem(data, task: PairTask, h: float, max_steps: int, n: int) 
 
     Checked: the schema and every type, the version, its own key, the pair's ids, a duration that is
     a finite positive multiple of ``h`` within the loop's step limit (null exactly when rejected),
-    trajectories of finite ``n``-vectors, one per start, and the checksum of the whole content.
+    trajectories of finite ``n``-vectors, one per start, velocities (kept for ``--trajectories``, an
+    accepted pair's only) of the same shape, and the checksum of the whole content.
     """
     if not isinstance(data, dict):
         return "not a JSON object"
     fields = {"version", "key", "source", "target", "accepted", "reason", "duration", "stats", "trajectories",
               "checksum"}
-    if set(data) != fields:
-        return f"keys {sorted(set(data) ^ fields)} missing or unknown"
+    if set(data) - {"velocities"} != fields:
+        return f"keys {sorted((set(data) - {'velocities'}) ^ fields)} missing or unknown"
     if data["version"] != CACHE_VERSION:
         return f"cache version {data['version']!r}, not {CACHE_VERSION}"
     if data["key"] != task.key:
@@ -66,14 +67,22 @@ def cache_entry_problem(data, task: PairTask, h: float, max_steps: int, n: int) 
     trajectories = data["trajectories"]
     if not isinstance(trajectories, list) or (data["accepted"] and len(trajectories) != len(task.starts)):
         return "trajectories missing"
-    for traj in trajectories:
-        if not isinstance(traj, list) or any(not isinstance(p, list) or len(p) != n for p in traj) or any(
-                isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x)
-                for p in traj for x in p):
-            return "a trajectory that is not a list of finite positions"
+    if any(not _finite_vectors(traj, n) for traj in trajectories):
+        return "a trajectory that is not a list of finite positions"
+    if "velocities" in data:
+        velocities = data["velocities"]
+        if not data["accepted"] or not isinstance(velocities, list) or len(velocities) != len(trajectories) or any(
+                not _finite_vectors(v, n) or len(v) != len(t) for v, t in zip(velocities, trajectories)):
+            return "velocities that are not a list of finite vectors, one per position"
     if data["checksum"] != entry_checksum(data):
         return "its checksum does not match its content"
     return None
+
+
+def _finite_vectors(value, n: int) -> bool:
+    """Whether ``value`` is a list of lists of ``n`` finite JSON numbers."""
+    return isinstance(value, list) and all(isinstance(p, list) and len(p) == n for p in value) and all(
+        not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x) for p in value for x in p)
 
 
 class PairCache:
@@ -90,7 +99,11 @@ class PairCache:
             remove_stale(self.folder)  # temporaries of runs that were killed while writing
 
     def get(self, task: PairTask, h: float, max_steps: int, n: int) -> Optional[PairOutcome]:
-        """The cached outcome of ``task``; None when absent or untrustworthy (then noted in ``invalid``)."""
+        """The cached outcome of ``task``; None when absent or untrustworthy (then noted in ``invalid``).
+
+        An accepted entry made without velocities is absent for a task that asks for them: the pair is
+        simulated again (velocities are not re-derived from the positions), and its new entry serves both.
+        """
         if self.folder is None:
             return None
         path = self.folder / f"{task.key}.json"
@@ -109,6 +122,8 @@ class PairCache:
         why = cache_entry_problem(data, task, h, max_steps, n)
         if why is not None:
             self.invalid.append((path.name, why))
+            return None
+        if task.velocities and data["accepted"] and "velocities" not in data:
             return None
         return PairOutcome.from_cache(data)
 

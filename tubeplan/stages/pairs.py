@@ -29,6 +29,7 @@ from tubeplan.core.errors import InputError
 from tubeplan.core.tolerances import GEOMETRY_TOL, TIME_TOL
 from tubeplan.model.mission import Mission
 from tubeplan.model.settings import LoopSettings
+from tubeplan.model.wts import Trajectory
 
 __all__ = ["CACHE_VERSION", "AbstractOptions", "PairTask", "PairOutcome", "parse_pairs", "plan_pairs", "pair_key"]
 
@@ -41,12 +42,14 @@ class AbstractOptions:
 
     ``solver`` and ``compile`` are shorthands for ``loop.solver.backend`` and
     ``loop.solver.compile`` (None: as in ``loop``; a backend of None is the mission's
-    ``nmpc.solver``).
+    ``nmpc.solver``). ``trajectories`` keeps every accepted transition's nominal trajectory and
+    tube radius in the WTS; it decides no pair's result, so it is not part of the cache key.
     """
 
     solver: Optional[str] = None
     compile: Optional[bool] = None
     loop: LoopSettings = LoopSettings()
+    trajectories: bool = False
 
     def settings(self) -> LoopSettings:
         """The :class:`LoopSettings` of the closed loops, the shorthands folded in."""
@@ -64,6 +67,7 @@ class PairTask:
     obstacles: tuple  # ids of the regions that are obstacles of this pair's FHOCP
     dwell: Optional[float] = None
     key: str = ""
+    velocities: bool = False  # keep the nominal velocities too (for the WTS's trajectories; not in the key)
 
 
 @dataclass(frozen=True)
@@ -78,6 +82,7 @@ class PairOutcome:
     stats: dict
     key: str
     trajectories: tuple = ()  # per start: list of nominal positions at the substeps
+    velocities: tuple = ()  # per start: the nominal velocities there (accepted pairs whose task asks)
     cached: bool = False
     solve_ms: tuple = ()  # every FHOCP solve time of this run (not cached, not written)
     wall_s: float = 0.0  # how long the simulation took (not cached, not written)
@@ -90,7 +95,8 @@ class PairOutcome:
         """
         trajectories = [list(map(list, t)) for t in self.trajectories]
         finite = [all(math.isfinite(x) for p in t for x in p) for t in trajectories]
-        if not all(finite):
+        velocities = [list(map(list, t)) for t in self.velocities]
+        if not all(finite) or not all(math.isfinite(x) for t in velocities for p in t for x in p):
             if self.accepted:
                 return None
             trajectories = [t for t, ok in zip(trajectories, finite) if ok]
@@ -98,6 +104,8 @@ class PairOutcome:
                  "accepted": self.accepted, "reason": self.reason,
                  "duration": None if self.duration is None else decimal_number(self.duration),
                  "stats": _json_safe(self.stats), "trajectories": trajectories}
+        if velocities and self.accepted:
+            entry["velocities"] = velocities
         entry["checksum"] = entry_checksum(entry)
         return entry
 
@@ -106,7 +114,23 @@ class PairOutcome:
         duration = None if data["duration"] is None else Fraction(repr(data["duration"]))  # checked: on the grid
         return cls(data["source"], data["target"], bool(data["accepted"]), data["reason"], duration,
                    dict(data["stats"]), data["key"], tuple(tuple(map(tuple, t)) for t in data["trajectories"]),
-                   cached=True)
+                   tuple(tuple(map(tuple, t)) for t in data.get("velocities", ())), cached=True)
+
+    def trajectory(self, step: Fraction, substeps: int, tube_radius: float,
+                   path_deviation: Optional[float]) -> Trajectory:
+        """The WTS's trajectory of an accepted pair: its nominal from rest at the source's centre.
+
+        The nominal from the last start (rest at the centre: the one every later visit makes), at
+        the sampling times ``0, step, ...`` up to the duration. A start that ends earlier than the
+        duration (a pair with two starts keeps the longer) is held at its end, at rest at the
+        target's centre, as a plan's replay holds it.
+        """
+        assert self.accepted and self.duration is not None and self.velocities, "an accepted pair with velocities"
+        chi, v = self.trajectories[-1][::substeps], self.velocities[-1][::substeps]
+        steps = int(self.duration / step)
+        chi = tuple(chi) + (chi[-1],) * (steps + 1 - len(chi))
+        v = tuple(v) + (v[-1],) * (steps + 1 - len(v))
+        return Trajectory(tuple(k * step for k in range(steps + 1)), chi, v, tube_radius, path_deviation)
 
 
 def _json_safe(value):
@@ -196,7 +220,8 @@ def plan_pairs(mission: Mission, tube: Tube, holdable: dict, options: AbstractOp
                                        "(no stay loop)", None, {}, ""))
             continue
         obstacles = pair_obstacles(mission, tube, s, t, options.settings().corridor)
-        task = PairTask(s, t, _starts(mission, s), obstacles, dwell if s == t else None)
+        task = PairTask(s, t, _starts(mission, s), obstacles, dwell if s == t else None,
+                        velocities=options.trajectories)
         tasks.append(dataclasses.replace(task, key=pair_key(mission, tube, task, options)))
     return tuple(tasks), tuple(refused)
 

@@ -89,11 +89,15 @@ def _combine(task: PairTask, results: list) -> PairOutcome:
         stats["solver_fallbacks"] = sum(r.solving.fallbacks for _, r in results)
     stats["duration_by_start"] = {label: None if r.duration is None else decimal_number(r.duration)
                                   for label, r in results} if several else None
-    trajectories = tuple(tuple(tuple(float(x) for x in p) for p in r.nominal[:, :r.nominal.shape[1] // 2])
-                         for _, r in results)
+    def halves(r, second: bool) -> tuple:
+        n = r.nominal.shape[1] // 2
+        return tuple(tuple(float(x) for x in p) for p in (r.nominal[:, n:] if second else r.nominal[:, :n]))
+
+    trajectories = tuple(halves(r, False) for _, r in results)
+    velocities = tuple(halves(r, True) for _, r in results) if accepted and task.velocities else ()
     solve_ms = tuple(ms for _, r in results for ms in r.solving.solve_ms)
     return PairOutcome(task.source, task.target, accepted, reason, duration, stats, task.key, trajectories,
-                       solve_ms=solve_ms)
+                       velocities, solve_ms=solve_ms)
 
 
 # ---------------------------------------------------------------------------------------------
