@@ -38,7 +38,7 @@ def documented_parameters(lines: list) -> set:
 
 
 def test_the_api_is_the_pipeline():
-    assert FUNCTIONS == ["load_mission", "check_mission", "abstract_mission", "synthesize", "execute_run", "evaluate"]
+    assert FUNCTIONS == ["load_mission", "load_team_mission", "check_mission", "abstract_mission", "synthesize", "execute_run", "evaluate"]
 
 
 @pytest.mark.parametrize("name", FUNCTIONS)

@@ -3,6 +3,7 @@
 The public API follows the pipeline, one function per stage, each taking the previous one's result::
 
     mission = tubeplan.load_mission("missions/paper-feasible.yaml")
+    team = tubeplan.load_team_mission("missions/swap.yaml")      # robots: each robot's own Mission
     report = tubeplan.check_mission(mission)                       # tube, tightened sets, findings
     wts = tubeplan.abstract_mission(mission, report.tube)          # the WTS
     result = tubeplan.synthesize(wts, mission.formula())           # a run, or why there is none
@@ -32,6 +33,7 @@ from tubeplan.core.errors import (  # noqa: E402
 #: the public functions, by the module that defines them
 API = {
     "load_mission": "tubeplan.model.missionfile",
+    "load_team_mission": "tubeplan.model.teamfile",
     "check_mission": "tubeplan.stages.check",
     "abstract_mission": "tubeplan.stages.abstract",
     "synthesize": "tubeplan.stages.synth",

@@ -325,7 +325,8 @@ def check_command(settings, mission, as_json, plot, allow_unused_propositions):
     that cannot be written is a warning on stderr; the exit status stays the check's.
     """
     from tubeplan.model.formats import dumps
-    from tubeplan.stages.check import check_file
+    from tubeplan.stages.checkreport import CheckReport
+    from tubeplan.stages.checkteam import check_any_file
 
     if plot is not None:
         from tubeplan.core.outputs import ensure_writable
@@ -337,12 +338,14 @@ def check_command(settings, mission, as_json, plot, allow_unused_propositions):
         except OutputError as exc:  # a preview is a by-product: the check goes on (README.md)
             settings.warn(f"preview not written: {exc}")
             plot = None
-    report = check_file(mission, allow_unused_propositions=allow_unused_propositions)
+    report = check_any_file(mission, allow_unused_propositions=allow_unused_propositions)
     write_stdout(dumps(report.to_dict()) if as_json else report.render())
     if plot is not None:
         from tubeplan.report.preview import write_preview
 
         try:
+            if not isinstance(report, CheckReport):
+                raise OutputError("a preview draws one robot, and this is a team mission")
             write_preview(report, plot)
             settings.info(printable(f"preview written to {plot}"))
         except OutputError as exc:

@@ -38,6 +38,7 @@ __all__ = [
     "Matrix",
     "Bounds",
     "Abstraction",
+    "Located",
     "Mission",
     "MissionWarning",
     "DEFAULT_MAX_TRANSITION_TIME",
@@ -263,8 +264,30 @@ class MissionWarning:
                                 column=self.column))
 
 
+class Located:
+    """Where the keys of a mission file are: the ``locations`` and ``text_starts`` tables of a mission read from it."""
+
+    locations: dict
+    text_starts: dict
+
+    def location(self, path: str) -> tuple:
+        """``(line, column)`` of ``path`` in the file, or of its nearest located parent key."""
+        while path:
+            if path in self.locations:
+                return self.locations[path]
+            path = parent(path)
+        return (None, None)  # a top-level key the file leaves out: nothing to point at
+
+    def text_location(self, path: str, column: int) -> tuple:
+        """``(line, column)`` in the file of ``column`` (1-based) of the text of the scalar at ``path``."""
+        line, start = self.text_starts.get(path, (None, None))
+        if line is None:
+            return self.location(path)
+        return line, None if start is None else start + column - 1
+
+
 @dataclass(frozen=True)
-class Mission:
+class Mission(Located):
     """A whole mission: workspace, robot, dynamics, constraints, settings, regions and the task."""
 
     name: str
@@ -308,21 +331,6 @@ class Mission:
             if region.id == region_id:
                 return i
         raise KeyError(region_id)
-
-    def location(self, path: str) -> tuple:
-        """``(line, column)`` of ``path`` in the file, or of its nearest located parent key."""
-        while path:
-            if path in self.locations:
-                return self.locations[path]
-            path = parent(path)
-        return (None, None)  # a top-level key the file leaves out: nothing to point at
-
-    def text_location(self, path: str, column: int) -> tuple:
-        """``(line, column)`` in the file of ``column`` (1-based) of the text of the scalar at ``path``."""
-        line, start = self.text_starts.get(path, (None, None))
-        if line is None:
-            return self.location(path)
-        return line, None if start is None else start + column - 1
 
     def skipped(self, region) -> bool:
         """Whether ``region`` (a Region or an id) is never a target: it carries a label of ``skip_labels``."""

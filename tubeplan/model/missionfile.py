@@ -7,7 +7,7 @@ the file alone can decide (:mod:`tubeplan.model.validation`) into the dataclasse
 (exit status 2) naming the file, key path, line and column (1-based), e.g.
 ``missions/x.yaml:12:7: regions[3].radius: must be positive, got -0.7``. Whether a well-formed
 mission is *feasible* (tube, tightened sets, Assumptions 3 and 4, holdability) is decided by
-:mod:`tubeplan.stages.check`.
+:mod:`tubeplan.stages.check`. A team mission (``robots:``) is :mod:`tubeplan.model.teamfile`'s.
 
 Defaults of the optional keys
 -----------------------------
@@ -50,13 +50,13 @@ import re
 import sys
 from fractions import Fraction
 from pathlib import Path
-from typing import Optional, Union
+from typing import Callable, Optional, Union
 
 import numpy as np
 import yaml
 
 from tubeplan.core.decimals import format_vector
-from tubeplan.core.errors import MissionError, SpecSyntaxError
+from tubeplan.core.errors import InputError, MissionError, SpecSyntaxError
 from tubeplan.core.limits import MAX_HORIZON_STEPS, MAX_NESTING, MAX_YAML_ALIAS_NODES
 from tubeplan.model import mitl
 from tubeplan.model.expr import RESERVED, parse_expr, undeclared
@@ -80,7 +80,8 @@ from tubeplan.model.mission import (
 )
 from tubeplan.model.validation import YAML, Position, Positions, Validator, join, line_column
 
-__all__ = ["load_mission", "load_mission_text"]
+__all__ = ["load_mission", "load_mission_text", "read_source", "Reader", "Shapes", "is_team", "check_version",
+           "single_mission", "build_mission"]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -185,7 +186,7 @@ def _yaml_problem(exc: yaml.MarkedYAMLError, text: str) -> tuple:
     return problem, mark
 
 
-class _Reader(Positions):
+class Reader(Positions):
     """The document's values, located by the YAML marks of every node and of every key (see :class:`Positions`)."""
 
     def __init__(self, text: str, file: Optional[str]):
@@ -279,12 +280,21 @@ def _caret_line(text: str, line, column) -> Optional[str]:
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
-class _Shapes(Validator[float]):
+class Shapes(Validator[float]):
     """The shapes only a mission has (boxes, weight matrices, names, expressions), on the shared ones."""
 
-    def __init__(self, reader: _Reader):
+    def __init__(self, reader: Reader, rename: Callable[[str], str] = str):
         super().__init__(YAML, reader)
         self.reader = reader
+        #: the key path of the file a path of a one-robot mission stands for (a team robot's own keys)
+        self.rename = rename
+
+    def error(self, path: str, message: str, *, key: bool = False) -> InputError:
+        return super().error(self.rename(path), message, key=key)
+
+    def text_error(self, path: str, column: int, message: str, context=None) -> MissionError:
+        """A MissionError at ``column`` (1-based) of the text of the scalar at ``path``."""
+        return self.reader.text_error(self.rename(path), column, message, context)
 
     def box(self, value, path: str, n: int) -> Box:
         self.mapping(value, path, required=("lower", "upper"))
@@ -356,7 +366,7 @@ class _Shapes(Validator[float]):
         try:
             tree = parse_expr(text)
         except SpecSyntaxError as exc:
-            raise self.reader.text_error(path, exc.column, f"expression syntax error: {exc.message}",
+            raise self.text_error(path, exc.column, f"expression syntax error: {exc.message}",
                                     exc.caret) from None
         missing = undeclared(tree, declared)
         if missing:
@@ -365,7 +375,7 @@ class _Shapes(Validator[float]):
             close = difflib.get_close_matches(bad.name, sorted(declared), n=1)
             hint = f"; did you mean {close[0]!r}?" if close else ""
             caret = SpecSyntaxError("", text=text, column=bad.column).caret
-            raise self.reader.text_error(path, bad.column, f"undeclared name {bad.name!r} (declared: {shown}){hint}",
+            raise self.text_error(path, bad.column, f"undeclared name {bad.name!r} (declared: {shown}){hint}",
                                     caret)
         return text
 
@@ -376,6 +386,22 @@ class _Shapes(Validator[float]):
 
 _TOP_REQUIRED = ("tubeplan", "workspace", "robot", "dynamics", "constraints", "nmpc", "regions", "specification")
 _TOP_OPTIONAL = ("name", "description", "bounds", "tube", "abstraction", "initial_region", "planning")
+
+
+def read_source(path: Union[str, Path]) -> tuple[str, str, str]:
+    """``(text, default name, file name)`` of the mission file at ``path`` (``-`` reads stdin)."""
+    if str(path) == "-":
+        file, stem = "<stdin>", "stdin"
+        data = sys.stdin.buffer.read() if hasattr(sys.stdin, "buffer") else sys.stdin.read()
+    else:
+        file, stem = str(path), Path(path).stem
+        try:
+            data = Path(path).read_bytes()
+        except FileNotFoundError:
+            raise MissionError("no such file", file=file) from None
+        except OSError as exc:
+            raise MissionError(f"cannot read: {exc.strerror}", file=file) from None
+    return (data if isinstance(data, str) else YAML.decode(data, file)), stem, file
 
 
 def load_mission(path: Union[str, Path]) -> Mission:
@@ -395,31 +421,52 @@ def load_mission(path: Union[str, Path]) -> Mission:
     ------
     MissionError
         A file that cannot be read or does not follow the format, located by file, key path,
-        line and column.
+        line and column; a team mission (``robots:``), which
+        :func:`tubeplan.model.teamfile.load_team_mission` reads.
     """
-    if str(path) == "-":
-        file, stem = "<stdin>", "stdin"
-        data = sys.stdin.buffer.read() if hasattr(sys.stdin, "buffer") else sys.stdin.read()
-    else:
-        file, stem = str(path), Path(path).stem
-        try:
-            data = Path(path).read_bytes()
-        except FileNotFoundError:
-            raise MissionError("no such file", file=file) from None
-        except OSError as exc:
-            raise MissionError(f"cannot read: {exc.strerror}", file=file) from None
-    return load_mission_text(data if isinstance(data, str) else YAML.decode(data, file), stem, file=file)
+    text, stem, file = read_source(path)
+    return load_mission_text(text, stem, file=file)
 
 
 def load_mission_text(text: str, name: str = "mission", file: Optional[str] = None) -> Mission:
     """Validate the mission ``text``; ``name`` is the default mission name, ``file`` the path shown in errors."""
-    reader = _Reader(text, file)
-    v = _Shapes(reader)
-    data = v.mapping(reader.data, "", _TOP_REQUIRED, _TOP_OPTIONAL)
+    return single_mission(Reader(text, file), text, name)
+
+
+def is_team(data) -> bool:
+    """Whether the document ``data`` is a team mission: a mapping with the key ``robots``."""
+    return isinstance(data, dict) and "robots" in data
+
+
+def check_version(v: Shapes, data) -> None:
+    """The format version ``tubeplan: 1``."""
     version = data["tubeplan"]
     if isinstance(version, bool) or version != 1:
         v.fail("tubeplan", f"unsupported mission format version {v.show(version)}; this tubeplan reads 1")
 
+
+def single_mission(reader: Reader, text: str, name: str) -> Mission:
+    """The one-robot mission the document of ``reader`` holds (a team mission is refused, saying what reads it)."""
+    v = Shapes(reader)
+    data = reader.data
+    if is_team(data):
+        if "robot" in data:
+            v.fail_key("robot", "a mission has either robot: (one robot) or robots: (a team), not both")
+        count = f" of {len(data['robots'])} robots" if isinstance(data["robots"], list) else ""
+        v.fail_key("robots", f"this is a team mission{count}: tubeplan.load_team_mission reads it and "
+                   "`tubeplan check` checks it; abstract, execute and run plan for one robot only in this version")
+    data = v.mapping(data, "", _TOP_REQUIRED, _TOP_OPTIONAL)
+    check_version(v, data)
+    return build_mission(v, data, name, text, dict(reader.values),
+                         {path: reader.text_start(path) for path in reader.scalars})
+
+
+def build_mission(v: Shapes, data: dict, name: str, text: str, locations: dict, text_starts: dict) -> Mission:
+    """The :class:`Mission` of the one-robot document ``data`` (its top level already checked).
+
+    ``v`` locates every path in the file (a team robot's renames its own keys); ``locations`` and
+    ``text_starts`` are what the mission keeps of the file's positions, by one-robot key path.
+    """
     mission_name = v.string(data["name"], "name") if "name" in data else name
     description = v.string(data["description"], "description") if "description" in data else ""
 
@@ -464,19 +511,18 @@ def load_mission_text(text: str, name: str = "mission", file: Optional[str] = No
     specification = v.string(data["specification"], "specification")
     warnings = _check_formula(v, specification, regions)
 
+    file = v.reader.file
     return Mission(
         name=mission_name, description=description, source=str(file) if file else "",
         sha256=hashlib.sha256(text.encode("utf-8")).hexdigest(),
         workspace=workspace, robot=robot, dynamics=dynamics, velocity=velocity_box, input=input_box,
         bounds=bounds, tube=tube, nmpc=nmpc, abstraction=abstraction, regions=regions,
         initial_region=initial_region, specification=specification, warnings=tuple(warnings),
-        time_margin=time_margin,
-        locations=dict(reader.values),
-        text_starts={path: reader.text_start(path) for path in reader.scalars},
+        time_margin=time_margin, locations=locations, text_starts=text_starts,
     )
 
 
-def _bounds(v: _Shapes, value) -> Bounds:
+def _bounds(v: Shapes, value) -> Bounds:
     if value is None:
         return Bounds()
     v.mapping(value, "bounds", (), ("lipschitz", "J_lower"))
@@ -488,7 +534,7 @@ def _bounds(v: _Shapes, value) -> Bounds:
     )
 
 
-def _tube(v: _Shapes, value) -> TubeSettings:
+def _tube(v: Shapes, value) -> TubeSettings:
     if value is None:
         return TubeSettings()
     v.mapping(value, "tube", (), ("mode", "k", "rho", "e_radius", "v_radius", "max_gain"))
@@ -518,7 +564,7 @@ def _tube(v: _Shapes, value) -> TubeSettings:
                         v.real(value["v_radius"], "tube.v_radius", nonnegative=True))
 
 
-def _regions(v: _Shapes, value, n: int, workspace: Box, robot_radius: float) -> tuple:
+def _regions(v: Shapes, value, n: int, workspace: Box, robot_radius: float) -> tuple:
     v.sequence(value, "regions", "a non-empty list of regions", nonempty=True)
     regions: list[Region] = []
     ids: dict[str, int] = {}
@@ -552,7 +598,7 @@ def _eye(m: int) -> Matrix:
     return tuple(tuple(1.0 if i == j else 0.0 for j in range(m)) for i in range(m))
 
 
-def _nmpc(v: _Shapes, value, n: int, regions, robot_radius: float) -> NmpcSettings:
+def _nmpc(v: Shapes, value, n: int, regions, robot_radius: float) -> NmpcSettings:
     v.mapping(value, "nmpc", ("sampling_time", "horizon"),
               ("Q", "R", "P", "terminal_epsilon", "nominal_reset", "max_transition_time", "terminal", "solver"))
     h = v.real(value["sampling_time"], "nmpc.sampling_time", positive=True)
@@ -580,7 +626,7 @@ def _nmpc(v: _Shapes, value, n: int, regions, robot_radius: float) -> NmpcSettin
     return NmpcSettings(h, horizon, Q, R, P, eps, reset, tmax, terminal, solver)
 
 
-def _abstraction(v: _Shapes, value) -> Abstraction:
+def _abstraction(v: Shapes, value) -> Abstraction:
     if value is None:
         return Abstraction()
     v.mapping(value, "abstraction", (), ("dwell", "skip_labels"))
@@ -591,7 +637,7 @@ def _abstraction(v: _Shapes, value) -> Abstraction:
     return Abstraction(dwell, labels)
 
 
-def _planning(v: _Shapes, value) -> Fraction:
+def _planning(v: Shapes, value) -> Fraction:
     """``planning.time_margin`` as the exact decimal written (0 when absent)."""
     if value is None:
         return Fraction(0)
@@ -602,7 +648,7 @@ def _planning(v: _Shapes, value) -> Fraction:
     return Fraction(repr(margin))
 
 
-def _initial_region(v: _Shapes, data, regions, robot: Robot) -> str:
+def _initial_region(v: Shapes, data, regions, robot: Robot) -> str:
     holding = [r for r in regions if r.contains_ball(robot.initial_position, robot.radius)]
     if "initial_region" in data:
         rid = v.identifier(data["initial_region"], "initial_region", integer=True)
@@ -625,20 +671,19 @@ def _initial_region(v: _Shapes, data, regions, robot: Robot) -> str:
     return holding[0].id
 
 
-def _check_formula(v: _Shapes, specification: str, regions) -> list:
+def _check_formula(v: Shapes, specification: str, regions) -> list:
     try:
         formula = mitl.parse(specification)
     except SpecSyntaxError as exc:
-        raise v.reader.text_error("specification", exc.column, f"formula syntax error: {exc.message}",
-                             exc.caret) from None
+        raise v.text_error("specification", exc.column, f"formula syntax error: {exc.message}",
+                           exc.caret) from None
     carried = frozenset().union(*(r.labels for r in regions))
     warnings = []
     for prop in sorted(mitl.propositions(formula) - carried):
         close = difflib.get_close_matches(prop, sorted(carried), n=1)
         hint = f"; did you mean {close[0]!r}?" if close else ""
         # a proposition is a whole word, but an operator letter may touch it (`Fgoal`)
-        found = re.search(rf"(?<![a-z0-9_]){re.escape(prop)}(?![a-z0-9_])", specification)
-        at = v.reader.text_error("specification", 1 + found.start() if found else 1, "")
+        at = v.text_error("specification", mitl.proposition_column(specification, prop) or 1, "")
         warnings.append(MissionWarning(
             "unused-proposition",
             f"proposition {prop!r} of the formula is carried by no region, so it is false everywhere "

@@ -24,6 +24,11 @@ Syntax decisions where docs/mitl.md leaves room (the grammar file says the same)
   operator one); beyond either the caret points at the first subformula past the limit. Every
   algorithm on the AST recurses once per level, so the depth limit is what keeps them within
   Python's recursion limit.
+- A team formula (``parse(text, qualified=True)``) names every proposition with its robot,
+  ``r1.home``: the robot id and the label are each a proposition's name, joined by ``.``
+  (``grammar/mitl-team.lark``). Its AST holds them as :class:`Prop` of the qualified name, so
+  an evaluator over sets of qualified labels reads it unchanged. Only a team formula reads a
+  qualified proposition, and a team formula reads no other.
 - The printer writes ASCII with the fewest parentheses, leaves out ``[0,inf)`` and writes
   bounds as exact decimals; a bound such as 1/3, which no decimal expresses, cannot be printed.
 """
@@ -61,6 +66,9 @@ __all__ = [
     "children",
     "propositions",
     "is_proposition",
+    "is_qualified_proposition",
+    "split_qualified",
+    "proposition_column",
     "parse",
     "format_formula",
     "format_interval",
@@ -257,13 +265,25 @@ def _balanced(kind: type, items: list) -> Formula:
 
 
 class _ToAst(Transformer):
-    """Parse tree -> frozen AST; checks ``0 <= a <= b`` on every interval (against ``text``)."""
+    """Parse tree -> frozen AST; checks ``0 <= a <= b`` on every interval (against ``text``).
 
-    def __init__(self, text: str):
+    ``qualified``: a team formula, whose every proposition names its robot.
+    """
+
+    def __init__(self, text: str, qualified: bool = False):
         super().__init__()
         self.text = text
+        self.qualified = qualified
 
     def prop(self, children):
+        token = children[0]
+        if self.qualified:
+            raise SpecSyntaxError(f"proposition {str(token)!r} names no robot: a team formula qualifies every "
+                                  f"proposition by its robot's id, robot.label (such as r1.{token})",
+                                  text=line_of(self.text, token.line), column=token.column)
+        return Prop(str(token))
+
+    def qualified_prop(self, children):
         return Prop(str(children[0]))
 
     def true(self, _children):
@@ -346,8 +366,12 @@ def _with_interval(children):
 
 
 
-def parse(text: str, *, max_size: int = MAX_FORMULA_SIZE, max_depth: int = MAX_NESTING) -> Formula:
+def parse(text: str, *, qualified: bool = False, max_size: int = MAX_FORMULA_SIZE,
+          max_depth: int = MAX_NESTING) -> Formula:
     """Parse MITL ``text`` (docs/mitl.md) into the frozen AST.
+
+    ``qualified``: ``text`` is a team formula, whose propositions are all qualified by a robot
+    id (``r1.home``); an unqualified one is a syntax error at its column.
 
     Raises :class:`~tubeplan.core.errors.SpecSyntaxError` (with the column and a caret) on any
     syntax error, including an interval whose lower bound exceeds its upper bound, and on a
@@ -363,18 +387,20 @@ def parse(text: str, *, max_size: int = MAX_FORMULA_SIZE, max_depth: int = MAX_N
     mitl.parse('F[6,12] goal1 & G !obs')
     >>> f.left.interval, f.right.arg
     (Interval(lo=Fraction(6, 1), hi=Fraction(12, 1), lo_closed=True, hi_closed=True), mitl.parse('!obs'))
+    >>> sorted(propositions(parse("F[0,30] (r1.home & r2.home)", qualified=True)))
+    ['r1.home', 'r2.home']
     """
     if not isinstance(text, str):
         raise TypeError(f"parse() takes a string, got {type(text).__name__}")
     if not text.strip():
         raise SpecSyntaxError("the formula is empty", text=text, column=1)
     try:
-        tree = lark_parser().parse(text)
+        tree = lark_parser(qualified).parse(text)
     except UnexpectedInput as exc:
-        raise syntax_error(text, exc) from None
+        raise syntax_error(text, exc, qualified) from None
     check_shape(text, tree, max_size, max_depth)
     try:
-        return _ToAst(text).transform(tree)
+        return _ToAst(text, qualified).transform(tree)
     except VisitError as exc:
         if isinstance(exc.orig_exc, SpecSyntaxError):
             raise exc.orig_exc from None
@@ -414,6 +440,30 @@ def is_proposition(name: str) -> bool:
     return bool(_PROP_NAME.fullmatch(name)) and name not in _KEYWORDS
 
 
+def is_qualified_proposition(name: str) -> bool:
+    """Whether ``name`` is a qualified proposition ``robot.label`` of a team formula (each part a proposition)."""
+    robot, dot, label = name.partition(".")
+    return bool(dot) and is_proposition(robot) and is_proposition(label)
+
+
+def split_qualified(name: str) -> tuple[str, str]:
+    """``(robot, label)`` of the qualified proposition ``name`` (``ValueError`` if it is none)."""
+    if not is_qualified_proposition(name):
+        raise ValueError(f"{name!r} is not a qualified proposition robot.label")
+    robot, _, label = name.partition(".")
+    return robot, label
+
+
+def proposition_column(text: str, name: str) -> Optional[int]:
+    """The 1-based column in ``text`` where the proposition ``name`` first occurs as a whole word, or None.
+
+    An operator letter may touch a proposition (``Fgoal``); a proposition never touches another
+    name's letters, digits, ``_`` or ``.`` (``home`` is not found in ``r1.home``).
+    """
+    found = re.search(rf"(?<![a-z0-9_.]){re.escape(name)}(?![a-z0-9_.])", text)
+    return None if found is None else 1 + found.start()
+
+
 _UNARY_SYMBOL = {Next: "X", Eventually: "F", Always: "G"}
 _BINARY = {And: (" & ", _AND), Or: (" | ", _OR), Implies: (" -> ", _IMPLIES), Iff: (" <-> ", _IFF)}
 _RIGHT_ASSOC = {Implies, Until}
@@ -429,7 +479,7 @@ def _format(f: Formula) -> tuple[str, int]:
     if isinstance(f, Const):
         return ("true" if f.value else "false"), _ATOM
     if isinstance(f, Prop):
-        if not is_proposition(f.name):
+        if not (is_proposition(f.name) or is_qualified_proposition(f.name)):
             raise ValueError(f"{f.name!r} cannot be written as a proposition (see [a-z_][a-z0-9_]*, keywords)")
         return f.name, _ATOM
     if isinstance(f, Not):

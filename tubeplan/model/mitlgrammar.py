@@ -18,12 +18,17 @@ from tubeplan.core.errors import SpecSyntaxError
 __all__ = ["lark_parser", "chain_height", "check_shape", "syntax_error", "line_of"]
 
 
-@functools.lru_cache(maxsize=1)
-def lark_parser():
-    """The lark parser of ``grammar/mitl.lark`` (built once; lark parsers are reentrant)."""
+@functools.lru_cache(maxsize=2)
+def lark_parser(qualified: bool = False):
+    """The lark parser of ``grammar/mitl.lark`` (built once; lark parsers are reentrant).
+
+    ``qualified``: the grammar of a team formula, extended by ``grammar/mitl-team.lark`` with
+    qualified propositions ``robot.label``.
+    """
     from tubeplan.core.resources import grammar_text
 
-    return Lark(grammar_text("mitl.lark"), parser="lalr", lexer="basic", propagate_positions=True)
+    text = grammar_text("mitl.lark") + (grammar_text("mitl-team.lark") if qualified else "")
+    return Lark(text, parser="lalr", lexer="basic", propagate_positions=True)
 
 
 def chain_height(count: int) -> int:
@@ -32,8 +37,8 @@ def chain_height(count: int) -> int:
 
 
 # the rules of grammar/mitl.lark that build a formula node (the others build intervals)
-_FORMULA_RULES = frozenset(["prop", "true", "false", "not_op", "and_op", "or_op", "implies_op", "iff_op",
-                            "next_op", "eventually_op", "always_op", "until_op"])
+_FORMULA_RULES = frozenset(["prop", "qualified_prop", "true", "false", "not_op", "and_op", "or_op", "implies_op",
+                            "iff_op", "next_op", "eventually_op", "always_op", "until_op"])
 
 
 def check_shape(text: str, tree, max_size: int, max_depth: int) -> None:
@@ -70,25 +75,27 @@ _FORMULA_START = frozenset(
 )
 
 
-def _terminal_texts(names) -> set:
-    """What the user would type for each expected terminal name."""
-    by_name = {t.name: t for t in lark_parser().terminals}
+def _terminal_texts(names, qualified: bool) -> set:
+    """What the user would type for each expected terminal name (a qualified proposition is a ``PROP``)."""
+    by_name = {t.name: t for t in lark_parser(qualified).terminals}
     out = set()
     for name in names:
         if name == "$END":
             out.add("$END")
         elif name in ("PROP", "NUMBER"):
             out.add(name)
+        elif name == "QPROP":
+            out.add("PROP")
         elif name in by_name:
             out.add(by_name[name].pattern.value)
     return out
 
 
-def _tokens_before(text: str, pos: int) -> list:
+def _tokens_before(text: str, pos: int, qualified: bool) -> list:
     """The tokens of ``text[:pos]`` (as far as they lex)."""
     out = []
     try:
-        for tok in lark_parser().lex(text[:pos]):
+        for tok in lark_parser(qualified).lex(text[:pos]):
             out.append(tok)
     except LarkError:
         pass
@@ -119,12 +126,12 @@ def line_of(text: str, line: int) -> str:
     return lines[min(max(line, 1), len(lines)) - 1]
 
 
-def syntax_error(text: str, exc) -> SpecSyntaxError:
-    """A plain-worded :class:`SpecSyntaxError` from lark's UnexpectedInput."""
+def syntax_error(text: str, exc, qualified: bool = False) -> SpecSyntaxError:
+    """A plain-worded :class:`SpecSyntaxError` from lark's UnexpectedInput (``qualified``: of a team formula)."""
     if isinstance(exc, UnexpectedCharacters):
         pos = cast(int, exc.pos_in_stream)  # lark types it by its base class's None; it is set here
         char = text[pos]
-        before = _tokens_before(text, pos)
+        before = _tokens_before(text, pos, qualified)
         if char == "-" and before and before[-1] in ("[", "(", ","):
             message = "interval bounds must be non-negative numbers"
         elif char in "<-":
@@ -146,8 +153,8 @@ def syntax_error(text: str, exc) -> SpecSyntaxError:
     else:
         pos, line, column = tok.start_pos, tok.line, tok.column
         got = repr(str(tok))
-    expected = _terminal_texts(exc.expected)
-    before = _tokens_before(text, pos)
+    expected = _terminal_texts(exc.expected, qualified)
+    before = _tokens_before(text, pos, qualified)
     after = f" after {str(before[-1])!r}" if before else ""
     open_parens = _open_parens(before)
     if expected & (_FORMULA_START | {"PROP"}):

@@ -35,14 +35,13 @@ from __future__ import annotations
 
 import itertools
 import math
-import re
 
 import numpy as np
 
 from tubeplan.control.dynamics import HOLD_TOLERANCE, holding_input
 from tubeplan.control.enclosure import enclose
 from tubeplan.control.lemma1 import estimate_bounds
-from tubeplan.control.tube import TightenedSets, Tube, compute_tube, tightened_sets, tube_advice
+from tubeplan.control.tube import Tube, compute_tube, tightened_sets, tube_advice
 from tubeplan.core.errors import InputError, printable
 from tubeplan.logic.timemargin import has_upper_bounded_window
 from tubeplan.model import mitl
@@ -51,7 +50,9 @@ from tubeplan.model.mission import Box, Mission
 from tubeplan.stages.checkdynamics import check_disturbance, check_sets, check_tube, domain_box, report_advice
 from tubeplan.stages.checkreport import CheckReport, FindingAdder, Hold, vec
 
-__all__ = ["check_mission", "check_file", "holding_input", "HOLD_TOLERANCE"]
+__all__ = ["check_mission", "check_file", "check_loaded", "refuse_unused", "check_brief", "check_type",
+           "check_holdability", "check_task",
+           "holding_input", "HOLD_TOLERANCE"]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -74,27 +75,41 @@ def check_mission(mission: Mission) -> CheckReport:
     """
     sampled = estimate_bounds(mission)
     tube = compute_tube(mission, estimate=sampled)
-    sets = tightened_sets(mission, tube)
-    report = CheckReport(mission, tube, sets, sampled)
-    add = FindingAdder(report)
+    report = CheckReport(mission, tube, tightened_sets(mission, tube), sampled)
+    add = FindingAdder.of(report)
+    check_brief(add, mission)
+    check_type(add, mission, report)
+    check_holdability(add, mission, report)
+    check_task(add, mission)
+    return report
 
+
+def check_brief(add: FindingAdder, mission: Mission) -> None:
+    """What the mission is, in one finding, and the warnings of its reading."""
     add.info("mission", f"{mission.n}-dimensional robot of radius {mission.robot.radius:g} starting at "
              f"{vec(mission.robot.initial_position)} in region {mission.initial_region}; "
              f"{len(mission.regions)} regions; formula {mission.specification}")
     for w in mission.warnings:
         add.finding("warning", w.code, w.message, w.path, at=(w.line, w.column) if w.line is not None else None)
-    check_tube(add, mission, tube, sampled)
+
+
+def check_type(add: FindingAdder, mission: Mission, report: CheckReport) -> None:
+    """The findings every robot of one type shares: the tube, the disturbance, the tightened sets, the regions' gaps."""
+    tube, sets = report.tube, report.sets
+    check_tube(add, mission, tube, report.sampled)
     check_disturbance(add, mission)
     check_sets(add, mission, tube, sets)
     if tube.mode != "given" and (not tube.certified or sets.input.empty):
         report.advice = tube_advice(mission)
         report_advice(add, mission, report.advice)
     _check_geometry(add, mission, tube)
-    _check_holdability(add, mission, sets, report)
+
+
+def check_task(add: FindingAdder, mission: Mission) -> None:
+    """The findings about the robot's formula: its labels, its deadlines, its time margin."""
     _check_labels(add, mission)
     _check_deadlines(add, mission)
     _check_time_margin(add, mission)
-    return report
 
 
 def check_file(path, allow_unused_propositions: bool = True) -> CheckReport:
@@ -102,15 +117,24 @@ def check_file(path, allow_unused_propositions: bool = True) -> CheckReport:
 
     Unless ``allow_unused_propositions``, a formula that names a proposition no region carries is
     refused (:class:`InputError`, exit status 2) as ``tubeplan run`` refuses it: almost always a
-    misspelt label.
+    misspelt label. A team mission is :func:`tubeplan.stages.checkteam.check_any_file`'s.
     """
     from tubeplan.model.missionfile import load_mission
 
-    mission = load_mission(path)
+    return check_loaded(load_mission(path), allow_unused_propositions)
+
+
+def check_loaded(mission: Mission, allow_unused_propositions: bool = True) -> CheckReport:
+    """:func:`check_file` of a mission already read."""
+    refuse_unused(mission, allow_unused_propositions)
+    return check_mission(mission)
+
+
+def refuse_unused(mission, allow_unused_propositions: bool) -> None:
+    """Unless ``allow_unused_propositions``, refuse a formula naming a proposition that no region carries."""
     unused = [w for w in mission.warnings if w.code == "unused-proposition"]
     if unused and not allow_unused_propositions:
         raise InputError(f"{unused[0]} (`allow_unused_propositions` goes on)")
-    return check_mission(mission)
 
 
 def _check_geometry(add: FindingAdder, m: Mission, tube: Tube) -> None:
@@ -157,16 +181,19 @@ def _check_geometry(add: FindingAdder, m: Mission, tube: Tube) -> None:
                   "nmpc.terminal_epsilon")
 
 
-def _check_holdability(add: FindingAdder, m: Mission, sets: TightenedSets, report: CheckReport) -> None:
+def check_holdability(add: FindingAdder, m: Mission, report: CheckReport, *, start: bool = True,
+                      regions: bool = True) -> None:
+    """Whether the robot can be held at rest at its ``start`` and at the ``regions``' centres (Algorithm 1)."""
+    sets = report.sets
     if sets.input.empty:
         box, which = m.input, "full"
         add.info("holdability-full-box", "the tightened input set is empty, so holdability is checked with the "
                  "full input box (a weaker, necessary condition)", "constraints.input")
     else:
         box, which = sets.input, "tightened"
-    points = [("start", m.robot.initial_position, "robot.initial.position", None)]
+    points = [("start", m.robot.initial_position, "robot.initial.position", None)] if start else []
     points += [(f"region {printable(reg.id)}", reg.center, f"regions[{i}].center", reg)
-               for i, reg in enumerate(m.regions)]
+               for i, reg in enumerate(m.regions) if regions]
     for name, point, path, region in points:
         residual, u, acc = holding_input(m, point, box)
         hold = Hold(name, tuple(point), residual < HOLD_TOLERANCE, residual, u, acc, which)
@@ -196,8 +223,9 @@ def _check_holdability(add: FindingAdder, m: Mission, sets: TightenedSets, repor
             add.error("region-not-holdable", explain + "; a transition to it cannot end as Algorithm 1 requires",
                       path)
     held = sum(h.holdable for h in report.holds)
-    add.info("holdability", f"{held} of {len(report.holds)} points (start and region centres) can be held at rest "
-             f"with the {which} input box", "regions")
+    what = " and ".join(["start"] * start + ["region centres"] * regions)
+    add.info("holdability", f"{held} of {len(report.holds)} points ({what}) can be held at rest "
+             f"with the {which} input box", "regions" if regions else "robot.initial.position")
 
 
 def _drift_explanation(m: Mission, point, box: Box, best_u) -> str:
@@ -292,7 +320,6 @@ def _check_deadlines(add: FindingAdder, m: Mission) -> None:
             continue
         earliest, gap, i, region = min(reaches, key=lambda r: r[0])
         if earliest > deadline or (earliest == deadline and not part.interval.hi_closed):
-            found = re.search(rf"(?<![a-z0-9_]){re.escape(label)}(?![a-z0-9_])", m.specification)
             limits = f"a speed of at most {v_max:.3g}" + (f" and an acceleration of at most {a_max:.3g}"
                                                          if math.isfinite(a_max) else "")
             add.finding("error", "deadline-unreachable",
@@ -300,7 +327,7 @@ def _check_deadlines(add: FindingAdder, m: Mission) -> None:
                         f"{label} region before {earliest:.3g} s: the nearest, {region.id} (regions[{i}]), is "
                         f"{gap:.3g} away (to where the robot's ball lies inside it), and the boxes allow {limits} "
                         "(|f| + disturbance_bound); no abstraction can do better: widen the window or start nearer",
-                        "specification", text_column=1 + found.start() if found else None)
+                        "specification", text_column=mitl.proposition_column(m.specification, label))
 
 
 def _check_time_margin(add: FindingAdder, m: Mission) -> None:

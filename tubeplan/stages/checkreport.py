@@ -8,13 +8,13 @@ refuse an infeasible mission with :func:`check_errors_summary`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Callable, Optional
 
 from tubeplan.control.lemma1 import JacobianBounds
 from tubeplan.control.tube import TightenedSets, Tube, TubeAdvice
 from tubeplan.core.decimals import finite_or_none, format_vector
 from tubeplan.core.errors import MissionError, printable
-from tubeplan.model.mission import Mission
+from tubeplan.model.mission import Located, Mission
 
 __all__ = ["Finding", "Hold", "CheckReport", "FindingAdder", "check_errors_summary"]
 
@@ -132,16 +132,27 @@ def vec(x) -> str:
 
 
 class FindingAdder:
-    """Adds findings to a report, each located at its path in the mission file (or a given place)."""
+    """Adds findings to a list, each located at its path in a mission file (or a given place).
 
-    def __init__(self, report: CheckReport):
-        self.report = report
+    ``located`` is the mission whose key paths the findings name; ``rename`` gives the key path of
+    the file that one stands for (a team robot's ``robot.radius`` is ``robots[1].radius``).
+    """
+
+    def __init__(self, findings: list, located: Located, rename: Callable[[str], str] = str):
+        self.findings = findings
+        self.located = located
+        self.rename = rename
+
+    @classmethod
+    def of(cls, report: CheckReport, rename: Callable[[str], str] = str) -> "FindingAdder":
+        """The adder of the findings of ``report``, located in its mission."""
+        return cls(report.findings, report.mission, rename)
 
     def finding(self, severity, code, message, path="", text_column=None, at=None):
-        line, column = at or (self.report.mission.location(path) if path else (None, None))
+        line, column = at or (self.located.location(path) if path else (None, None))
         if text_column is not None:  # a column inside the text of the scalar at ``path``
-            line, column = self.report.mission.text_location(path, text_column)
-        self.report.findings.append(Finding(severity, code, message, path, line, column))
+            line, column = self.located.text_location(path, text_column)
+        self.findings.append(Finding(severity, code, message, self.rename(path) if path else path, line, column))
 
     def error(self, code, message, path=""):
         self.finding("error", code, message, path)
