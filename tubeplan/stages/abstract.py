@@ -98,7 +98,8 @@ def abstract_mission(mission: Mission, tube: Tube, *, workers: Optional[int] = N
     pairs : list of (str, str), optional
         Only these ordered pairs of region ids.
     options : AbstractOptions
-        How the closed loops are computed (solver, compile, loop settings).
+        How the closed loops are computed (solver, compile, loop settings), and whether every
+        accepted transition keeps its nominal trajectory (``trajectories``, docs/formats.md).
     progress : bool
         Show a progress bar on stderr.
     on_outcome : callable, optional

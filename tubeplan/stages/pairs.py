@@ -4,8 +4,10 @@ A pair's key (:func:`pair_key`) is the sha256 of everything that decides its res
 bounds, tube, NMPC settings, workspace, robot, the source and target regions, the geometry of the
 pair's obstacle regions, the number of regions, every loop and solver setting
 (:class:`~tubeplan.model.settings.LoopSettings`), the solver and tubeplan versions; not the
-mission file as a whole. A :class:`PairOutcome` is what the WTS keeps of a pair, and
-:meth:`PairOutcome.to_cache` its entry in the pair cache (:mod:`tubeplan.stages.paircache`).
+mission file as a whole, nor whether the WTS keeps trajectories (which decides no result). A
+:class:`PairOutcome` is what the WTS keeps of a pair (:meth:`PairOutcome.trajectory` its nominal
+trajectory), and :meth:`PairOutcome.to_cache` its entry in the pair cache
+(:mod:`tubeplan.stages.paircache`).
 """
 from __future__ import annotations
 
