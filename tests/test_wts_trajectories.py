@@ -232,3 +232,11 @@ def test_a_cache_entry_with_malformed_velocities_is_not_trusted(made):
     assert cache_entry_problem(entry, task, h, 10_000, n) is None and "velocities" in entry
     entry["velocities"][-1] = entry["velocities"][-1][:-1]
     assert cache_entry_problem(entry, task, h, 10_000, n).startswith("velocities that are not")
+
+
+def test_the_option_leaves_every_pair_key_as_it_was(made):
+    m, tube = made["mission"], made["tube"]
+    holdable = {r.id: True for r in m.regions}
+    plain, _ = plan_pairs(m, tube, holdable, AbstractOptions(compile=False))
+    kept, _ = plan_pairs(m, tube, holdable, AbstractOptions(compile=False, trajectories=True))
+    assert [t.key for t in plain] == [t.key for t in kept] and all(t.velocities for t in kept)
