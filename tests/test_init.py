@@ -11,11 +11,13 @@ from tubeplan.cli.commands import cli
 from tubeplan.cli.init import TEMPLATE, example_names, example_text
 
 REPO = Path(__file__).resolve().parent.parent
-EXAMPLES = ["crossing", "deadline", "paper", "paper-feasible", "patrol", "unreachable", "warehouse"]
+EXAMPLES = ["crossing", "deadline", "paper", "paper-feasible", "patrol", "swap", "unreachable", "warehouse"]
+# team missions: `tubeplan check` reads them, `tubeplan run` does not plan for a team yet
+TEAM_EXAMPLES = {"swap"}
 # `tubeplan check` statuses: paper.yaml is infeasible as stated (its start cannot be held), and
 # unreachable.yaml's deadline is shorter than any motion the boxes allow (missions/expected.txt lists run's).
 CHECK_STATUS = {"paper": 1, "paper-feasible": 0, "patrol": 0, "deadline": 0, "unreachable": 1, "crossing": 0,
-                "warehouse": 0}
+                "warehouse": 0, "swap": 0}
 
 
 def invoke(*args):
@@ -46,7 +48,7 @@ def test_the_examples_are_the_missions_folder():
     assert sorted(CHECK_STATUS) == EXAMPLES
     run_statuses = {line.split()[0][:-len(".yaml")] for line in (REPO / "missions" / "expected.txt").read_text().splitlines()
                     if line.strip() and not line.startswith("#")}
-    assert run_statuses == set(EXAMPLES)
+    assert run_statuses == set(EXAMPLES) - TEAM_EXAMPLES
 
 
 @pytest.mark.parametrize("name", EXAMPLES)
@@ -93,7 +95,7 @@ def test_an_unknown_example_is_refused_with_the_known_names(tmp_path):
     result = invoke("init", target, "--example", "petrol")
     assert result.exit_code == 2
     assert result.stderr == ("error: unknown example 'petrol'; known: crossing, deadline, paper, paper-feasible, "
-                             "patrol, unreachable, warehouse\n")
+                             "patrol, swap, unreachable, warehouse\n")
     assert not target.exists()
 
 

@@ -20,8 +20,10 @@ from tubeplan.cli.commands import cli
 from tubeplan.core import limits
 from tubeplan.model import mitl
 from tubeplan.model.formats import dumps, wts_to_dict
-from tubeplan.model.missionfile import load_mission, load_mission_text
+from tubeplan.model.mission import Mission
+from tubeplan.model.missionfile import load_mission_text
 from tubeplan.model.mitl import parse
+from tubeplan.model.teamfile import load_any_mission
 
 ROOT = Path(__file__).resolve().parent.parent
 PATROL = ROOT / "missions" / "patrol.yaml"
@@ -113,10 +115,11 @@ def test_every_example_mission_is_far_inside_the_limits():
     assert paths
     for path in paths:
         with deadline(10):
-            m = load_mission(path)
-        assert m.nmpc.steps * 10 <= limits.MAX_HORIZON_STEPS, path
-        size, depth = formula_size_and_depth(m.formula())
-        assert size * 10 <= limits.MAX_FORMULA_SIZE and depth * 10 <= limits.MAX_NESTING, path
+            loaded = load_any_mission(path)
+        for m in [loaded] if isinstance(loaded, Mission) else [r.mission for r in loaded.robots]:
+            assert m.nmpc.steps * 10 <= limits.MAX_HORIZON_STEPS, path
+            size, depth = formula_size_and_depth(m.formula())
+            assert size * 10 <= limits.MAX_FORMULA_SIZE and depth * 10 <= limits.MAX_NESTING, path
 
 
 # ---------------------------------------------------------------------------------------------

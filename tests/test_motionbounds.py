@@ -23,7 +23,9 @@ from tubeplan.control.motionbounds import (
     path_region_clearance,
     velocity_box_excess,
 )
+from tubeplan.model.mission import Mission
 from tubeplan.model.missionfile import load_mission_text
+from tubeplan.model.teamfile import load_any_mission
 
 ROOT = Path(__file__).parent.parent
 MISSIONS = ROOT / "missions"
@@ -267,11 +269,12 @@ def test_motion_bounds_is_fast_on_the_shipped_missions():
     paths = sorted(MISSIONS.glob("*.yaml")) + sorted((ROOT / "benchmarks" / "missions").glob("*.yaml"))
     assert len(paths) >= 8
     for path in paths:
-        mission = load_mission(path)
-        start = time.perf_counter()
-        bounds = motion_bounds(mission)
-        assert time.perf_counter() - start < 0.5, path
-        assert bounds.finite, path
+        loaded = load_any_mission(path)
+        for mission in [loaded] if isinstance(loaded, Mission) else [r.mission for r in loaded.robots]:
+            start = time.perf_counter()
+            bounds = motion_bounds(mission)
+            assert time.perf_counter() - start < 0.5, path
+            assert bounds.finite, path
 
 
 def test_an_undefined_f_has_no_bound_and_says_why():

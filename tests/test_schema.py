@@ -16,6 +16,8 @@ from tubeplan.model import missionfile
 from tubeplan.model.mission import SOLVERS
 from tubeplan.model.missionfile import load_mission, load_mission_text
 from tubeplan.model.schema import SCHEMAS, schema_text
+from tubeplan.model.team import OVERRIDABLE
+from tubeplan.model.teamfile import load_any_mission
 
 jsonschema = pytest.importorskip("jsonschema")
 
@@ -49,7 +51,7 @@ def test_every_schema_is_a_valid_draft_2020_12_schema(name):
 
 @pytest.mark.parametrize("path", GOOD_MISSIONS, ids=lambda p: p.name)
 def test_good_missions_satisfy_the_mission_schema(path):
-    load_mission(path)
+    load_any_mission(path)
     errors = [e.message for e in validator("mission").iter_errors(yaml.safe_load(path.read_text(encoding="utf-8")))]
     assert errors == []
 
@@ -184,7 +186,9 @@ def schema_keys(document) -> dict:
 
     def resolve(node):
         while isinstance(node, dict) and "$ref" in node:
-            node = defs[node["$ref"].removeprefix("#/$defs/")]
+            ref = node["$ref"]
+            node = defs[ref.removeprefix("#/$defs/")] if ref.startswith("#/$defs/") else \
+                document["properties"][ref.removeprefix("#/properties/")]
         return node
 
     def walk(node, path):
@@ -213,7 +217,68 @@ def test_the_mission_schema_names_exactly_the_keys_the_loader_accepts():
                            "constraints.velocity", "constraints.input", "bounds", "tube", "regions[]",
                            "nmpc", "abstraction", "planning"}
     expected = {path: (sorted(required), sorted(required + optional)) for path, (required, optional) in loader.items()}
+    # a team: robots instead of robot, each robot's keys, and the shared keys it may override
+    from tubeplan.model import teamfile
+
+    expected[""] = (sorted(set(teamfile._TEAM_REQUIRED) & set(loader[""][0])),
+                    sorted(set(expected[""][1]) | set(teamfile._TEAM_REQUIRED)))
+    expected["robots[]"] = (sorted(teamfile._ROBOT_REQUIRED), sorted(teamfile._ROBOT_REQUIRED + OVERRIDABLE))
+    for path in list(expected):
+        if path == "robot.initial" or path.split(".")[0] in OVERRIDABLE:
+            expected["robots[]." + path.removeprefix("robot.")] = expected[path]
     assert schema_keys(schema("mission")) == expected
+
+
+TEAM = """\
+tubeplan: 1
+workspace: {lower: [-4, -2], upper: [4, 2]}
+robots:
+  - {id: r1, radius: 0.15, initial: {position: [-3, 0]}}
+  - {id: r2, radius: 0.15, initial: {position: [3, 0]}, tube: {mode: lmi}}
+dynamics: {position: [x, y], velocity: [vx, vy], input: [ux, uy], f: [ux, uy], disturbance_bound: 0.01}
+constraints: {velocity: {lower: [-1, -1], upper: [1, 1]}, input: {lower: [-1, -1], upper: [1, 1]}}
+nmpc: {sampling_time: 0.1, horizon: 1.0}
+regions:
+  - {id: w, center: [-3, 0], radius: 0.5, labels: [west]}
+  - {id: e, center: [3, 0], radius: 0.5, labels: [east]}
+specification: {r1: "F east", r2: "F west", team: "F (r1.east & r2.west)"}
+"""
+
+
+@pytest.mark.parametrize("change, valid", [
+    (lambda d: d, True),
+    (lambda d: d.update(robot=d["robots"][0]), False),  # robot and robots
+    (lambda d: d.update(robots=[]), False),
+    (lambda d: d["robots"][0].update(id="R1"), False),  # not written as a proposition
+    (lambda d: d["robots"][0].update(id="team"), False),
+    (lambda d: d["robots"][0].update(colour="red"), False),
+    (lambda d: d.update(specification="F east"), False),  # one formula for a team
+    (lambda d: d.update(initial_region="w"), False),
+    (lambda d: d["robots"][1].update(nmpc={"sampling_time": 0.1}), False),  # an override is checked as the shared key
+])
+def test_the_mission_schema_takes_a_team_as_the_loader_does(change, valid):
+    data = yaml.safe_load(TEAM)
+    change(data)
+    assert validator("mission").is_valid(data) == valid
+    text = yaml.safe_dump(data)
+    if valid:
+        load_team(text)
+    else:
+        with pytest.raises(MissionError):
+            load_team(text)
+
+
+def load_team(text):
+    from tubeplan.model.teamfile import load_team_mission_text
+
+    return load_team_mission_text(text, file="team.yaml")
+
+
+def test_the_schema_refuses_a_single_mission_with_a_formula_mapping():
+    data = yaml.safe_load((REPO / "missions" / "crossing.yaml").read_text(encoding="utf-8"))
+    assert validator("mission").is_valid(data)
+    data["specification"] = {"r1": "F goal"}
+    assert not validator("mission").is_valid(data)
 
 
 def test_the_mission_schema_choices_are_the_loaders():

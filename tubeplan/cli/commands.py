@@ -578,6 +578,14 @@ def schema_command(settings, name):
     write_stdout(schema_text(name))
 
 
+def _team_tag(text: str) -> str:
+    """``[team of N robots] `` before the description of an example that is a team mission, else nothing."""
+    import yaml
+
+    robots = yaml.safe_load(text).get("robots")
+    return f"[team of {len(robots)} robots] " if isinstance(robots, list) else ""
+
+
 @command(cli, "init")
 @click.argument("file", required=False, default="-", type=click.Path(allow_dash=True))
 @click.option("--example", "example", default=None, metavar="NAME",
@@ -594,6 +602,8 @@ def init_command(settings, file, example, list_examples, force):
     if list_examples:
         names = example_names()
         width = max(len(n) for n in names)
-        write_stdout("".join(f"{n:<{width}}  {printable(example_description(example_text(n)))}\n" for n in names))
+        texts = {n: example_text(n) for n in names}
+        write_stdout("".join(f"{n:<{width}}  {_team_tag(text)}{printable(example_description(text))}\n"
+                             for n, text in texts.items()))
         return
     write_mission(file, TEMPLATE if example is None else example_text(example), force=force)

@@ -75,9 +75,7 @@ def load_team_mission_text(text: str, name: str = "mission", file: Optional[str]
     """Validate the team mission ``text``; ``name`` is the default mission name, ``file`` the path shown in errors."""
     reader = Reader(text, file)
     if not is_team(reader.data):
-        v = Shapes(reader)
-        v.mapping(reader.data, "")
-        v.fail_key("", "missing required top-level key 'robots': this is a one-robot mission, which "
+        Shapes(reader).fail_key("", "missing required top-level key 'robots': this is a one-robot mission, which "
                    "tubeplan.load_mission reads")
     return _team(reader, text, name)
 
