@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +25,9 @@ from tubeplan.control.separation import (
     team_conflicts,
     team_separation,
     timed_path,
+    trajectory_path,
 )
+from tubeplan.model.wts import Trajectory
 
 ROOT = Path(__file__).resolve().parent.parent
 #: what the bounds may differ from the exact value by (their rounding allowance is far below)
@@ -377,3 +380,28 @@ def test_the_benchmark_runs_and_checks_itself():
                            "--samples", "300"], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "pairs/s" in done.stdout and "sound" in done.stdout
+
+
+def _leg(times, positions, tube=0.1, deviation=0.01):
+    return Trajectory(tuple(Fraction(t) for t in times), tuple(map(tuple, positions)),
+                      tuple((0.0, 0.0) for _ in times), tube, deviation)
+
+
+def test_a_plan_joins_its_legs_waits_and_docking_residuals():
+    # a -> b over [0, 1]; it waits at b until 3; b -> c over [3, 4]; c -> d from 4, docked 1e-6 off c
+    legs = [(Fraction(0), _leg(["0", "0.5", "1"], [[0, 0], [1, 0], [2, 0]])),
+            (Fraction(3), _leg(["0", "1"], [[2, 0], [2, 2]], tube=(0.1, 0.2))),
+            (Fraction(4), _leg(["0", "1"], [[2, 2 + 1e-6], [0, 2]], deviation=None))]
+    path = trajectory_path(legs, radius=0.3, robot="r1")
+    np.testing.assert_array_equal(path.t, [0, 0.5, 1, 3, 4, 5])
+    np.testing.assert_array_equal(path.x[:, 1], [0, 0, 0, 0, 2 + 1e-6, 2])
+    np.testing.assert_array_equal(path.tube, [0.1, 0.1, 0.1, 0.1, 0.2, 0.1])  # at a join, the larger tube
+    assert path.stray[:3].tolist() == [0.01, 0.01, 0.0]        # the wait: at rest
+    assert 0.01 + 1e-6 <= path.stray[3] <= 0.01 + 1.1e-6       # the residual joins the interval before
+    assert path.stray[4] == math.inf and path.robot == "r1" and path.radius == 0.3
+    other = timed_path([0], [[2, 1]], radius=0.2)
+    sep = pair_separation(path, other, (0.0, 2.5))             # only the first leg and the wait
+    assert sep.free.lower == pytest.approx(0.5 - 0.01, abs=ROUND)
+    assert pair_separation(path, other).tubed.lower == -math.inf  # no bound on the last leg: no claim
+    with pytest.raises(ValueError, match="before"):
+        trajectory_path([legs[1], legs[0]])

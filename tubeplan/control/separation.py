@@ -3,42 +3,36 @@
 A robot's timed path (:class:`TimedPath`) is a list of samples ``(t_k, x_k)`` and, per interval
 between samples, a bound ``stray_k`` on how far the continuous path leaves the chord
 ``x_k -> x_{k+1}``; before its first sample and after its last the robot rests there (as one
-waiting at a region's centre does). The bound comes from the samples' own bounds on the motion
-(:mod:`tubeplan.control.motionbounds`): ``||x''|| <= accel`` gives ``accel h^2 / 8``
-(:func:`~tubeplan.control.motionbounds.chord_deviation`), and ``||x'|| <= speed`` gives
-``speed h / 2`` (the point at ``t_k + s`` is within ``speed s`` of ``x_k`` and ``speed (h - s)``
-of ``x_{k+1}``; writing ``x - chord = (1 - s/h)(x - x_k) + (s/h)(x - x_{k+1})`` bounds its norm by
-``2 speed s (h - s) / h``). A piecewise-linear path has ``stray = 0``.
+waiting at a region's centre does). ``||x''|| <= accel`` gives ``accel h^2 / 8``
+(:func:`~tubeplan.control.motionbounds.chord_deviation`), ``||x'|| <= speed`` gives ``speed h / 2``
+(``x - chord = (1 - s/h)(x - x_k) + (s/h)(x - x_{k+1})`` has norm at most ``2 speed s (h - s) / h``),
+and a piecewise-linear path has ``stray = 0``.
 
-Two paths are compared on the union of their sample times, where both are chords. On each merged
-interval their difference is a point moving at constant velocity, whose closest approach to the
-origin is in closed form (:func:`closest_approach`); the true distance is within the sum of the
-two strays of it. So the least distance over a window lies in ``[lower, upper]``: ``lower`` the
-least chord distance less the strays, ``upper`` the least of (the same plus the strays) and the
-distances at the merged times, where a robot's stray is 0 at its own samples. For
-piecewise-linear paths the two agree to rounding and are attained at the time given.
+Two paths are compared on the union of their sample times, where both are chords: on each merged
+interval their difference moves at constant velocity, with its closest approach in closed form
+(:func:`closest_approach`), and the true distance is within the two strays of it. So the least
+distance over a window lies in ``[lower, upper]``: ``lower`` the least chord distance less the
+strays, ``upper`` the least of the same plus the strays and the distances at the merged times
+(where a robot at its own sample does not stray). For piecewise-linear paths the two agree to
+rounding, and are attained at the time given.
 
-A robot's ball has its radius ``r``; its tube adds ``e(t)``, given per sample and, between samples,
-taken to lie between its two end values (true of a constant tube and of one whose level decays
-monotonically, as the LMI tube's does). The clearance of two balls is ``d - r_i - r_j`` without
-tubes and ``d - r_i - r_j - e_i - e_j`` with them (:func:`pair_separation`, over a team
-:func:`team_separation`). A *conflict* is a time interval on which the lower bound of the
-with-tube clearance is negative (:func:`pair_conflicts`, :func:`team_conflicts`,
-:func:`first_conflict`), for conflict-based search.
-
-Rounding: every lower bound has an allowance of ``16 (n + 4)`` units of roundoff of the
-magnitudes involved subtracted, every upper bound added, as in
-:mod:`~tubeplan.control.motionbounds`. Times are taken as the nearest floats.
-
-A team is checked fast by a prune: the window is cut into blocks, each robot's path in a block is
-enclosed in a box grown by its largest stray, and the fine check runs only on blocks where the
-boxes of a pair come close enough to matter (the box bound is never above the fine one, so the
-prune changes no result).
+A ball has its radius ``r``; its tube adds ``e(t)``, given per sample and between samples taken to
+lie between its end values (true of a constant tube and of a monotonically decaying one). The
+clearance is ``d - r_i - r_j`` without tubes and ``d - r_i - r_j - e_i - e_j`` with them
+(:func:`pair_separation`, :func:`team_separation`); a *conflict* is a time interval on which the
+with-tube lower bound is negative (:func:`pair_conflicts`, :func:`team_conflicts`,
+:func:`first_conflict`). Every bound has an allowance of ``16 (n + 4)`` units of roundoff of the
+magnitudes involved moved outwards, as in :mod:`~tubeplan.control.motionbounds`; times are taken
+as the nearest floats. A team is pruned by boxes: the window is cut into blocks, each path's
+chords in a block boxed and grown by its largest stray, and a pair is checked in full only where
+its boxes come close enough to matter (the box bound is never above the fine one, so the prune
+changes no result).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from fractions import Fraction
 from itertools import combinations
 from typing import NamedTuple, Optional, Sequence
 
@@ -48,9 +42,9 @@ from numpy.typing import ArrayLike
 from tubeplan.control.motionbounds import MotionBounds, chord_deviation
 from tubeplan.core.tolerances import GEOMETRY_TOL
 
-__all__ = ["TimedPath", "timed_path", "closest_approach", "Clearance", "PairSeparation", "TeamClearance",
-           "TeamSeparation", "Conflict", "pair_separation", "team_separation", "pair_conflicts", "team_conflicts",
-           "first_conflict"]
+__all__ = ["TimedPath", "timed_path", "trajectory_path", "closest_approach", "Clearance", "PairSeparation",
+           "TeamClearance", "TeamSeparation", "Conflict", "pair_separation", "team_separation", "pair_conflicts",
+           "team_conflicts", "first_conflict"]
 
 _INF = math.inf
 _EPS = float(np.finfo(float).eps)
@@ -71,28 +65,14 @@ def _allowance(n: int, scale):
     return 16 * (n + 4) * _EPS * np.asarray(scale, dtype=float)
 
 
-# ------------------------------------------------------------------------------------------------
-# Paths
-
 
 @dataclass(frozen=True, eq=False)
 class TimedPath:
     """A robot's sampled path with a bound on its strays between samples, its radius and its tube.
 
-    Attributes
-    ----------
-    t : ndarray, shape (K,)
-        Strictly increasing sample times.
-    x : ndarray, shape (K, n)
-        Positions at those times.
-    stray : ndarray, shape (K - 1,)
-        On each interval, a bound on ``||x(t) - chord(t)||_2`` (0: linear; ``inf``: no claim).
-    radius : float
-        The robot's ball.
-    tube : ndarray, shape (K,)
-        The tube's radius at each sample.
-    robot : str
-        The robot's id (names it in conflicts).
+    ``t`` (K,) are strictly increasing times, ``x`` (K, n) the positions, ``stray`` (K - 1,) on each
+    interval a bound on ``||x(t) - chord(t)||_2`` (0: linear; ``inf``: no claim), ``tube`` (K,) the
+    tube's radius at each sample, ``robot`` the robot's id. Build one with :func:`timed_path`.
     """
 
     t: np.ndarray
@@ -112,16 +92,10 @@ class TimedPath:
         """Whether the path is piecewise linear (every stray 0)."""
         return not np.any(self.stray)
 
-    @property
-    def span(self) -> tuple[float, float]:
-        """The first and last sample times."""
-        return float(self.t[0]), float(self.t[-1])
-
 
 def _per_interval(value: ArrayLike, count: int, what: str) -> np.ndarray:
     v = np.asarray(value, dtype=float)
-    if v.ndim == 0:
-        v = np.full(count, float(v))
+    v = np.full(count, float(v)) if v.ndim == 0 else v
     if v.shape != (count,):
         raise ValueError(f"{what} must be a number or one per interval ({count}), got shape {v.shape}")
     if np.any(np.isnan(v)) or np.any(v < 0):
@@ -210,6 +184,52 @@ def timed_path(t: ArrayLike, x: ArrayLike, *, radius: float = 0.0, tube: ArrayLi
     return TimedPath(times, pos, np.minimum.reduce(bounds), radius, e, robot)
 
 
+def trajectory_path(legs: Sequence[tuple], *, radius: float = 0.0, robot: str = "") -> TimedPath:
+    """A robot's path through a plan, from its legs' nominal trajectories (the WTS's ``trajectory``).
+
+    Parameters
+    ----------
+    legs : sequence of (start, Trajectory)
+        In time order, each leg's start time (exact or float) and its trajectory (times from 0).
+        Between legs the robot rests where the last one ended. Each leg's strays are its
+        ``path_deviation`` (None: ``inf``, no claim); where a leg starts at the previous one's end
+        time its first sample replaces that last one (with the larger tube), and a jump between
+        the two (the docking's residual) is added to the stray of the interval before.
+    radius : float
+    robot : str
+
+    Returns
+    -------
+    TimedPath
+    """
+    t: list = []
+    x: list = []
+    e: list = []
+    stray: list = []
+    for start, traj in legs:
+        times = np.array([float(Fraction(start) + Fraction(s)) for s in traj.times])
+        pos = np.asarray(traj.position, dtype=float).reshape(len(times), -1)
+        if t:
+            if times[0] < t[-1]:
+                raise ValueError(f"the leg starting at {float(start):g} begins before the previous one ends")
+            jump = float(np.linalg.norm(pos[0] - x[-1]))
+            jump = float(_up(jump)) if jump else 0.0
+            if times[0] == t[-1]:
+                del t[-1], x[-1]
+                stray[-1] = float(_up(stray[-1] + jump)) if jump else stray[-1]
+            else:
+                stray.append(jump)
+        deviation = _INF if traj.path_deviation is None else float(traj.path_deviation)
+        tube = np.broadcast_to(np.asarray(traj.tube_radius, dtype=float), times.shape)
+        if len(e) == len(t) + 1:  # the joined sample lies in both legs' tubes: the larger holds for both
+            tube = np.concatenate(([max(e.pop(), tube[0])], tube[1:]))
+        t.extend(times)
+        x.extend(pos)
+        e.extend(tube)
+        stray.extend([deviation] * (len(times) - 1))
+    return timed_path(t, x, radius=radius, tube=e, stray=stray if len(t) > 1 else None, robot=robot)
+
+
 def closest_approach(dp: ArrayLike, dv: ArrayLike, duration: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """The closest approach of two points moving at constant velocities: ``min |dp + dv s|`` over ``[0, duration]``.
 
@@ -248,9 +268,6 @@ def _segment_approach(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndar
     point = np.where((s >= 1.0)[..., None], q, p + s[..., None] * w)
     return np.sqrt(np.einsum("...k,...k->...", point, point)), s, free
 
-
-# ------------------------------------------------------------------------------------------------
-# A pair on the merged grid
 
 
 class _Bounds(NamedTuple):
@@ -330,9 +347,6 @@ def _profile(a: TimedPath, b: TimedPath, lo: float, hi: float) -> _Profile:
     return _Profile(T, p, q, d, when, np.sqrt(np.einsum("ik,ik->i", rel, rel)), radii, both, slack, node_slack)
 
 
-# ------------------------------------------------------------------------------------------------
-# Clearances
-
 
 @dataclass(frozen=True)
 class Clearance:
@@ -385,7 +399,7 @@ def _separation(f: _Profile) -> PairSeparation:
 
 def _window(paths: Sequence[TimedPath], window: Optional[tuple]) -> tuple[float, float]:
     if window is None:
-        return min(p.span[0] for p in paths), max(p.span[1] for p in paths)
+        return min(float(p.t[0]) for p in paths), max(float(p.t[-1]) for p in paths)
     lo, hi = float(window[0]), float(window[1])
     if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
         raise ValueError(f"window must be two finite times, the first no later, got {window!r}")
@@ -416,9 +430,6 @@ def _merge(parts: list) -> PairSeparation:
         return Clearance(low.lower, min(c.upper for c in cs), low.time)
     return PairSeparation(*(best([getattr(s, k) for s in parts]) for k in ("distance", "free", "tubed")))
 
-
-# ------------------------------------------------------------------------------------------------
-# Teams: a prune by boxes per block of time
 
 
 @dataclass(frozen=True, eq=False)
@@ -548,9 +559,6 @@ def team_separation(paths: Sequence[TimedPath], window: Optional[tuple] = None, 
     return TeamSeparation(team("free"), team("tubed"), done)
 
 
-# ------------------------------------------------------------------------------------------------
-# Conflicts
-
 
 @dataclass(frozen=True)
 class Conflict:
@@ -612,8 +620,7 @@ def pair_conflicts(a: TimedPath, b: TimedPath, window: Optional[tuple] = None,
                    tolerance: float = GEOMETRY_TOL) -> list[tuple[float, float, float, float]]:
     """Every maximal time interval on which two robots' with-tube clearance may be below ``-tolerance``.
 
-    Within a merged interval the times are those where the chords come within reach, from the
-    closed form, so an interval is as tight as the strays allow.
+    Its ends are where the chords come within reach, from the closed form.
 
     Parameters
     ----------
