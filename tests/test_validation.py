@@ -9,7 +9,8 @@ import pytest
 
 from tubeplan.core.errors import FormatError, InputError, MissionError
 from tubeplan.model.formats import _Offsets, load_wts
-from tubeplan.model.missionfile import Reader as _Reader, load_mission_text
+from tubeplan.model.missionfile import Reader as _Reader
+from tubeplan.model.missionfile import load_mission_text
 from tubeplan.model.validation import JSON, YAML, Positions, Validator
 
 # one document, written in each format, with the same values at the same key paths
