@@ -148,8 +148,7 @@ def test_the_earliest_arrival_is_the_shortest_path_to_a_labelled_state():
 
     import networkx as nx
 
-    from tubeplan.model.wts import WTS, State, Transition
-    from tubeplan.stages.synth import earliest_arrival
+    from tubeplan.model.wts import WTS, State, Transition, earliest_arrival
 
     rng = random.Random(7)
     for _ in range(200):

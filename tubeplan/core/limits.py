@@ -24,6 +24,9 @@ limit                      default    what it bounds (option)
                                       WTS lasso shorter than the product's (``--max-lasso-search``
                                       of synth); past it, the product's least lasso is kept and
                                       the run file says so under ``least``, with a lower bound
+``MAX_TEAM_PRODUCT_NODES`` 100,000    states of a team's joint WTS, and nodes of its product
+                                      with the team's automaton (the exact team mode)
+``MAX_CBS_NODES``          2,000      nodes of the conflict tree of the decoupled team mode
 ``MAX_HORIZON_STEPS``      200        sampling steps of the FHOCP horizon, ``T / h``
 ``MAX_REPLAY_SECONDS``     10^5       mission time execute replays
 ``MAX_REPLAY_STEPS``       15,000     sampling steps execute replays, trials included
@@ -51,6 +54,7 @@ __all__ = [
     "MAX_EXPORT_EDGES",
     "MAX_LASSO_SEARCH",
     "MAX_TEAM_PRODUCT_NODES",
+    "MAX_CBS_NODES",
     "MAX_HORIZON_STEPS",
     "MAX_REPLAY_SECONDS",
     "MAX_REPLAY_STEPS",
@@ -65,6 +69,7 @@ MAX_EXPORT_EDGES = 200_000
 MAX_LASSO_SEARCH = 50_000
 #: states of a team's joint WTS and nodes of its product (tubeplan.logic.teamproduct)
 MAX_TEAM_PRODUCT_NODES = 100_000
+MAX_CBS_NODES = 2_000
 MAX_HORIZON_STEPS = 200
 MAX_REPLAY_SECONDS = 100_000
 MAX_REPLAY_STEPS = 15_000

@@ -28,7 +28,7 @@ from typing import Callable, Mapping, Optional, Sequence
 
 from tubeplan.core.decimals import decimal_number
 from tubeplan.core.errors import InputError
-from tubeplan.core.limits import MAX_LASSO_SEARCH, MAX_TEAM_PRODUCT_NODES
+from tubeplan.core.limits import MAX_CBS_NODES, MAX_LASSO_SEARCH, MAX_TEAM_PRODUCT_NODES
 from tubeplan.logic.automaton import TimedBuchiAutomaton, formula_constants
 from tubeplan.logic.evaluator import evaluate
 from tubeplan.logic.lassos import least_lasso
@@ -39,11 +39,8 @@ from tubeplan.model import mitl
 from tubeplan.model.run import Run
 from tubeplan.model.wts import WTS, State
 
-__all__ = ["Conflict", "RobotPlan", "MAX_CBS_NODES", "state_prop", "avoid", "present", "occupancies",
+__all__ = ["Conflict", "RobotPlan", "state_prop", "avoid", "present", "occupancies",
            "plan_robot", "synthesize_decoupled"]
-
-#: Nodes of the conflict tree expanded at most before the search is refused.
-MAX_CBS_NODES = 2_000
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,6 @@ least common multiple of the robots' periods.
 """
 from __future__ import annotations
 
-import heapq
 import itertools
 import time
 from dataclasses import dataclass
@@ -41,9 +40,9 @@ from tubeplan.logic.team import (
     part_labels,
 )
 from tubeplan.model import mitl
-from tubeplan.model.wts import WTS, State, Transition
+from tubeplan.model.wts import WTS, State, Transition, earliest_arrival
 
-__all__ = ["JointSystem", "joint_wts", "team_formula", "synthesize_team", "team_reason", "earliest_presence"]
+__all__ = ["JointSystem", "joint_wts", "team_formula", "synthesize_team", "team_reason"]
 
 
 @dataclass(frozen=True)
@@ -128,26 +127,6 @@ def _robot_runs(system: JointSystem, lasso: Lasso, unit: Fraction) -> dict:
     return out
 
 
-def earliest_presence(wts: WTS, label: str) -> Optional[Fraction]:
-    """The earliest time a run of ``wts`` arrives at a state labelled ``label`` (None: never)."""
-    succ: dict = {}
-    for t in wts.transitions:
-        succ.setdefault(t.source, []).append((t.target, Fraction(t.duration)))
-    best = {sid: Fraction(0) for sid in wts.initial}
-    heap = [(Fraction(0), sid) for sid in sorted(wts.initial)]
-    while heap:
-        at, sid = heapq.heappop(heap)
-        if at > best[sid]:
-            continue
-        if label in wts.labels(sid):
-            return at
-        for nxt, d in succ.get(sid, ()):
-            if at + d < best.get(nxt, at + d + 1):
-                best[nxt] = at + d
-                heapq.heappush(heap, (at + d, nxt))
-    return None
-
-
 def window_parts(f: mitl.Formula) -> Optional[tuple]:
     """``(interval, [(robot id, label)])`` when ``f`` is ``F_I (ri.p & ... & rj.q)``: robots in regions
     within a window; otherwise None."""
@@ -184,7 +163,7 @@ def team_reason(robots: Sequence[TeamRobot], team: Optional[mitl.Formula],
             for rid, label in window[1]:
                 if rid not in by_id:
                     return f"team: {c}: no robot {rid}"
-                first = earliest_presence(by_id[rid].wts, label)
+                first = earliest_arrival(by_id[rid].wts, label)
                 if first is None:
                     return f"team: {c}: {rid} never reaches a {label} state"
                 if first > window[0].hi or (first == window[0].hi and not window[0].hi_closed):

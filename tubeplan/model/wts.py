@@ -5,13 +5,14 @@ This is what ``abstract`` produces and ``synth`` searches; its file format is re
 """
 from __future__ import annotations
 
+import heapq
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Optional, Union
 
 from tubeplan.core.decimals import decimal_number
 
-__all__ = ["WTS_FORMAT", "TRAJECTORY_DECIMALS", "State", "Trajectory", "Transition", "WTS"]
+__all__ = ["WTS_FORMAT", "TRAJECTORY_DECIMALS", "State", "Trajectory", "Transition", "WTS", "earliest_arrival"]
 
 WTS_FORMAT = "tubeplan-wts/1"
 
@@ -131,3 +132,28 @@ class WTS:
             if getattr(self, key) is not None:
                 out[key] = getattr(self, key)
         return out
+
+
+def earliest_arrival(wts: WTS, label: str) -> Optional[Fraction]:
+    """The earliest time at which some run of ``wts`` is at a state labelled ``label`` (None: never).
+
+    Dijkstra from the initial states (time 0) over the transitions' durations.
+    """
+    succ: dict = {}
+    for t in wts.transitions:
+        succ.setdefault(t.source, []).append((t.target, Fraction(t.duration)))
+    labelled = {s.id for s in wts.states if label in s.labels}
+    best: dict = {sid: Fraction(0) for sid in wts.initial}
+    heap = [(Fraction(0), sid) for sid in sorted(wts.initial)]
+    while heap:
+        time_, sid = heapq.heappop(heap)
+        if time_ > best.get(sid, time_):
+            continue
+        if sid in labelled:
+            return time_
+        for nxt, duration in succ.get(sid, ()):
+            arrival = time_ + duration
+            if arrival < best.get(nxt, arrival + 1):
+                best[nxt] = arrival
+                heapq.heappush(heap, (arrival, nxt))
+    return None

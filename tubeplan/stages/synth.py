@@ -9,7 +9,6 @@ smallest top-level conjunct that no run of the WTS satisfies on its own, if ther
 """
 from __future__ import annotations
 
-import heapq
 import logging
 import math
 import time
@@ -43,6 +42,7 @@ from tubeplan.model.formats import (
     where,
 )
 from tubeplan.model.provenance import decision_record
+from tubeplan.model.wts import earliest_arrival
 
 __all__ = ["SynthResult", "synthesize", "synth_file", "write_exports", "query_path"]
 
@@ -129,31 +129,6 @@ def _window_words(interval: mitl.Interval) -> str:
 
 def _a(name: str) -> str:
     return f"{'an' if name[:1] in 'aeiou' else 'a'} {name}"
-
-
-def earliest_arrival(wts: WTS, label: str) -> Optional[Fraction]:
-    """The earliest time at which some run of ``wts`` is at a state labelled ``label`` (None: never).
-
-    Dijkstra from the initial states (time 0) over the transitions' durations.
-    """
-    succ: dict = {}
-    for t in wts.transitions:
-        succ.setdefault(t.source, []).append((t.target, Fraction(t.duration)))
-    labelled = {s.id for s in wts.states if label in s.labels}
-    best: dict = {sid: Fraction(0) for sid in wts.initial}
-    heap = [(Fraction(0), sid) for sid in sorted(wts.initial)]
-    while heap:
-        time_, sid = heapq.heappop(heap)
-        if time_ > best.get(sid, time_):
-            continue
-        if sid in labelled:
-            return time_
-        for nxt, duration in succ.get(sid, ()):
-            arrival = time_ + duration
-            if arrival < best.get(nxt, arrival + 1):
-                best[nxt] = arrival
-                heapq.heappush(heap, (arrival, nxt))
-    return None
 
 
 def _explain(f: mitl.Formula, wts: Optional[WTS] = None) -> str:
