@@ -16,7 +16,7 @@ from tubeplan.core.decimals import finite_or_none, format_vector
 from tubeplan.core.errors import MissionError, printable
 from tubeplan.model.mission import Located, Mission
 
-__all__ = ["Finding", "Hold", "CheckReport", "FindingAdder", "check_errors_summary"]
+__all__ = ["Finding", "Hold", "Verdict", "CheckReport", "FindingAdder", "check_errors_summary"]
 
 
 @dataclass(frozen=True)
@@ -53,8 +53,32 @@ class Hold:
                 "acceleration": [finite_or_none(x) for x in self.acceleration], "input_set": self.input_set}
 
 
+class Verdict:
+    """A report's errors, warnings, feasibility and exit status, from its findings (:meth:`all_findings`)."""
+
+    def all_findings(self) -> list:
+        raise NotImplementedError
+
+    @property
+    def errors(self) -> list:
+        return [f for f in self.all_findings() if f.severity == "error"]
+
+    @property
+    def warnings(self) -> list:
+        return [f for f in self.all_findings() if f.severity == "warning"]
+
+    @property
+    def feasible(self) -> bool:
+        return not self.errors
+
+    @property
+    def exit_status(self) -> int:
+        """0 without errors (warnings allowed), 1 with errors (README.md)."""
+        return 0 if self.feasible else 1
+
+
 @dataclass
-class CheckReport:
+class CheckReport(Verdict):
     """Everything ``check`` found about a mission."""
 
     mission: Mission
@@ -65,22 +89,8 @@ class CheckReport:
     findings: list = field(default_factory=list)
     advice: Optional[TubeAdvice] = None
 
-    @property
-    def errors(self) -> list:
-        return [f for f in self.findings if f.severity == "error"]
-
-    @property
-    def warnings(self) -> list:
-        return [f for f in self.findings if f.severity == "warning"]
-
-    @property
-    def feasible(self) -> bool:
-        return not self.errors
-
-    @property
-    def exit_status(self) -> int:
-        """0 without errors (warnings allowed), 1 with errors (README.md)."""
-        return 0 if self.feasible else 1
+    def all_findings(self) -> list:
+        return self.findings
 
     def to_dict(self) -> dict:
         m = self.mission

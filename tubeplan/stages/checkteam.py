@@ -24,7 +24,7 @@ from tubeplan.model.mission import Mission
 from tubeplan.model.team import TEAM_KEY, TeamMission, TeamRobot
 from tubeplan.model.teamfile import load_any_mission
 from tubeplan.stages.check import check_brief, check_holdability, check_loaded, check_task, check_type, refuse_unused
-from tubeplan.stages.checkreport import CheckReport, FindingAdder, vec
+from tubeplan.stages.checkreport import CheckReport, FindingAdder, Verdict, vec
 
 __all__ = ["TeamCheckReport", "check_team_mission", "check_any_file"]
 
@@ -36,7 +36,7 @@ def _counts(findings) -> dict:
 
 
 @dataclass
-class TeamCheckReport:
+class TeamCheckReport(Verdict):
     """Everything ``check`` found about a team: a report per robot type, one per robot, the team's findings."""
 
     mission: TeamMission
@@ -51,22 +51,6 @@ class TeamCheckReport:
         """Every finding: the types', the robots' and the team's."""
         return [f for _, r in self.types + self.robots for f in r.findings] + self.findings
 
-    @property
-    def errors(self) -> list:
-        return [f for f in self.all_findings() if f.severity == "error"]
-
-    @property
-    def warnings(self) -> list:
-        return [f for f in self.all_findings() if f.severity == "warning"]
-
-    @property
-    def feasible(self) -> bool:
-        return not self.errors
-
-    @property
-    def exit_status(self) -> int:
-        """0 without errors (warnings allowed), 1 with errors, as for one robot."""
-        return 0 if self.feasible else 1
 
     def to_dict(self) -> dict:
         t = self.mission
